@@ -1,0 +1,507 @@
+//! The five HAMMER inverse–forward model pairs, their preconditions and coherence.
+//!
+//! Every hypothesis is an inverse model (state and target to motor command) paired
+//! with the same forward model (differential-drive kinematics over one tick). The
+//! models are independent: none inhibits another, each has only its own
+//! preconditions. Coherence is binary: the forward model's prediction of the next pose
+//! is compared with the observed next pose.
+//!
+//! | hypothesis | precondition | target | command |
+//! |---|---|---|---|
+//! | Idle | none | none | stop |
+//! | Search | no object to approach or push is remembered | unexplored space ahead: centroid of unexplored cells of the search area in a forward cone (nearest unexplored cell when the cone holds none) | follow a clamped cubic spline at search speed |
+//! | Approach | an object of an approach kind is remembered, farther than `approach_stop_m` | for boxes the push position behind the box (opposite the destination), else the object | spline at approach speed, arriving facing the object |
+//! | Push | a pushable object is remembered within `push_max_distance_m`, in front within `push_max_bearing_rad` | the destination area | spline at push speed |
+//! | Dock | no pushable object within push distance | the base centre; within `dock_radius_m` of it the model stops | spline at dock speed |
+//!
+//! Coherence (all thresholds are [`HammerParams`] fields):
+//! - a prediction that the robot stays put is coherent when the observed displacement
+//!   is below `idle_max_speed · dt` and the heading change below `idle_max_turn · dt`;
+//! - a prediction of a turn on the spot is coherent when the robot barely moves and turns
+//!   the same way by at least half the predicted angle;
+//! - a prediction of travel is coherent when the robot moves at least
+//!   `move_min_speed · dt`, the observed displacement points within `direction_tol_rad`
+//!   of the predicted one, and the observed heading is within `heading_tol_rad` of the
+//!   predicted heading. Speed magnitude is not compared: teleoperators drive at
+//!   varying speeds, and the models are about where the robot goes.
+
+use std::collections::HashSet;
+
+use jointplan_schemas::{Command, Hypothesis, ObjectKind, Percept, Pose2, TaskMap};
+use serde::{Deserialize, Serialize};
+
+use super::spline::{follow, Steering};
+use crate::odometry::{integrate, wrap_angle};
+
+/// Parameters of the HAMMER models. Defaults are reconstructed choices, documented
+/// per field; each is settable from configuration.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct HammerParams {
+    /// Below this speed (m/s) a robot counts as still.
+    pub idle_max_speed: f64,
+    /// Below this turn rate (rad/s) a robot counts as not turning.
+    pub idle_max_turn: f64,
+    /// Above this speed (m/s) a robot counts as travelling.
+    pub move_min_speed: f64,
+    /// Largest angle between observed and predicted displacement, rad.
+    pub direction_tol_rad: f64,
+    /// Largest difference between observed and predicted heading, rad.
+    pub heading_tol_rad: f64,
+    /// Spline lookahead for steering, m.
+    pub lookahead_m: f64,
+    /// Rotational speed limit of the robots, rad/s.
+    pub omega_max: f64,
+    /// Cruise speeds of Search, Approach, Push and Dock, m/s.
+    pub cruise_speed: [f64; 4],
+    /// Object kinds Approach may target.
+    pub approach_kinds: Vec<ObjectKind>,
+    /// Object kinds Push may push.
+    pub push_kinds: Vec<ObjectKind>,
+    /// Approach stops (is not coherent) closer than this to its object, m.
+    pub approach_stop_m: f64,
+    /// Distance of the push position behind a box, m.
+    pub approach_offset_m: f64,
+    /// Push needs the object within this distance, m.
+    pub push_max_distance_m: f64,
+    /// Push needs the object within this bearing of the heading, rad.
+    pub push_max_bearing_rad: f64,
+    /// Dock stops within this distance of the base centre, m.
+    pub dock_radius_m: f64,
+    /// Cell size of the exploration grid, m.
+    pub grid_cell_m: f64,
+    /// Half field of view that explores cells, rad.
+    pub explore_fov_rad: f64,
+    /// Range within which cells count as explored, m.
+    pub explore_range_m: f64,
+    /// Half angle of the forward cone where Search looks for unexplored space, rad.
+    pub search_cone_rad: f64,
+    /// How far ahead Search looks for unexplored space, m.
+    pub search_horizon_m: f64,
+}
+
+impl Default for HammerParams {
+    fn default() -> Self {
+        Self {
+            idle_max_speed: 0.06,
+            idle_max_turn: 0.25,
+            move_min_speed: 0.04,
+            direction_tol_rad: 0.75,
+            heading_tol_rad: 0.7,
+            lookahead_m: 0.6,
+            omega_max: 1.0,
+            cruise_speed: [0.4, 0.35, 0.25, 0.4],
+            approach_kinds: vec![ObjectKind::Box],
+            push_kinds: vec![ObjectKind::Box],
+            approach_stop_m: 0.9,
+            approach_offset_m: 0.7,
+            push_max_distance_m: 1.2,
+            push_max_bearing_rad: 0.9,
+            dock_radius_m: 0.6,
+            grid_cell_m: 0.5,
+            explore_fov_rad: 0.8,
+            explore_range_m: 2.0,
+            search_cone_rad: 1.05,
+            search_horizon_m: 8.0,
+        }
+    }
+}
+
+/// Cells a robot has had in view.
+#[derive(Clone, Debug, Default)]
+pub struct ExploredGrid {
+    cell_m: f64,
+    cells: HashSet<(i32, i32)>,
+}
+
+impl ExploredGrid {
+    /// An empty grid of the given cell size.
+    pub fn new(cell_m: f64) -> Self {
+        Self {
+            cell_m: cell_m.max(0.05),
+            cells: HashSet::new(),
+        }
+    }
+
+    fn cell_of(&self, x: f64, y: f64) -> (i32, i32) {
+        (
+            (x / self.cell_m).floor() as i32,
+            (y / self.cell_m).floor() as i32,
+        )
+    }
+
+    fn centre(&self, c: (i32, i32)) -> (f64, f64) {
+        (
+            (f64::from(c.0) + 0.5) * self.cell_m,
+            (f64::from(c.1) + 0.5) * self.cell_m,
+        )
+    }
+
+    /// Whether the cell containing a point was explored.
+    pub fn is_explored(&self, x: f64, y: f64) -> bool {
+        self.cells.contains(&self.cell_of(x, y))
+    }
+
+    /// Marks the cells in view from a pose as explored.
+    pub fn observe(&mut self, pose: Pose2, fov_rad: f64, range_m: f64) {
+        let r = (range_m / self.cell_m).ceil() as i32 + 1;
+        let here = self.cell_of(pose.x, pose.y);
+        self.cells.insert(here);
+        for dx in -r..=r {
+            for dy in -r..=r {
+                let c = (here.0 + dx, here.1 + dy);
+                let (cx, cy) = self.centre(c);
+                let d = (cx - pose.x).hypot(cy - pose.y);
+                if d > range_m {
+                    continue;
+                }
+                let bearing = wrap_angle((cy - pose.y).atan2(cx - pose.x) - pose.theta);
+                if bearing.abs() <= fov_rad || d < self.cell_m {
+                    self.cells.insert(c);
+                }
+            }
+        }
+    }
+
+    /// Number of explored cells.
+    pub fn len(&self) -> usize {
+        self.cells.len()
+    }
+
+    /// Whether nothing was explored.
+    pub fn is_empty(&self) -> bool {
+        self.cells.is_empty()
+    }
+}
+
+/// What an inverse model sees: the robot's pose, what it remembers, the task map and
+/// where it has been.
+#[derive(Clone, Copy, Debug)]
+pub struct State<'a> {
+    /// Current pose.
+    pub pose: Pose2,
+    /// Remembered objects.
+    pub percepts: &'a [Percept],
+    /// A priori task knowledge, if any.
+    pub task: Option<&'a TaskMap>,
+    /// Where the robot has been.
+    pub explored: &'a ExploredGrid,
+    /// The robot's first pose: the base when the task map gives none.
+    pub home: Pose2,
+}
+
+fn nearest<'a>(state: &State<'a>, kinds: &[ObjectKind]) -> Option<&'a Percept> {
+    state
+        .percepts
+        .iter()
+        .filter(|p| kinds.contains(&p.kind))
+        .min_by(|a, b| {
+            let da = (a.x - state.pose.x).hypot(a.y - state.pose.y);
+            let db = (b.x - state.pose.x).hypot(b.y - state.pose.y);
+            da.total_cmp(&db)
+        })
+}
+
+fn heading_to(from: Pose2, to: (f64, f64)) -> f64 {
+    (to.1 - from.y).atan2(to.0 - from.x)
+}
+
+impl HammerParams {
+    fn steering(&self) -> Steering {
+        Steering {
+            lookahead_m: self.lookahead_m,
+            omega_max: self.omega_max,
+        }
+    }
+
+    fn drive_to(&self, state: &State<'_>, target: (f64, f64), arrive: f64, v: f64) -> Command {
+        follow(state.pose, target, arrive, v, self.steering())
+    }
+
+    /// The pushable object in push position, if any.
+    fn object_to_push<'a>(&self, state: &State<'a>) -> Option<&'a Percept> {
+        nearest(state, &self.push_kinds).filter(|p| {
+            let d = (p.x - state.pose.x).hypot(p.y - state.pose.y);
+            let bearing = wrap_angle(heading_to(state.pose, (p.x, p.y)) - state.pose.theta);
+            d <= self.push_max_distance_m && bearing.abs() <= self.push_max_bearing_rad
+        })
+    }
+
+    fn search_target(&self, state: &State<'_>) -> Option<(f64, f64)> {
+        let g = state.explored;
+        let cell = g.cell_m;
+        let pose = state.pose;
+        let (x0, y0, x1, y1) = match state.task {
+            Some(t) => (
+                t.search.x_min,
+                t.search.y_min,
+                t.search.x_max,
+                t.search.y_max,
+            ),
+            None => (
+                pose.x - self.search_horizon_m,
+                pose.y - self.search_horizon_m,
+                pose.x + self.search_horizon_m,
+                pose.y + self.search_horizon_m,
+            ),
+        };
+        let (c0, c1) = (g.cell_of(x0, y0), g.cell_of(x1, y1));
+        let (mut sx, mut sy, mut n) = (0.0, 0.0, 0u32);
+        let mut closest: Option<((f64, f64), f64)> = None;
+        for i in c0.0..=c1.0 {
+            for j in c0.1..=c1.1 {
+                if g.cells.contains(&(i, j)) {
+                    continue;
+                }
+                let (cx, cy) = g.centre((i, j));
+                let d = (cx - pose.x).hypot(cy - pose.y);
+                if closest.is_none_or(|(_, best)| d < best) {
+                    closest = Some(((cx, cy), d));
+                }
+                let bearing = wrap_angle((cy - pose.y).atan2(cx - pose.x) - pose.theta);
+                if d <= self.search_horizon_m && bearing.abs() <= self.search_cone_rad && d > cell {
+                    sx += cx;
+                    sy += cy;
+                    n += 1;
+                }
+            }
+        }
+        if n > 0 {
+            Some((sx / f64::from(n), sy / f64::from(n)))
+        } else if state.task.is_some() {
+            closest.map(|(p, _)| p)
+        } else {
+            None
+        }
+    }
+
+    /// The inverse model of a hypothesis: its command, or `None` when its preconditions
+    /// do not hold (then it is not coherent).
+    pub fn inverse(&self, h: Hypothesis, state: &State<'_>) -> Option<Command> {
+        let [v_search, v_approach, v_push, v_dock] = self.cruise_speed;
+        match h {
+            Hypothesis::Idle => Some(Command::default()),
+            Hypothesis::Search => {
+                if nearest(state, &self.approach_kinds).is_some()
+                    || nearest(state, &self.push_kinds).is_some()
+                {
+                    return None;
+                }
+                let target = self.search_target(state)?;
+                let arrive = heading_to(state.pose, target);
+                Some(self.drive_to(state, target, arrive, v_search))
+            }
+            Hypothesis::Approach => {
+                let obj = nearest(state, &self.approach_kinds)?;
+                let d = (obj.x - state.pose.x).hypot(obj.y - state.pose.y);
+                if d < self.approach_stop_m {
+                    return None;
+                }
+                let (target, arrive) = match (obj.kind, state.task) {
+                    (ObjectKind::Box, Some(task)) => {
+                        let dest = task.destination.centre();
+                        let push_dir = (dest.1 - obj.y).atan2(dest.0 - obj.x);
+                        let (s, c) = push_dir.sin_cos();
+                        let behind = (
+                            obj.x - c * self.approach_offset_m,
+                            obj.y - s * self.approach_offset_m,
+                        );
+                        // Close to the push position, head for the box itself.
+                        let to_behind = (behind.0 - state.pose.x).hypot(behind.1 - state.pose.y);
+                        if to_behind < 0.5 * self.approach_offset_m {
+                            ((obj.x, obj.y), push_dir)
+                        } else {
+                            (behind, push_dir)
+                        }
+                    }
+                    _ => ((obj.x, obj.y), heading_to(state.pose, (obj.x, obj.y))),
+                };
+                Some(self.drive_to(state, target, arrive, v_approach))
+            }
+            Hypothesis::Push => {
+                let obj = self.object_to_push(state)?;
+                let target = match state.task {
+                    Some(t) => t.destination.centre(),
+                    None => return None,
+                };
+                let arrive = heading_to(Pose2::new(obj.x, obj.y, 0.0), target);
+                Some(self.drive_to(state, target, arrive, v_push))
+            }
+            Hypothesis::Dock => {
+                if self.object_to_push(state).is_some() {
+                    return None;
+                }
+                let base = match state.task {
+                    Some(t) => t.base.centre(),
+                    None => (state.home.x, state.home.y),
+                };
+                let d = (base.0 - state.pose.x).hypot(base.1 - state.pose.y);
+                if d <= self.dock_radius_m {
+                    return Some(Command::default());
+                }
+                let arrive = heading_to(state.pose, base);
+                Some(self.drive_to(state, base, arrive, v_dock))
+            }
+        }
+    }
+
+    /// Binary coherence of a command's forward prediction with the observed next pose.
+    pub fn coherent(&self, now: Pose2, cmd: Command, next: Pose2, dt_s: f64) -> bool {
+        if dt_s <= 0.0 {
+            return false;
+        }
+        let predicted = integrate(now, cmd, dt_s);
+        let obs_d = (next.x - now.x, next.y - now.y);
+        let obs_dist = obs_d.0.hypot(obs_d.1);
+        let obs_turn = wrap_angle(next.theta - now.theta);
+        let pred_d = (predicted.x - now.x, predicted.y - now.y);
+        let pred_dist = pred_d.0.hypot(pred_d.1);
+        let still = obs_dist < self.idle_max_speed * dt_s;
+        if pred_dist < 1e-6 {
+            let pred_turn = cmd.omega * dt_s;
+            if pred_turn.abs() < self.idle_max_turn * dt_s {
+                return still && obs_turn.abs() < self.idle_max_turn * dt_s;
+            }
+            return still && obs_turn * pred_turn > 0.0 && obs_turn.abs() >= 0.5 * pred_turn.abs();
+        }
+        if obs_dist < self.move_min_speed * dt_s {
+            return false;
+        }
+        let angle = wrap_angle(obs_d.1.atan2(obs_d.0) - pred_d.1.atan2(pred_d.0));
+        let heading = wrap_angle(next.theta - predicted.theta);
+        angle.abs() <= self.direction_tol_rad && heading.abs() <= self.heading_tol_rad
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use jointplan_schemas::Area;
+
+    fn area(name: &str, x0: f64, y0: f64, x1: f64, y1: f64) -> Area {
+        Area {
+            name: name.into(),
+            x_min: x0,
+            y_min: y0,
+            x_max: x1,
+            y_max: y1,
+        }
+    }
+
+    fn task() -> TaskMap {
+        TaskMap {
+            base: area("base", 0.0, 0.0, 2.0, 2.0),
+            search: area("search", 10.0, 0.0, 20.0, 10.0),
+            destination: area("destination", 10.0, 12.0, 14.0, 14.0),
+            bounds: area("bounds", 0.0, 0.0, 20.0, 14.0),
+        }
+    }
+
+    fn percept(kind: ObjectKind, x: f64, y: f64) -> Percept {
+        Percept {
+            robot: "r1".into(),
+            t_ns: 0,
+            object_id: "box1".into(),
+            kind,
+            x,
+            y,
+            last_seen_ns: 0,
+            in_view: true,
+        }
+    }
+
+    fn step(pose: Pose2, v: f64, omega: f64) -> Pose2 {
+        integrate(pose, Command { v, omega }, 0.5)
+    }
+
+    #[test]
+    fn idle_is_coherent_only_when_still() {
+        let p = HammerParams::default();
+        let now = Pose2::new(1.0, 1.0, 0.0);
+        let cmd = Command::default();
+        assert!(p.coherent(now, cmd, now, 0.5));
+        assert!(!p.coherent(now, cmd, step(now, 0.3, 0.0), 0.5));
+    }
+
+    #[test]
+    fn search_heads_into_unexplored_space_and_not_back() {
+        let p = HammerParams::default();
+        let t = task();
+        let grid = ExploredGrid::new(p.grid_cell_m);
+        let home = Pose2::new(1.0, 1.0, 0.0);
+        // In the corridor, facing the search area.
+        let now = Pose2::new(6.0, 5.0, 0.0);
+        let s = State {
+            pose: now,
+            percepts: &[],
+            task: Some(&t),
+            explored: &grid,
+            home,
+        };
+        let cmd = p.inverse(Hypothesis::Search, &s).unwrap();
+        assert!(p.coherent(now, cmd, step(now, 0.4, 0.0), 0.5));
+        // Driving back towards the base is not searching.
+        let back = Pose2::new(6.0, 5.0, std::f64::consts::PI);
+        let s = State { pose: back, ..s };
+        let cmd = p.inverse(Hypothesis::Search, &s).unwrap();
+        assert!(!p.coherent(back, cmd, step(back, 0.4, 0.0), 0.5));
+        // ... but it is docking.
+        let cmd = p.inverse(Hypothesis::Dock, &s).unwrap();
+        assert!(p.coherent(back, cmd, step(back, 0.4, -0.1), 0.5));
+    }
+
+    #[test]
+    fn search_needs_no_remembered_box() {
+        let p = HammerParams::default();
+        let t = task();
+        let grid = ExploredGrid::new(p.grid_cell_m);
+        let boxes = [percept(ObjectKind::Box, 15.0, 5.0)];
+        let s = State {
+            pose: Pose2::new(12.0, 5.0, 0.0),
+            percepts: &boxes,
+            task: Some(&t),
+            explored: &grid,
+            home: Pose2::default(),
+        };
+        assert!(p.inverse(Hypothesis::Search, &s).is_none());
+        // Approach heads for the box (behind it, opposite the destination).
+        let cmd = p.inverse(Hypothesis::Approach, &s).unwrap();
+        assert!(cmd.v > 0.0);
+        // Push needs the box close.
+        assert!(p.inverse(Hypothesis::Push, &s).is_none());
+    }
+
+    #[test]
+    fn push_moves_towards_the_destination_with_the_box_in_front() {
+        let p = HammerParams::default();
+        let t = task();
+        let grid = ExploredGrid::new(p.grid_cell_m);
+        // Box 0.6 m north of the robot, destination further north.
+        let now = Pose2::new(12.0, 8.0, std::f64::consts::FRAC_PI_2);
+        let boxes = [percept(ObjectKind::Box, 12.0, 8.6)];
+        let s = State {
+            pose: now,
+            percepts: &boxes,
+            task: Some(&t),
+            explored: &grid,
+            home: now,
+        };
+        let cmd = p.inverse(Hypothesis::Push, &s).unwrap();
+        assert!(p.coherent(now, cmd, step(now, 0.25, 0.0), 0.5));
+        assert!(
+            !p.coherent(now, cmd, now, 0.5),
+            "standing still is not pushing"
+        );
+        // Close to a box, Dock's precondition fails; Approach stops.
+        assert!(p.inverse(Hypothesis::Dock, &s).is_none());
+        assert!(p.inverse(Hypothesis::Approach, &s).is_none());
+    }
+
+    #[test]
+    fn explored_grid_marks_the_view_cone() {
+        let mut g = ExploredGrid::new(0.5);
+        g.observe(Pose2::new(0.0, 0.0, 0.0), 0.8, 2.0);
+        assert!(g.is_explored(1.5, 0.1));
+        assert!(!g.is_explored(-1.5, 0.1));
+    }
+}

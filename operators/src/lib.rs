@@ -1,0 +1,46 @@
+//! jointplan's dataflow operators, and the spectral clustering kernels they wrap.
+//!
+//! An observation meets the operators in this order: [`validate`] (checks, counted
+//! rejections), [`odometry`] (pose from the log or from integrated commands),
+//! [`memory`] (world-frame objects remembered for a while), [`events`] (what is seen
+//! becomes `SEESBOX`, `SEESROBOT`, ...), [`hammer`] (five inverse–forward model pairs
+//! and their binary coherence), [`segment`] (resampling, affinity and [`spectral`]
+//! clustering into plan steps), [`confidence`] (incremental counts per step and
+//! hypothesis) and [`plan`] (the plan and its revisions).
+//!
+//! Per-robot operators are [`ordered::Step`] state machines run in timestamp order:
+//!
+//! ```
+//! use jointplan_operators::odometry::{Odometry, OdometryParams};
+//! use jointplan_schemas::{Command, Observation};
+//!
+//! let mut odometry = Odometry::new(OdometryParams::default());
+//! let mut obs = Observation::new("r1", 0);
+//! obs.command = Some(Command { v: 0.5, omega: 0.0 });
+//! let pose = odometry.pose_of(&obs);
+//! assert_eq!((pose.x, pose.v), (0.0, 0.5));
+//! ```
+#![warn(missing_docs)]
+
+pub mod confidence;
+pub mod events;
+pub mod hammer;
+pub mod memory;
+pub mod odometry;
+pub mod ordered;
+pub mod plan;
+pub mod resample;
+pub mod segment;
+pub mod spectral;
+pub mod validate;
+
+/// A stable hash of a robot id, used to exchange per-robot work between workers.
+/// (FNV-1a: the same on every worker and process, unlike `std`'s randomised hasher.)
+pub fn robot_hash(robot: &str) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in robot.bytes() {
+        h ^= u64::from(b);
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    h
+}

@@ -1,0 +1,317 @@
+//! Builds the joint action plan from segments and confidences, and emits each change
+//! as a revision.
+//!
+//! Inputs are two differential collections, both exchanged to worker 0 (the plan is
+//! small and needs the view of every robot): assignments `((robot, t_ns), segment)` and
+//! confidences `((segment, hypothesis), count)`. Updates are stashed by time; once the
+//! frontier of both inputs has passed a time `t`, its updates are applied, the plan is
+//! rebuilt and compared with the previous one, and a [`Revision`] with the steps
+//! retracted and added is emitted at `t` (none when nothing changed). So the revision
+//! at `t` is the plan of every observation up to `t`.
+//!
+//! Plan rules: per robot, steps are its segments in time order; a step ends where the
+//! next begins (the last ends at the robot's last observation), so steps never overlap
+//! and cover the robot's observed span. Each step's action is the hypothesis with the
+//! highest confidence; consecutive steps of one robot with the same action and
+//! cluster are one step. Steps of different robots in one cluster that overlap in
+//! time are joint actions (`joint_with`).
+//!
+//! # Examples
+//!
+//! ```
+//! use jointplan_operators::plan::PlanState;
+//! use jointplan_schemas::Hypothesis;
+//!
+//! let mut state = PlanState::default();
+//! let seg = ("r1".to_string(), 0i64, 3u32);
+//! state.assign(("r1".into(), 0), seg.clone(), 1);
+//! state.assign(("r1".into(), 500), seg.clone(), 1);
+//! state.count((seg, Hypothesis::Search), 2, 1);
+//! let plan = state.plan();
+//! assert_eq!(plan.steps[0].action, Hypothesis::Search);
+//! assert_eq!((plan.steps[0].start_ns, plan.steps[0].end_ns), (0, 500));
+//! ```
+
+use std::cell::RefCell;
+use std::collections::{BTreeMap, BTreeSet};
+use std::rc::Rc;
+use std::time::Instant;
+
+use jointplan_schemas::{Confidence, Hypothesis, Plan, PlanStep, Revision};
+use timely::dataflow::channels::pact::Exchange;
+use timely::dataflow::operators::generic::Operator;
+use timely::dataflow::operators::Capability;
+use timely::dataflow::StreamVec;
+
+use crate::segment::SegKey;
+
+/// The plan's state: segment members and confidence counts.
+#[derive(Debug, Default)]
+pub struct PlanState {
+    members: BTreeMap<SegKey, BTreeMap<i64, isize>>,
+    counts: BTreeMap<SegKey, [i64; 5]>,
+}
+
+impl PlanState {
+    /// Applies an assignment update.
+    pub fn assign(&mut self, tick: (String, i64), seg: SegKey, diff: isize) {
+        let m = self.members.entry(seg.clone()).or_default();
+        let e = m.entry(tick.1).or_default();
+        *e += diff;
+        if *e == 0 {
+            m.remove(&tick.1);
+        }
+        if m.is_empty() {
+            self.members.remove(&seg);
+        }
+    }
+
+    /// Applies a confidence update: `count` of `(seg, h)` with difference `diff`.
+    pub fn count(&mut self, key: (SegKey, Hypothesis), count: isize, diff: isize) {
+        let c = self.counts.entry(key.0.clone()).or_default();
+        c[key.1.index()] += (count * diff) as i64;
+        if c.iter().all(|&v| v == 0) {
+            self.counts.remove(&key.0);
+        }
+    }
+
+    /// The plan as of the updates applied so far.
+    pub fn plan(&self) -> Plan {
+        let mut by_robot: BTreeMap<&str, Vec<(i64, i64, &SegKey)>> = BTreeMap::new();
+        for (seg, members) in &self.members {
+            let (Some((&first, _)), Some((&last, _))) =
+                (members.first_key_value(), members.last_key_value())
+            else {
+                continue;
+            };
+            by_robot
+                .entry(seg.0.as_str())
+                .or_default()
+                .push((first, last, seg));
+        }
+        let mut steps: Vec<PlanStep> = Vec::new();
+        for (robot, mut segs) in by_robot {
+            segs.sort();
+            let mut robot_steps: Vec<PlanStep> = Vec::new();
+            for i in 0..segs.len() {
+                let (start, last, seg) = segs[i];
+                let end = segs.get(i + 1).map_or(last, |next| next.0);
+                let counts = self.counts.get(seg).copied().unwrap_or_default();
+                let conf = Confidence::from_counts(counts.map(|c| c.max(0) as u64));
+                let action = conf.argmax();
+                match robot_steps.last_mut() {
+                    Some(prev) if prev.action == action && prev.cluster == seg.2 => {
+                        prev.end_ns = end;
+                        let mut c = prev.confidence.counts();
+                        for (k, v) in conf.counts().iter().enumerate() {
+                            c[k] += v;
+                        }
+                        prev.confidence = Confidence::from_counts(c);
+                    }
+                    _ => robot_steps.push(PlanStep {
+                        robot: robot.to_string(),
+                        start_ns: start,
+                        end_ns: end,
+                        action,
+                        cluster: seg.2,
+                        joint_with: Vec::new(),
+                        confidence: conf,
+                    }),
+                }
+            }
+            steps.extend(robot_steps);
+        }
+        // Joint actions: same cluster, other robot, overlapping in time.
+        let spans: Vec<(String, i64, i64, u32)> = steps
+            .iter()
+            .map(|s| (s.robot.clone(), s.start_ns, s.end_ns, s.cluster))
+            .collect();
+        for s in &mut steps {
+            let mut with: BTreeSet<String> = BTreeSet::new();
+            for (robot, start, end, cluster) in &spans {
+                if *robot != s.robot
+                    && *cluster == s.cluster
+                    && *start < s.end_ns
+                    && s.start_ns < *end
+                {
+                    with.insert(robot.clone());
+                }
+            }
+            s.joint_with = with.into_iter().collect();
+        }
+        let mut plan = Plan::empty();
+        plan.steps = steps;
+        plan.refresh_summary();
+        plan
+    }
+}
+
+/// The difference between two plans' steps: `(retracted, added)`.
+pub fn diff_steps(old: &[PlanStep], new: &[PlanStep]) -> (Vec<PlanStep>, Vec<PlanStep>) {
+    let old_set: BTreeSet<&PlanStep> = old.iter().collect();
+    let new_set: BTreeSet<&PlanStep> = new.iter().collect();
+    (
+        old_set.difference(&new_set).map(|s| (*s).clone()).collect(),
+        new_set.difference(&old_set).map(|s| (*s).clone()).collect(),
+    )
+}
+
+type AssignmentBatch = Vec<(((String, i64), SegKey), u64, isize)>;
+type CountBatch = Vec<(((SegKey, Hypothesis), isize), u64, isize)>;
+
+/// Builds revisions from assignment and confidence updates. The latest plan is kept in
+/// `snapshot`, which a reader may clone at any time for a full snapshot.
+pub fn build_plan<'scope>(
+    assignments: StreamVec<'scope, u64, (((String, i64), SegKey), u64, isize)>,
+    counts: StreamVec<'scope, u64, (((SegKey, Hypothesis), isize), u64, isize)>,
+    snapshot: Rc<RefCell<Plan>>,
+    started: Instant,
+) -> StreamVec<'scope, u64, Revision> {
+    let to_zero_a = Exchange::new(|_: &(((String, i64), SegKey), u64, isize)| 0u64);
+    let to_zero_c = Exchange::new(|_: &(((SegKey, Hypothesis), isize), u64, isize)| 0u64);
+    assignments.binary_frontier(
+        counts,
+        to_zero_a,
+        to_zero_c,
+        "BuildPlan",
+        move |_cap, _info| {
+            let mut state = PlanState::default();
+            let mut pending: BTreeMap<u64, (Capability<u64>, AssignmentBatch, CountBatch)> =
+                BTreeMap::new();
+            move |(input1, frontier1), (input2, frontier2), output| {
+                input1.for_each_stamp(|cap, data| {
+                    let (Some(&t), Some(c)) =
+                        (cap.least(), cap.retain_least(output.output_index()))
+                    else {
+                        return;
+                    };
+                    let e = pending
+                        .entry(t)
+                        .or_insert_with(|| (c, Vec::new(), Vec::new()));
+                    for d in data {
+                        e.1.append(d);
+                    }
+                });
+                input2.for_each_stamp(|cap, data| {
+                    let (Some(&t), Some(c)) =
+                        (cap.least(), cap.retain_least(output.output_index()))
+                    else {
+                        return;
+                    };
+                    let e = pending
+                        .entry(t)
+                        .or_insert_with(|| (c, Vec::new(), Vec::new()));
+                    for d in data {
+                        e.2.append(d);
+                    }
+                });
+                // Updates carry their own times, which may be later than their stamp; regroup.
+                let mut regroup: Vec<(u64, AssignmentBatch, CountBatch)> = Vec::new();
+                for (&t, (_, a, c)) in pending.iter_mut() {
+                    let late_a: AssignmentBatch = a.extract_if(.., |u| u.1 > t).collect();
+                    let late_c: CountBatch = c.extract_if(.., |u| u.1 > t).collect();
+                    if !late_a.is_empty() || !late_c.is_empty() {
+                        regroup.push((t, late_a, late_c));
+                    }
+                }
+                for (t, a, c) in regroup {
+                    for u in a {
+                        let cap = pending[&t].0.delayed(&u.1);
+                        pending
+                            .entry(u.1)
+                            .or_insert_with(|| (cap, Vec::new(), Vec::new()))
+                            .1
+                            .push(u);
+                    }
+                    for u in c {
+                        let cap = pending[&t].0.delayed(&u.1);
+                        pending
+                            .entry(u.1)
+                            .or_insert_with(|| (cap, Vec::new(), Vec::new()))
+                            .2
+                            .push(u);
+                    }
+                }
+                while let Some((&t, _)) = pending.first_key_value() {
+                    if frontier1.less_equal(&t) || frontier2.less_equal(&t) {
+                        break;
+                    }
+                    let Some((_, (cap, a, c))) = pending.pop_first() else {
+                        break;
+                    };
+                    for ((tick, seg), _, diff) in a {
+                        state.assign(tick, seg, diff);
+                    }
+                    for ((key, count), _, diff) in c {
+                        state.count(key, count, diff);
+                    }
+                    let plan = state.plan();
+                    let (retracted, added) = diff_steps(&snapshot.borrow().steps, &plan.steps);
+                    if retracted.is_empty() && added.is_empty() {
+                        continue;
+                    }
+                    *snapshot.borrow_mut() = plan;
+                    output.session(&cap).give(Revision {
+                        t_ns: (t as i64).saturating_mul(1_000_000),
+                        wall_ns: started.elapsed().as_nanos() as u64,
+                        retracted,
+                        added,
+                    });
+                }
+            }
+        },
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn seg(robot: &str, start: i64, cluster: u32) -> SegKey {
+        (robot.to_string(), start, cluster)
+    }
+
+    #[test]
+    fn joint_steps_share_a_cluster_and_overlap() {
+        let mut s = PlanState::default();
+        for t in [0, 10, 20] {
+            s.assign(("a".into(), t), seg("a", 0, 1), 1);
+            s.assign(("b".into(), t + 5), seg("b", 5, 1), 1);
+        }
+        s.count((seg("a", 0, 1), Hypothesis::Push), 3, 1);
+        s.count((seg("b", 5, 1), Hypothesis::Push), 3, 1);
+        let p = s.plan();
+        assert_eq!(p.steps.len(), 2);
+        assert_eq!(p.steps[0].joint_with, vec!["b".to_string()]);
+        assert_eq!(p.clusters, 1);
+    }
+
+    #[test]
+    fn retraction_moves_a_boundary() {
+        let mut s = PlanState::default();
+        for t in 0..4 {
+            s.assign(("a".into(), t), seg("a", 0, 1), 1);
+        }
+        s.count((seg("a", 0, 1), Hypothesis::Search), 4, 1);
+        // Re-clustering: ticks 2 and 3 move to a new step with Dock.
+        for t in 2..4 {
+            s.assign(("a".into(), t), seg("a", 0, 1), -1);
+            s.assign(("a".into(), t), seg("a", 2, 2), 1);
+        }
+        s.count((seg("a", 0, 1), Hypothesis::Search), 4, -1);
+        s.count((seg("a", 0, 1), Hypothesis::Search), 2, 1);
+        s.count((seg("a", 2, 2), Hypothesis::Dock), 2, 1);
+        let p = s.plan();
+        let acts: Vec<_> = p
+            .steps
+            .iter()
+            .map(|s| (s.start_ns, s.end_ns, s.action))
+            .collect();
+        assert_eq!(
+            acts,
+            vec![(0, 2, Hypothesis::Search), (2, 3, Hypothesis::Dock)]
+        );
+        let (r, a) = diff_steps(&p.steps, &p.steps);
+        assert!(r.is_empty() && a.is_empty());
+    }
+}

@@ -1,0 +1,117 @@
+//! Checks observations and splits them into accepted records and counted rejections.
+//!
+//! Exchanged by robot id (so one worker sees all of a robot's records, in the order
+//! the source produced them), each observation is checked: every number finite, the
+//! robot's time stamp strictly after its previous one. Failures become [`Rejected`]
+//! records with a [`RejectReason`], never panics and never silent drops.
+//!
+//! # Examples
+//!
+//! ```
+//! use jointplan_operators::validate::Validator;
+//! use jointplan_schemas::{Observation, RejectReason};
+//!
+//! let mut v = Validator::default();
+//! assert!(v.check(Observation::new("r1", 10)).is_ok());
+//! let dup = v.check(Observation::new("r1", 10)).unwrap_err();
+//! assert_eq!(dup.reason, RejectReason::DuplicateTimestamp);
+//! ```
+
+use std::collections::HashMap;
+
+use jointplan_schemas::decode::check;
+use jointplan_schemas::{Observation, RejectReason};
+use serde::{Deserialize, Serialize};
+use timely::dataflow::channels::pact::Exchange;
+use timely::dataflow::operators::generic::Operator;
+use timely::dataflow::StreamVec;
+
+use crate::robot_hash;
+
+/// A record the pipeline did not accept, and why.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Rejected {
+    /// Robot id.
+    pub robot: String,
+    /// Time stamp, ns.
+    pub t_ns: i64,
+    /// Why.
+    pub reason: RejectReason,
+}
+
+/// Per-robot validation state: the last accepted time stamp.
+#[derive(Debug, Default)]
+pub struct Validator {
+    last_t_ns: HashMap<String, i64>,
+}
+
+impl Validator {
+    /// Checks one observation (records of a robot in source order).
+    pub fn check(&mut self, obs: Observation) -> Result<Observation, Rejected> {
+        let reject = |obs: &Observation, reason| Rejected {
+            robot: obs.robot.clone(),
+            t_ns: obs.t_ns,
+            reason,
+        };
+        if let Err(reason) = check(&obs) {
+            return Err(reject(&obs, reason));
+        }
+        if let Some(&last) = self.last_t_ns.get(&obs.robot) {
+            if obs.t_ns < last {
+                return Err(reject(&obs, RejectReason::TimeWentBackwards));
+            }
+            if obs.t_ns == last {
+                return Err(reject(&obs, RejectReason::DuplicateTimestamp));
+            }
+        }
+        self.last_t_ns.insert(obs.robot.clone(), obs.t_ns);
+        Ok(obs)
+    }
+}
+
+/// Extension trait: validate a stream of observations.
+pub trait Validate<'scope> {
+    /// Exchanges by robot and checks each observation.
+    fn validate(self) -> StreamVec<'scope, u64, Result<Observation, Rejected>>;
+}
+
+impl<'scope> Validate<'scope> for StreamVec<'scope, u64, Observation> {
+    fn validate(self) -> StreamVec<'scope, u64, Result<Observation, Rejected>> {
+        let pact = Exchange::new(|o: &Observation| robot_hash(&o.robot));
+        self.unary(pact, "Validate", |_cap, _info| {
+            let mut validator = Validator::default();
+            move |input, output| {
+                input.for_each(|cap, data| {
+                    let mut session = output.session(&cap);
+                    for obs in data.drain(..) {
+                        session.give(validator.check(obs));
+                    }
+                });
+            }
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use jointplan_schemas::Pose2;
+
+    #[test]
+    fn rejects_non_finite_and_backwards_time() {
+        let mut v = Validator::default();
+        let mut bad = Observation::new("r1", 5);
+        bad.pose = Some(Pose2::new(f64::NAN, 0.0, 0.0));
+        assert!(matches!(
+            v.check(bad).unwrap_err().reason,
+            RejectReason::NonFinite { .. }
+        ));
+        assert!(v.check(Observation::new("r1", 10)).is_ok());
+        assert_eq!(
+            v.check(Observation::new("r1", 9)).unwrap_err().reason,
+            RejectReason::TimeWentBackwards
+        );
+        // Other robots have their own clocks.
+        assert!(v.check(Observation::new("r2", 9)).is_ok());
+    }
+}

@@ -1,0 +1,85 @@
+//! Record types of jointplan, with serde and Arrow schemas and sans-I/O decoding.
+//!
+//! One [`Observation`] is what a robot logs at one time: odometry pose, motor command,
+//! joystick input, detections, laser and sonar. The pipeline derives [`PoseRecord`],
+//! [`Percept`], [`Event`], [`Coherence`], [`Assignment`] and [`PlanStep`] from it. Every
+//! type has serde (JSON) and an Arrow schema ([`ArrowRecord`]); time stamps are always
+//! integer nanoseconds since the Unix epoch.
+//!
+//! This crate does no I/O: [`decode::observation_from_json`] takes bytes.
+//!
+//! ```
+//! use jointplan_schemas::{ArrowRecord, Observation, Pose2};
+//!
+//! let mut obs = Observation::new("r1", 1_000_000_000);
+//! obs.pose = Some(Pose2::new(1.0, 2.0, 0.5));
+//! let batch = Observation::to_record_batch(&[obs.clone()]).unwrap();
+//! assert_eq!(Observation::from_record_batch(&batch).unwrap(), vec![obs]);
+//! ```
+#![warn(missing_docs)]
+
+pub mod arrow;
+pub mod decode;
+pub mod records;
+pub mod reject;
+
+pub use crate::arrow::{ArrowRecord, RECORD_KEY, SCHEMA_VERSION, SCHEMA_VERSION_KEY};
+pub use crate::records::{
+    Area, Assignment, Coherence, Command, Confidence, Detection, Event, Hypothesis, Joystick,
+    Measurement, ObjectKind, Observation, Percept, Plan, PlanStep, Pose2, PoseRecord, Revision,
+    TaskMap,
+};
+pub use crate::reject::{RejectCounts, RejectReason};
+
+/// Errors of schema conversion and decoding.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum Error {
+    /// Arrow failed to build or read a batch.
+    #[error(transparent)]
+    Arrow(#[from] ::arrow::error::ArrowError),
+    /// JSON did not parse as the record type.
+    #[error("JSON decode failed: {0}")]
+    Json(#[from] serde_json::Error),
+    /// A batch lacks a column.
+    #[error("column `{column}` is missing")]
+    MissingColumn {
+        /// The column's name.
+        column: &'static str,
+    },
+    /// A column has the wrong Arrow type.
+    #[error("column `{column}` has type {found}")]
+    WrongType {
+        /// The column's name.
+        column: &'static str,
+        /// The type found.
+        found: String,
+    },
+    /// A required value is null.
+    #[error("column `{column}` is null at row {row}")]
+    NullValue {
+        /// The column's name.
+        column: &'static str,
+        /// The row.
+        row: usize,
+    },
+    /// A string names no known variant.
+    #[error("unknown {what} `{value}`")]
+    UnknownVariant {
+        /// What was being parsed.
+        what: &'static str,
+        /// The string found.
+        value: String,
+    },
+    /// The data was written with another schema version.
+    #[error("schema version {found} found, this build reads version {expected}")]
+    VersionMismatch {
+        /// Version found in the metadata.
+        found: String,
+        /// Version this build reads.
+        expected: &'static str,
+    },
+}
+
+/// Result with this crate's [`Error`].
+pub type Result<T> = std::result::Result<T, Error>;

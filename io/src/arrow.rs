@@ -1,0 +1,370 @@
+//! Arrow IPC files and Parquet files of any jointplan record type.
+//!
+//! Rows are converted with [`ArrowRecord`] in batches of [`BATCH_ROWS`], so a big export
+//! never builds one giant batch, and readers hand back one batch at a time
+//! ([`ipc_batches`], [`parquet_batches`]). The schema metadata (`jointplan.schema_version`,
+//! `jointplan.record`, and any extra keys such as [`TASK_METADATA_KEY`]) is kept in both
+//! formats: Arrow IPC stores the schema itself, and Parquet stores the Arrow schema in its
+//! key-value metadata, where pyarrow finds it too. Reading checks the schema version and that
+//! the file holds the record type asked for.
+
+use std::collections::HashMap;
+use std::fs::File;
+use std::io::{BufReader, BufWriter};
+use std::marker::PhantomData;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use arrow::array::RecordBatch;
+use arrow::datatypes::{Metadata, Schema, SchemaRef};
+use arrow::error::ArrowError;
+use arrow::ipc::reader::FileReader;
+use arrow::ipc::writer::FileWriter;
+use jointplan_schemas::{ArrowRecord, RECORD_KEY};
+use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+use parquet::arrow::ArrowWriter;
+use parquet::basic::{Compression, ZstdLevel};
+use parquet::file::properties::WriterProperties;
+
+use crate::error::io_err;
+use crate::{Error, Result};
+
+/// Rows per record batch when writing, and per batch when reading Parquet.
+pub const BATCH_ROWS: usize = 8192;
+/// Rows per Parquet row group; bounds the writer's and reader's buffers.
+pub const PARQUET_ROW_GROUP_ROWS: usize = 64 * 1024;
+/// Schema metadata key holding a [`TaskMap`](jointplan_schemas::TaskMap)'s JSON in
+/// observation files.
+pub const TASK_METADATA_KEY: &str = "jointplan.task";
+
+fn arrow_err(path: &Path) -> impl FnOnce(ArrowError) -> Error + '_ {
+    move |source| Error::Arrow {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+fn parquet_err(path: &Path) -> impl FnOnce(parquet::errors::ParquetError) -> Error + '_ {
+    move |source| Error::Parquet {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+fn schema_err(path: &Path) -> impl FnOnce(jointplan_schemas::Error) -> Error + '_ {
+    move |source| Error::Schema {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// `T`'s schema with `extra` added to its metadata.
+fn schema_with_metadata<T: ArrowRecord>(extra: &HashMap<String, String>) -> SchemaRef {
+    let schema = T::schema();
+    if extra.is_empty() {
+        return schema;
+    }
+    let mut metadata = schema.metadata().clone();
+    for (k, v) in extra {
+        metadata.insert(k.clone(), v.clone());
+    }
+    Arc::new(Schema::new_with_metadata(schema.fields().clone(), metadata))
+}
+
+/// Converts rows to batches of at most [`BATCH_ROWS`], lazily, each with `schema`.
+fn batches<'a, T: ArrowRecord>(
+    path: &'a Path,
+    rows: &'a [T],
+    schema: &'a SchemaRef,
+) -> impl Iterator<Item = Result<RecordBatch>> + 'a {
+    rows.chunks(BATCH_ROWS).map(move |chunk| {
+        T::to_record_batch(chunk)
+            .map_err(schema_err(path))?
+            .with_schema(schema.clone())
+            .map_err(arrow_err(path))
+    })
+}
+
+/// Writes rows to an Arrow IPC file.
+pub fn write_ipc<T: ArrowRecord>(path: impl AsRef<Path>, rows: &[T]) -> Result<()> {
+    write_ipc_with_metadata(path, rows, &HashMap::new())
+}
+
+/// Writes rows to an Arrow IPC file, adding `extra` to the schema metadata.
+pub fn write_ipc_with_metadata<T: ArrowRecord>(
+    path: impl AsRef<Path>,
+    rows: &[T],
+    extra: &HashMap<String, String>,
+) -> Result<()> {
+    let path = path.as_ref();
+    let schema = schema_with_metadata::<T>(extra);
+    let file = File::create(path).map_err(io_err(path))?;
+    let mut writer = FileWriter::try_new(BufWriter::new(file), &schema).map_err(arrow_err(path))?;
+    for batch in batches(path, rows, &schema) {
+        writer.write(&batch?).map_err(arrow_err(path))?;
+    }
+    writer.finish().map_err(arrow_err(path))?;
+    writer
+        .into_inner()
+        .map_err(arrow_err(path))?
+        .into_inner()
+        .map_err(|e| Error::Io {
+            path: path.to_path_buf(),
+            source: e.into_error(),
+        })?;
+    Ok(())
+}
+
+/// Writes rows to a Parquet file (zstd, row groups of [`PARQUET_ROW_GROUP_ROWS`]).
+pub fn write_parquet<T: ArrowRecord>(path: impl AsRef<Path>, rows: &[T]) -> Result<()> {
+    write_parquet_with_metadata(path, rows, &HashMap::new())
+}
+
+/// Writes rows to a Parquet file, adding `extra` to the schema metadata.
+pub fn write_parquet_with_metadata<T: ArrowRecord>(
+    path: impl AsRef<Path>,
+    rows: &[T],
+    extra: &HashMap<String, String>,
+) -> Result<()> {
+    let path = path.as_ref();
+    let schema = schema_with_metadata::<T>(extra);
+    let file = File::create(path).map_err(io_err(path))?;
+    let props = WriterProperties::builder()
+        .set_compression(Compression::ZSTD(ZstdLevel::default()))
+        .set_max_row_group_row_count(Some(PARQUET_ROW_GROUP_ROWS))
+        .build();
+    let mut writer = ArrowWriter::try_new(BufWriter::new(file), schema.clone(), Some(props))
+        .map_err(parquet_err(path))?;
+    for batch in batches(path, rows, &schema) {
+        writer.write(&batch?).map_err(parquet_err(path))?;
+    }
+    writer.close().map_err(parquet_err(path))?;
+    Ok(())
+}
+
+/// Reads every row of an Arrow IPC file.
+pub fn read_ipc<T: ArrowRecord>(path: impl AsRef<Path>) -> Result<Vec<T>> {
+    collect(ipc_batches(path)?)
+}
+
+/// Reads every row of a Parquet file.
+pub fn read_parquet<T: ArrowRecord>(path: impl AsRef<Path>) -> Result<Vec<T>> {
+    collect(parquet_batches(path)?)
+}
+
+fn collect<T: ArrowRecord>(batches: BatchReader<T>) -> Result<Vec<T>> {
+    let mut out = Vec::new();
+    for batch in batches {
+        out.extend(batch?);
+    }
+    Ok(out)
+}
+
+type BatchIter = Box<dyn Iterator<Item = std::result::Result<RecordBatch, ArrowError>> + Send>;
+
+/// Reads a file one batch at a time, converting each to rows of `T`.
+pub struct BatchReader<T> {
+    path: PathBuf,
+    schema: SchemaRef,
+    inner: BatchIter,
+    failed: bool,
+    rows: PhantomData<fn() -> T>,
+}
+
+impl<T: ArrowRecord> BatchReader<T> {
+    fn new(path: &Path, schema: SchemaRef, inner: BatchIter) -> Result<Self> {
+        if let Some(found) = schema.metadata().get(RECORD_KEY) {
+            if found != T::NAME {
+                return Err(Error::WrongRecord {
+                    path: path.to_path_buf(),
+                    expected: T::NAME,
+                    found: found.clone(),
+                });
+            }
+        }
+        Ok(Self {
+            path: path.to_path_buf(),
+            schema,
+            inner,
+            failed: false,
+            rows: PhantomData,
+        })
+    }
+
+    /// The file's Arrow schema, with its metadata.
+    pub fn schema(&self) -> &SchemaRef {
+        &self.schema
+    }
+
+    /// The file's schema metadata.
+    pub fn metadata(&self) -> &Metadata {
+        self.schema.metadata()
+    }
+}
+
+impl<T: ArrowRecord> Iterator for BatchReader<T> {
+    type Item = Result<Vec<T>>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        if self.failed {
+            return None;
+        }
+        let batch = match self.inner.next()? {
+            Ok(b) => b,
+            Err(source) => {
+                self.failed = true;
+                return Some(Err(Error::Arrow {
+                    path: self.path.clone(),
+                    source,
+                }));
+            }
+        };
+        // Batches read back may lack the file-level metadata, where the version lives.
+        let batch = if batch.schema().metadata().is_empty() {
+            match batch.with_schema(self.schema.clone()) {
+                Ok(b) => b,
+                Err(source) => {
+                    self.failed = true;
+                    return Some(Err(Error::Arrow {
+                        path: self.path.clone(),
+                        source,
+                    }));
+                }
+            }
+        } else {
+            batch
+        };
+        let rows = T::from_record_batch(&batch).map_err(schema_err(&self.path));
+        self.failed = rows.is_err();
+        Some(rows)
+    }
+}
+
+/// Opens an Arrow IPC file for reading batch by batch.
+pub fn ipc_batches<T: ArrowRecord>(path: impl AsRef<Path>) -> Result<BatchReader<T>> {
+    let path = path.as_ref();
+    let file = File::open(path).map_err(io_err(path))?;
+    let reader = FileReader::try_new(BufReader::new(file), None).map_err(arrow_err(path))?;
+    let schema = reader.schema();
+    BatchReader::new(path, schema, Box::new(reader))
+}
+
+/// Opens a Parquet file for reading batch by batch ([`BATCH_ROWS`] rows each).
+pub fn parquet_batches<T: ArrowRecord>(path: impl AsRef<Path>) -> Result<BatchReader<T>> {
+    let path = path.as_ref();
+    let file = File::open(path).map_err(io_err(path))?;
+    let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(parquet_err(path))?;
+    let schema = builder.schema().clone();
+    let reader = builder
+        .with_batch_size(BATCH_ROWS)
+        .build()
+        .map_err(parquet_err(path))?;
+    BatchReader::new(path, schema, Box::new(reader))
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, reason = "tests may unwrap")]
+mod tests {
+    use super::*;
+    use crate::test_support::{
+        assignment, coherence, event, observation_in, percept, plan_step, pose_record,
+    };
+    use jointplan_schemas::decode::{observation_from_json, observation_to_json};
+    use jointplan_schemas::{Observation, PoseRecord, SCHEMA_VERSION, SCHEMA_VERSION_KEY};
+    use proptest::collection::vec;
+    use proptest::prelude::*;
+    use std::fmt::Debug;
+
+    fn through_files<T: ArrowRecord + PartialEq + Debug>(rows: &[T]) {
+        let dir = tempfile::tempdir().unwrap();
+        let ipc = dir.path().join("rows.arrow");
+        write_ipc(&ipc, rows).unwrap();
+        assert_eq!(read_ipc::<T>(&ipc).unwrap(), rows);
+        let pq = dir.path().join("rows.parquet");
+        write_parquet(&pq, rows).unwrap();
+        assert_eq!(read_parquet::<T>(&pq).unwrap(), rows);
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(48))]
+
+        #[test]
+        fn observations_round_trip_json_batch_ipc_parquet(
+            rows in vec(observation_in(any::<i64>()), 0..12)
+        ) {
+            for obs in &rows {
+                prop_assert_eq!(&observation_from_json(&observation_to_json(obs)).unwrap(), obs);
+            }
+            let batch = Observation::to_record_batch(&rows).unwrap();
+            prop_assert_eq!(&Observation::from_record_batch(&batch).unwrap(), &rows);
+            through_files(&rows);
+        }
+
+        #[test]
+        fn derived_records_round_trip_parquet(
+            poses in vec(pose_record(), 0..8),
+            percepts in vec(percept(), 0..8),
+            events in vec(event(), 0..8),
+            coherences in vec(coherence(), 0..8),
+            assignments in vec(assignment(), 0..8),
+            steps in vec(plan_step(), 0..8),
+        ) {
+            through_files(&poses);
+            through_files(&percepts);
+            through_files(&events);
+            through_files(&coherences);
+            through_files(&assignments);
+            through_files(&steps);
+        }
+    }
+
+    #[test]
+    fn big_exports_are_batched_and_keep_metadata() {
+        let rows: Vec<PoseRecord> = (0..(2 * BATCH_ROWS + 17))
+            .map(|i| PoseRecord {
+                robot: format!("r{}", i % 3),
+                t_ns: i as i64,
+                x: i as f64,
+                y: 0.0,
+                theta: 0.0,
+                v: 0.0,
+                omega: 0.0,
+            })
+            .collect();
+        let dir = tempfile::tempdir().unwrap();
+        let extra = HashMap::from([("k".to_string(), "v".to_string())]);
+        for (name, parquet) in [("p.arrow", false), ("p.parquet", true)] {
+            let path = dir.path().join(name);
+            let batches = if parquet {
+                write_parquet_with_metadata(&path, &rows, &extra).unwrap();
+                parquet_batches::<PoseRecord>(&path).unwrap()
+            } else {
+                write_ipc_with_metadata(&path, &rows, &extra).unwrap();
+                ipc_batches::<PoseRecord>(&path).unwrap()
+            };
+            assert_eq!(
+                batches
+                    .metadata()
+                    .get(SCHEMA_VERSION_KEY)
+                    .map(String::as_str),
+                Some(SCHEMA_VERSION)
+            );
+            assert_eq!(batches.metadata().get("k").map(String::as_str), Some("v"));
+            let sizes: Vec<usize> = batches.map(|b| b.unwrap().len()).collect();
+            assert_eq!(sizes, vec![BATCH_ROWS, BATCH_ROWS, 17], "{name}");
+        }
+    }
+
+    #[test]
+    fn reading_another_record_type_is_an_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("poses.parquet");
+        write_parquet::<PoseRecord>(&path, &[]).unwrap();
+        let err = read_parquet::<Observation>(&path).unwrap_err();
+        assert!(matches!(err, Error::WrongRecord { .. }), "{err}");
+        let garbage = dir.path().join("garbage.arrow");
+        std::fs::write(&garbage, b"not an arrow file").unwrap();
+        let err = read_ipc::<Observation>(&garbage).unwrap_err();
+        assert!(err.to_string().contains("garbage.arrow"), "{err}");
+    }
+}

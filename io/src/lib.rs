@@ -1,0 +1,342 @@
+//! Readers and writers of jointplan records: MCAP, Arrow IPC and Parquet files.
+//!
+//! Observations are stored as MCAP (one JSON channel per robot, log time = `t_ns`, the task
+//! map as metadata; see [`mcap`]), or as Arrow IPC and Parquet tables of the
+//! [`ArrowRecord`](jointplan_schemas::ArrowRecord) schemas (see [`arrow`]), which also hold
+//! every derived record type. [`open_observations`] and [`write_observations`] pick the
+//! format from the file extension. Reading never holds a whole file: MCAP files are read
+//! chunk by chunk in log-time order, tables batch by batch. Records that fail the checks
+//! come out as [`Item::Rejected`] with a reason, never silently dropped; a truncated or
+//! damaged file ends the stream with an error that names the file and byte offset, after
+//! everything readable before the damage. [`inspect()`] describes any MCAP file, ROS 2 bags
+//! included.
+//!
+//! ```no_run
+//! use jointplan_io::{open_observations, write_observations, Item, ReadOptions};
+//! use jointplan_schemas::Observation;
+//!
+//! let observations = vec![Observation::new("r1", 0), Observation::new("r2", 500_000_000)];
+//! write_observations("trial.mcap", &observations, None)?;
+//!
+//! let mut source = open_observations("trial.mcap", &ReadOptions::all())?;
+//! for item in &mut source {
+//!     match item? {
+//!         Item::Observation(obs) => println!("{} at {} ns", obs.robot, obs.t_ns),
+//!         Item::Rejected { reason, topic, .. } => eprintln!("rejected on {topic}: {reason}"),
+//!     }
+//! }
+//! println!("{}", jointplan_io::inspect("trial.mcap")?);
+//! # Ok::<(), jointplan_io::Error>(())
+//! ```
+#![warn(missing_docs)]
+
+pub mod arrow;
+pub mod error;
+pub mod inspect;
+pub mod mcap;
+#[cfg(test)]
+#[allow(clippy::unwrap_used, reason = "tests may unwrap")]
+mod test_support;
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use jointplan_schemas::{Observation, TaskMap};
+
+pub use crate::error::{Error, Result};
+pub use crate::inspect::{inspect, ChannelSummary, InspectReport};
+pub use crate::mcap::{
+    Item, McapObservationReader, McapObservationWriter, ReadOptions, SkippedChannel,
+};
+
+/// A file format, chosen by extension.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Format {
+    /// `.mcap`.
+    Mcap,
+    /// Arrow IPC file: `.arrow`, `.ipc` or `.feather`.
+    ArrowIpc,
+    /// `.parquet`.
+    Parquet,
+}
+
+impl Format {
+    /// The format of a path, by its extension (case-insensitive).
+    pub fn from_path(path: impl AsRef<Path>) -> Result<Self> {
+        let path = path.as_ref();
+        let ext = path
+            .extension()
+            .and_then(|e| e.to_str())
+            .map(str::to_ascii_lowercase);
+        match ext.as_deref() {
+            Some("mcap") => Ok(Format::Mcap),
+            Some("arrow" | "ipc" | "feather") => Ok(Format::ArrowIpc),
+            Some("parquet") => Ok(Format::Parquet),
+            _ => Err(Error::UnknownFormat {
+                path: path.to_path_buf(),
+            }),
+        }
+    }
+}
+
+/// Observations read from a file of any format: an iterator of `Result<Item>`.
+///
+/// MCAP files come out in log-time order; Arrow IPC and Parquet rows in file order (files
+/// written by [`write_observations`] keep the caller's order). Every Arrow or Parquet row is
+/// checked like a decoded message (`jointplan_schemas::decode::check`); failures become
+/// [`Item::Rejected`]. After an error the iterator ends.
+pub struct ObservationSource {
+    format: Format,
+    task: Option<TaskMap>,
+    inner: SourceInner,
+}
+
+enum SourceInner {
+    Mcap(Box<McapObservationReader>),
+    Rows(Box<dyn Iterator<Item = Result<Item>> + Send>),
+}
+
+impl ObservationSource {
+    /// The file's format.
+    pub fn format(&self) -> Format {
+        self.format
+    }
+
+    /// The task map stored in the file, if any.
+    pub fn task(&self) -> Option<&TaskMap> {
+        self.task.as_ref()
+    }
+
+    /// MCAP channels that carry no observations, with the messages skipped on them so far
+    /// (final once the iterator is exhausted). Empty for other formats.
+    pub fn skipped_channels(&self) -> Vec<SkippedChannel> {
+        match &self.inner {
+            SourceInner::Mcap(r) => r.skipped_channels(),
+            SourceInner::Rows(_) => Vec::new(),
+        }
+    }
+
+    /// The items as a boxed iterator, dropping the accessors.
+    pub fn into_boxed(self) -> Box<dyn Iterator<Item = Result<Item>> + Send> {
+        match self.inner {
+            SourceInner::Mcap(r) => r,
+            SourceInner::Rows(rows) => rows,
+        }
+    }
+}
+
+impl Iterator for ObservationSource {
+    type Item = Result<Item>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        match &mut self.inner {
+            SourceInner::Mcap(r) => r.next(),
+            SourceInner::Rows(rows) => rows.next(),
+        }
+    }
+}
+
+/// Opens a file of observations, choosing the reader by extension (see [`Format`]).
+pub fn open_observations(
+    path: impl AsRef<Path>,
+    options: &ReadOptions,
+) -> Result<ObservationSource> {
+    let path = path.as_ref();
+    let format = Format::from_path(path)?;
+    match format {
+        Format::Mcap => {
+            let reader = McapObservationReader::open(path, options)?;
+            Ok(ObservationSource {
+                format,
+                task: reader.task(),
+                inner: SourceInner::Mcap(Box::new(reader)),
+            })
+        }
+        Format::ArrowIpc | Format::Parquet => {
+            options.bounds()?;
+            let batches = if format == Format::ArrowIpc {
+                arrow::ipc_batches::<Observation>(path)?
+            } else {
+                arrow::parquet_batches::<Observation>(path)?
+            };
+            let task = match batches.metadata().get(arrow::TASK_METADATA_KEY) {
+                None => None,
+                Some(json) => Some(serde_json::from_str(json).map_err(|source| Error::Task {
+                    path: path.to_path_buf(),
+                    name: arrow::TASK_METADATA_KEY.to_string(),
+                    source,
+                })?),
+            };
+            let options = *options;
+            let rows = batches
+                .flat_map(|batch| match batch {
+                    Ok(rows) => RowsOrError::Rows(rows.into_iter()),
+                    Err(e) => RowsOrError::Error(Some(e)),
+                })
+                .filter_map(move |row| match row {
+                    Ok(obs) if !options.contains_ns(obs.t_ns) => None,
+                    Ok(obs) => Some(Ok(check_row(obs))),
+                    Err(e) => Some(Err(e)),
+                });
+            Ok(ObservationSource {
+                format,
+                task,
+                inner: SourceInner::Rows(Box::new(rows)),
+            })
+        }
+    }
+}
+
+/// A batch's rows, or the error that replaced it.
+enum RowsOrError {
+    Rows(std::vec::IntoIter<Observation>),
+    Error(Option<Error>),
+}
+
+impl Iterator for RowsOrError {
+    type Item = Result<Observation>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        match self {
+            RowsOrError::Rows(rows) => rows.next().map(Ok),
+            RowsOrError::Error(e) => e.take().map(Err),
+        }
+    }
+}
+
+fn check_row(obs: Observation) -> Item {
+    match jointplan_schemas::decode::check(&obs) {
+        Ok(()) => Item::Observation(obs),
+        Err(reason) => Item::Rejected {
+            reason,
+            topic: crate::mcap::observation_topic(&obs.robot),
+            log_time_ns: u64::try_from(obs.t_ns).unwrap_or(0),
+        },
+    }
+}
+
+/// Writes observations to a file, choosing the writer by extension (see [`Format`]). The
+/// task map, if given, goes to the MCAP metadata record `jointplan.task`, or to the schema
+/// metadata key [`arrow::TASK_METADATA_KEY`] of Arrow IPC and Parquet files.
+pub fn write_observations(
+    path: impl AsRef<Path>,
+    observations: &[Observation],
+    task: Option<&TaskMap>,
+) -> Result<()> {
+    let path = path.as_ref();
+    match Format::from_path(path)? {
+        Format::Mcap => {
+            let mut writer = McapObservationWriter::create(path, task)?;
+            for obs in observations {
+                writer.write(obs)?;
+            }
+            writer.finish()
+        }
+        format => {
+            let mut extra = HashMap::new();
+            if let Some(task) = task {
+                let json = serde_json::to_string(task).map_err(|source| Error::Task {
+                    path: path.to_path_buf(),
+                    name: arrow::TASK_METADATA_KEY.to_string(),
+                    source,
+                })?;
+                extra.insert(arrow::TASK_METADATA_KEY.to_string(), json);
+            }
+            if format == Format::ArrowIpc {
+                arrow::write_ipc_with_metadata(path, observations, &extra)
+            } else {
+                arrow::write_parquet_with_metadata(path, observations, &extra)
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, reason = "tests may unwrap")]
+mod tests {
+    use super::*;
+    use crate::test_support::{demo, task};
+    use jointplan_schemas::{Pose2, RejectReason};
+
+    fn drain(mut source: ObservationSource) -> (Vec<Item>, Option<TaskMap>) {
+        let items = source.by_ref().collect::<Result<Vec<_>>>().unwrap();
+        (items, source.task().cloned())
+    }
+
+    #[test]
+    fn every_format_round_trips_by_extension() {
+        let dir = tempfile::tempdir().unwrap();
+        let rows = demo(2, 30);
+        let window = ReadOptions::between(rows[10].t_ns, rows[20].t_ns);
+        for name in [
+            "t.mcap",
+            "t.arrow",
+            "t.ipc",
+            "t.feather",
+            "t.parquet",
+            "T.MCAP",
+        ] {
+            let path = dir.path().join(name);
+            write_observations(&path, &rows, Some(&task())).unwrap();
+            let (items, got_task) = drain(open_observations(&path, &ReadOptions::all()).unwrap());
+            let expect: Vec<Item> = rows.iter().cloned().map(Item::Observation).collect();
+            assert_eq!(items, expect, "{name}");
+            assert_eq!(got_task, Some(task()), "{name}");
+            let (items, _) = drain(open_observations(&path, &window).unwrap());
+            assert_eq!(items, expect[10..20], "{name}");
+        }
+        let err = write_observations(dir.path().join("t.csv"), &rows, None).unwrap_err();
+        assert!(matches!(err, Error::UnknownFormat { .. }), "{err}");
+    }
+
+    #[test]
+    fn bad_rows_in_tables_become_rejections() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut bad = Observation::new("r1", 5);
+        bad.pose = Some(Pose2::new(f64::NAN, 0.0, 0.0));
+        let rows = vec![Observation::new("r1", 1), bad, Observation::new("r2", 9)];
+        for name in ["bad.arrow", "bad.parquet"] {
+            let path = dir.path().join(name);
+            write_observations(&path, &rows, None).unwrap();
+            let source = open_observations(&path, &ReadOptions::all()).unwrap();
+            assert!(source.skipped_channels().is_empty());
+            let (items, task) = drain(source);
+            assert_eq!(task, None);
+            assert_eq!(items.len(), 3);
+            assert_eq!(
+                items[1],
+                Item::Rejected {
+                    reason: RejectReason::NonFinite {
+                        field: "pose".into()
+                    },
+                    topic: "/robots/r1/observation".into(),
+                    log_time_ns: 5,
+                }
+            );
+        }
+        // MCAP refuses to write it at all.
+        let err = write_observations(dir.path().join("bad.mcap"), &rows, None).unwrap_err();
+        assert!(matches!(err, Error::InvalidObservation { .. }), "{err}");
+    }
+
+    #[test]
+    fn writer_refuses_what_readers_would_reject() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut w = McapObservationWriter::create(dir.path().join("w.mcap"), None).unwrap();
+        let err = w.write(&Observation::new("r1", -1)).unwrap_err();
+        assert!(matches!(err, Error::NegativeTime { t_ns: -1, .. }), "{err}");
+        for robot in ["", "a/b"] {
+            let err = w.write(&Observation::new(robot, 1)).unwrap_err();
+            assert!(matches!(err, Error::InvalidRobotId { .. }), "{err}");
+        }
+        w.write(&Observation::new("r1", 1)).unwrap();
+        assert_eq!(w.messages(), 1);
+        w.finish().unwrap();
+    }
+
+    #[test]
+    fn sources_are_send() {
+        fn send<T: Send>() {}
+        send::<ObservationSource>();
+    }
+}

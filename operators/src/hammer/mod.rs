@@ -42,6 +42,7 @@ struct RobotHammer {
     previous: Perceived,
     explored: ExploredGrid,
     home: Pose2,
+    delivered: bool,
 }
 
 /// The HAMMER operator state: per robot, the previous tick and what it explored.
@@ -75,6 +76,7 @@ impl Hammer {
             self.robots.insert(
                 now.pose.robot.clone(),
                 RobotHammer {
+                    delivered: self.params.sees_delivery(&now.percepts, self.task.as_ref()),
                     previous: now,
                     explored,
                     home: pose,
@@ -90,6 +92,7 @@ impl Hammer {
             task: self.task.as_ref(),
             explored: &robot.explored,
             home: robot.home,
+            delivered: robot.delivered,
         };
         for h in Hypothesis::ALL {
             let coherent = self
@@ -108,6 +111,7 @@ impl Hammer {
             self.params.explore_fov_rad,
             self.params.explore_range_m,
         );
+        robot.delivered |= self.params.sees_delivery(&now.percepts, self.task.as_ref());
         robot.previous = now;
     }
 }

@@ -9,10 +9,14 @@
 //! | hypothesis | precondition | target | command |
 //! |---|---|---|---|
 //! | Idle | none | none | stop |
-//! | Search | no object to approach or push is remembered | unexplored space ahead: centroid of unexplored cells of the search area in a forward cone (nearest unexplored cell when the cone holds none) | follow a clamped cubic spline at search speed |
+//! | Search | no object to approach or push is remembered, and the task is not yet done | unexplored space ahead: centroid of unexplored cells of the search area in a forward cone (nearest unexplored cell when the cone holds none) | follow a clamped cubic spline at search speed |
 //! | Approach | an object of an approach kind is remembered, farther than `approach_stop_m` | for boxes the push position behind the box (opposite the destination), else the object | spline at approach speed, arriving facing the object |
 //! | Push | a pushable object is remembered within `push_max_distance_m`, in front within `push_max_bearing_rad` | the destination area | spline at push speed |
-//! | Dock | no pushable object within push distance | the base centre; within `dock_radius_m` of it the model stops | spline at dock speed |
+//! | Dock | no pushable object within push distance, and the task is done (with `dock_after_delivery`) | the base centre; within `dock_radius_m` of it the model stops | spline at dock speed |
+//!
+//! "The task is done" is the robot's own long-term knowledge: it has had a pushable
+//! object in view inside the destination area. Without a task map it is never done,
+//! Search is always allowed, and Dock targets the robot's first pose.
 //!
 //! Coherence (all thresholds are [`HammerParams`] fields):
 //! - a prediction that the robot stays put is coherent when the observed displacement
@@ -78,6 +82,9 @@ pub struct HammerParams {
     pub search_cone_rad: f64,
     /// How far ahead Search looks for unexplored space, m.
     pub search_horizon_m: f64,
+    /// Search only before, and Dock only after, the robot has seen a pushable object in
+    /// the destination area (needs a task map).
+    pub dock_after_delivery: bool,
 }
 
 impl Default for HammerParams {
@@ -103,6 +110,7 @@ impl Default for HammerParams {
             explore_range_m: 2.0,
             search_cone_rad: 1.05,
             search_horizon_m: 8.0,
+            dock_after_delivery: true,
         }
     }
 }
@@ -188,6 +196,8 @@ pub struct State<'a> {
     pub explored: &'a ExploredGrid,
     /// The robot's first pose: the base when the task map gives none.
     pub home: Pose2,
+    /// Whether the robot has seen a pushable object inside the destination area.
+    pub delivered: bool,
 }
 
 fn nearest<'a>(state: &State<'a>, kinds: &[ObjectKind]) -> Option<&'a Percept> {
@@ -282,7 +292,8 @@ impl HammerParams {
         match h {
             Hypothesis::Idle => Some(Command::default()),
             Hypothesis::Search => {
-                if nearest(state, &self.approach_kinds).is_some()
+                if (self.dock_after_delivery && state.task.is_some() && state.delivered)
+                    || nearest(state, &self.approach_kinds).is_some()
                     || nearest(state, &self.push_kinds).is_some()
                 {
                     return None;
@@ -328,7 +339,9 @@ impl HammerParams {
                 Some(self.drive_to(state, target, arrive, v_push))
             }
             Hypothesis::Dock => {
-                if self.object_to_push(state).is_some() {
+                if self.object_to_push(state).is_some()
+                    || (self.dock_after_delivery && state.task.is_some() && !state.delivered)
+                {
                     return None;
                 }
                 let base = match state.task {
@@ -343,6 +356,14 @@ impl HammerParams {
                 Some(self.drive_to(state, base, arrive, v_dock))
             }
         }
+    }
+
+    /// Whether a robot's percepts show a pushable object delivered to the destination.
+    pub fn sees_delivery(&self, percepts: &[Percept], task: Option<&TaskMap>) -> bool {
+        let Some(task) = task else { return false };
+        percepts.iter().any(|p| {
+            p.in_view && self.push_kinds.contains(&p.kind) && task.destination.contains(p.x, p.y)
+        })
     }
 
     /// Binary coherence of a command's forward prediction with the observed next pose.
@@ -445,7 +466,13 @@ mod tests {
         let s = State { pose: back, ..s };
         let cmd = p.inverse(Hypothesis::Search, &s).unwrap();
         assert!(!p.coherent(back, cmd, step(back, 0.4, 0.0), 0.5));
-        // ... but it is docking.
+        // ... but it is docking, once the box was delivered.
+        assert!(p.inverse(Hypothesis::Dock, &s).is_none());
+        let s = State {
+            delivered: true,
+            ..s
+        };
+        assert!(p.inverse(Hypothesis::Search, &s).is_none());
         let cmd = p.inverse(Hypothesis::Dock, &s).unwrap();
         assert!(p.coherent(back, cmd, step(back, 0.4, -0.1), 0.5));
     }
@@ -462,6 +489,7 @@ mod tests {
             task: Some(&t),
             explored: &grid,
             home: Pose2::default(),
+            delivered: false,
         };
         assert!(p.inverse(Hypothesis::Search, &s).is_none());
         // Approach heads for the box (behind it, opposite the destination).

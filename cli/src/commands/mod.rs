@@ -1,0 +1,10 @@
+//! One module per subcommand.
+
+pub mod bench;
+pub mod convert;
+pub mod demo;
+pub mod eval;
+pub mod inspect;
+pub mod pipeline_args;
+pub mod replay;
+pub mod simulate;

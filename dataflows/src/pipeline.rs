@@ -1,0 +1,176 @@
+//! The plan pipeline: observations in, plan revisions out.
+//!
+//! ```text
+//!  observations ──Validate (exchange by robot)──┬── rejected ─────────────────────────▶ counts
+//!                                               └── ok ─Odometry─Memory─┬─Hammer─ coherences ─┐
+//!                                                                       ├─Events─ events ─────┤
+//!                                                                       └── poses, objects ───┤
+//!                                                            Segment (exchange to 0) ◀────────┘
+//!                                                               │ assignments ((robot, t), step)
+//!                          coherent ticks ── join ── count ◀────┘
+//!                                                 │ confidences ((step, hypothesis), n)
+//!                                 BuildPlan (exchange to 0) ◀── assignments
+//!                                                 │
+//!                                             revisions
+//! ```
+//!
+//! Per-robot operators use `Pipeline` after the exchange at validation, so a robot's
+//! work stays on one worker. Timely times are milliseconds of event time; the data keep
+//! their nanosecond stamps.
+
+use std::cell::RefCell;
+use std::rc::Rc;
+use std::time::Instant;
+
+use differential_dataflow::{AsCollection, VecCollection};
+use jointplan_operators::confidence::confidence;
+use jointplan_operators::hammer::Hammer;
+use jointplan_operators::memory::{Memory, Perceived};
+use jointplan_operators::odometry::{Odometry, Posed};
+use jointplan_operators::ordered::InOrder;
+use jointplan_operators::plan::build_plan;
+use jointplan_operators::segment::{segment, SegKey, SegmentInput, SegmentStats};
+use jointplan_operators::validate::{Rejected, Validate};
+use jointplan_schemas::{
+    Coherence, Event, Hypothesis, Observation, Percept, Plan, PoseRecord, Revision,
+};
+use timely::dataflow::channels::pact::Pipeline;
+use timely::dataflow::operators::core::{Concat, OkErr};
+use timely::dataflow::operators::generic::Operator;
+use timely::dataflow::operators::vec::{Filter, Map};
+use timely::dataflow::StreamVec;
+
+use crate::config::Config;
+
+/// Shared handles a pipeline reports into.
+#[derive(Clone, Debug)]
+pub struct Handles {
+    /// The latest plan, for snapshots at any time.
+    pub snapshot: Rc<RefCell<Plan>>,
+    /// The segmenter's counters.
+    pub stats: Rc<RefCell<SegmentStats>>,
+    /// When the run started.
+    pub started: Instant,
+}
+
+impl Default for Handles {
+    fn default() -> Self {
+        Self {
+            snapshot: Rc::new(RefCell::new(Plan::empty())),
+            stats: Rc::new(RefCell::new(SegmentStats::default())),
+            started: Instant::now(),
+        }
+    }
+}
+
+/// The streams a pipeline produces.
+pub struct Outputs<'scope> {
+    /// Plan revisions (on worker 0).
+    pub revisions: StreamVec<'scope, u64, Revision>,
+    /// Accepted observations, for counting.
+    pub accepted: StreamVec<'scope, u64, Observation>,
+    /// Rejected observations with their reasons.
+    pub rejected: StreamVec<'scope, u64, Rejected>,
+    /// Poses.
+    pub poses: StreamVec<'scope, u64, PoseRecord>,
+    /// Remembered objects.
+    pub percepts: StreamVec<'scope, u64, Percept>,
+    /// Events.
+    pub events: StreamVec<'scope, u64, Event>,
+    /// Coherences.
+    pub coherences: StreamVec<'scope, u64, Coherence>,
+    /// Assignments of ticks to plan steps.
+    pub assignments: VecCollection<'scope, u64, ((String, i64), SegKey), isize>,
+}
+
+/// Attaches each record's timely time and a difference of +1, making a collection.
+fn updates<'scope, D: timely::ExchangeData>(
+    stream: StreamVec<'scope, u64, D>,
+) -> StreamVec<'scope, u64, (D, u64, isize)> {
+    stream.unary(Pipeline, "Updates", |_cap, _info| {
+        move |input, output| {
+            input.for_each(|cap, data| {
+                let Some(&t) = cap.least() else { return };
+                output
+                    .session(&cap)
+                    .give_iterator(data.drain(..).map(|d| (d, t, 1isize)));
+            });
+        }
+    })
+}
+
+/// Wires the plan pipeline onto a stream of observations.
+pub fn build<'scope>(
+    observations: StreamVec<'scope, u64, Observation>,
+    config: &Config,
+    handles: &Handles,
+) -> Outputs<'scope> {
+    let (accepted, rejected) = observations
+        .validate()
+        .ok_err::<Vec<Observation>, Observation, Vec<Rejected>, Rejected, _>(|r| r);
+
+    let posed: StreamVec<'scope, u64, Posed> =
+        accepted
+            .clone()
+            .in_order("Odometry", Pipeline, Odometry::new(config.odometry.clone()));
+    let perceived: StreamVec<'scope, u64, Perceived> =
+        posed.in_order("Memory", Pipeline, Memory::new(config.memory.clone()));
+    let table = config.events.clone();
+    let events = perceived.clone().flat_map(move |p| {
+        let mut out = Vec::new();
+        table.tag(&p, &mut out);
+        out
+    });
+    let coherences: StreamVec<'scope, u64, Coherence> = perceived.clone().in_order(
+        "Hammer",
+        Pipeline,
+        Hammer::new(config.hammer.clone(), config.task.clone()),
+    );
+    let poses = perceived.clone().map(|p| p.pose);
+    let percepts = perceived.clone().flat_map(|p| p.percepts);
+
+    let object_kinds = config.segment.object_entities.clone();
+    let segment_input = poses
+        .clone()
+        .map(SegmentInput::Pose)
+        .concat(
+            percepts
+                .clone()
+                .filter(move |p| p.in_view && object_kinds.contains(&p.kind))
+                .map(SegmentInput::Object),
+        )
+        .concat(events.clone().map(SegmentInput::Event))
+        .concat(coherences.clone().map(SegmentInput::Coherence));
+    let assignment_updates = segment(
+        segment_input,
+        config.segment.clone(),
+        Rc::clone(&handles.stats),
+    );
+    let assignments = assignment_updates.clone().as_collection();
+
+    let coherent: VecCollection<'scope, u64, ((String, i64), Hypothesis), isize> = updates(
+        coherences
+            .clone()
+            .filter(|c| c.coherent)
+            .map(|c| ((c.robot, c.t_ns), c.hypothesis)),
+    )
+    .as_collection();
+    let counts = confidence(coherent, assignments.clone());
+    let revisions = build_plan(
+        assignment_updates,
+        counts.inner,
+        Rc::clone(&handles.snapshot),
+        handles.started,
+    );
+
+    Outputs {
+        revisions,
+        accepted,
+        rejected,
+        poses,
+        percepts,
+        events,
+        coherences,
+        assignments,
+    }
+}

@@ -1,0 +1,323 @@
+//! Runs the plan pipeline over a source of observations on timely workers.
+//!
+//! Worker 0 of process 0 reads the source and feeds the input; the pipeline exchanges
+//! per-robot work among all workers (threads `-w`, processes `-n`, in timely's own
+//! cluster mode). The input's time is the latest event time seen, in milliseconds,
+//! less the allowed lateness; a record older than that is rejected as late. The run
+//! returns the final plan, every revision, and counts that reconcile:
+//! `read = accepted + rejected`.
+
+use std::cell::RefCell;
+use std::rc::Rc;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use jointplan_operators::segment::SegmentStats;
+use jointplan_schemas::{
+    Assignment, Coherence, Event, Observation, Percept, Plan, PoseRecord, RejectCounts,
+    RejectReason, Revision,
+};
+use timely::dataflow::operators::core::{Inspect, Probe};
+use timely::dataflow::{InputHandleVec, ProbeHandle};
+
+use crate::config::Config;
+use crate::pipeline::{build, Handles};
+use crate::Error;
+
+/// One item from a source: an observation, or a record the reader already rejected.
+#[derive(Clone, Debug)]
+pub enum SourceItem {
+    /// A decoded observation.
+    Observation(Observation),
+    /// A record the reader could not accept.
+    Rejected(RejectReason),
+}
+
+/// Options of a run.
+#[derive(Clone, Debug)]
+pub struct RunOptions {
+    /// Pipeline parameters.
+    pub config: Config,
+    /// Timely arguments (`-w`, `-n`, `-p`, `-h`); empty means one worker thread.
+    pub timely_args: Vec<String>,
+    /// Keep every intermediate stream for export.
+    pub export: bool,
+    /// Replay pacing: event seconds per wall second (`None`: as fast as possible).
+    pub speed: Option<f64>,
+    /// Bring the plan up to date after every input tick, as in live use, and time each
+    /// tick (see [`RunOutput::ticks`]).
+    pub sync_every_tick: bool,
+}
+
+impl Default for RunOptions {
+    fn default() -> Self {
+        Self {
+            config: Config::default(),
+            timely_args: Vec::new(),
+            export: false,
+            speed: None,
+            sync_every_tick: false,
+        }
+    }
+}
+
+/// Intermediate streams, kept when exporting.
+#[derive(Clone, Debug, Default)]
+pub struct Exports {
+    /// Poses.
+    pub poses: Vec<PoseRecord>,
+    /// Remembered objects.
+    pub percepts: Vec<Percept>,
+    /// Events.
+    pub events: Vec<Event>,
+    /// Coherences.
+    pub coherences: Vec<Coherence>,
+    /// The final assignment of ticks to clusters.
+    pub assignments: Vec<Assignment>,
+}
+
+/// What a run produced.
+#[derive(Clone, Debug)]
+pub struct RunOutput {
+    /// The final plan.
+    pub plan: Plan,
+    /// Every revision, in event-time order.
+    pub revisions: Vec<Revision>,
+    /// Records read, accepted and rejected by reason.
+    pub counts: RejectCounts,
+    /// Segmentation counters.
+    pub stats: SegmentStats,
+    /// Wall time of the run.
+    pub wall: Duration,
+    /// Intermediate streams, when asked for.
+    pub exports: Option<Exports>,
+    /// With `sync_every_tick`: per input tick, the wall time to bring the plan up to
+    /// date and whether the tick re-clustered.
+    pub ticks: Vec<TickTiming>,
+}
+
+/// The cost of one input tick in a synchronised run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct TickTiming {
+    /// Event time reached, ms.
+    pub t_ms: u64,
+    /// Wall time from sending the tick to the plan being current, ns.
+    pub wall_ns: u64,
+    /// Whether a re-clustering ran in it.
+    pub reclustered: bool,
+}
+
+#[derive(Default)]
+struct WorkerResult {
+    plan: Option<Plan>,
+    revisions: Vec<Revision>,
+    counts: RejectCounts,
+    stats: Option<SegmentStats>,
+    exports: Exports,
+    ticks: Vec<TickTiming>,
+}
+
+type SharedSource = Arc<Mutex<Option<Box<dyn Iterator<Item = SourceItem> + Send>>>>;
+
+/// Runs the pipeline over `source`.
+pub fn run<I>(source: I, options: RunOptions) -> Result<RunOutput, Error>
+where
+    I: Iterator<Item = SourceItem> + Send + 'static,
+{
+    let started = Instant::now();
+    let shared: SharedSource = Arc::new(Mutex::new(Some(Box::new(source))));
+    let timely_config = if options.timely_args.is_empty() {
+        timely::Config::thread()
+    } else {
+        timely::Config::from_args(options.timely_args.clone().into_iter())
+            .map_err(|message| Error::Timely { message })?
+    };
+    let options = Arc::new(options);
+    let guards = timely::execute(timely_config, move |worker| {
+        let handles = Handles {
+            started,
+            ..Handles::default()
+        };
+        let result = Rc::new(RefCell::new(WorkerResult::default()));
+        let mut input = InputHandleVec::<u64, Observation>::new();
+        let probe = ProbeHandle::new();
+        let export = options.export;
+        worker.dataflow::<u64, _, _>(|scope| {
+            let out = build(input.to_stream(scope), &options.config, &handles);
+            let r = Rc::clone(&result);
+            out.revisions
+                .inspect(move |rev| r.borrow_mut().revisions.push(rev.clone()))
+                .probe_with(&probe);
+            let r = Rc::clone(&result);
+            out.accepted
+                .inspect(move |_| r.borrow_mut().counts.accept())
+                .probe_with(&probe);
+            let r = Rc::clone(&result);
+            out.rejected
+                .inspect(move |rej| r.borrow_mut().counts.reject(&rej.reason))
+                .probe_with(&probe);
+            if export {
+                let r = Rc::clone(&result);
+                out.poses
+                    .inspect(move |x| r.borrow_mut().exports.poses.push(x.clone()));
+                let r = Rc::clone(&result);
+                out.percepts
+                    .inspect(move |x| r.borrow_mut().exports.percepts.push(x.clone()));
+                let r = Rc::clone(&result);
+                out.events
+                    .inspect(move |x| r.borrow_mut().exports.events.push(x.clone()));
+                let r = Rc::clone(&result);
+                out.coherences
+                    .inspect(move |x| r.borrow_mut().exports.coherences.push(x.clone()));
+                let r = Rc::clone(&result);
+                out.assignments
+                    .inner
+                    .inspect(move |((tick, seg), _t, diff)| {
+                        let a = &mut r.borrow_mut().exports.assignments;
+                        let rec = Assignment {
+                            entity: tick.0.clone(),
+                            t_ns: tick.1,
+                            cluster: seg.2,
+                        };
+                        if *diff > 0 {
+                            a.push(rec);
+                        } else if let Some(i) = a.iter().position(|x| *x == rec) {
+                            a.swap_remove(i);
+                        }
+                    });
+            }
+        });
+
+        if worker.index() == 0 {
+            let source = shared.lock().ok().and_then(|mut s| s.take());
+            let lateness = options.config.allowed_lateness_ms;
+            let mut reader_counts = RejectCounts::default();
+            let mut max_ms: u64 = 0;
+            let mut first_event: Option<(i64, Instant)> = None;
+            let mut sent = 0u64;
+            for item in source.into_iter().flatten() {
+                let obs = match item {
+                    SourceItem::Observation(o) => o,
+                    SourceItem::Rejected(reason) => {
+                        reader_counts.reject(&reason);
+                        continue;
+                    }
+                };
+                let t_ms = match u64::try_from(obs.t_ns / 1_000_000) {
+                    Ok(t) => t,
+                    Err(_) => {
+                        reader_counts.reject(&RejectReason::Malformed {
+                            what: "negative time stamp".into(),
+                        });
+                        continue;
+                    }
+                };
+                if t_ms < *input.time() {
+                    reader_counts.reject(&RejectReason::Late);
+                    continue;
+                }
+                if let Some(speed) = options.speed.filter(|s| *s > 0.0) {
+                    let (t0, w0) = *first_event.get_or_insert((obs.t_ns, Instant::now()));
+                    let due =
+                        Duration::from_secs_f64(((obs.t_ns - t0) as f64 * 1e-9 / speed).max(0.0));
+                    while w0.elapsed() < due {
+                        worker.step_or_park(Some(due - w0.elapsed()));
+                    }
+                }
+                input.send_batch(&mut vec![obs]);
+                // `send_batch` sends at the input's current time; re-time by advancing first.
+                sent += 1;
+                if t_ms > max_ms {
+                    max_ms = t_ms;
+                }
+                let target = max_ms.saturating_sub(lateness);
+                if target > *input.time() {
+                    if options.sync_every_tick {
+                        let before = handles.stats.borrow().reclusterings;
+                        let tick_started = Instant::now();
+                        input.advance_to(target);
+                        worker.step_while(|| probe.less_than(input.time()));
+                        let reclustered = handles.stats.borrow().reclusterings != before;
+                        result.borrow_mut().ticks.push(TickTiming {
+                            t_ms: target,
+                            wall_ns: tick_started.elapsed().as_nanos() as u64,
+                            reclustered,
+                        });
+                    } else {
+                        input.advance_to(target);
+                        worker.step();
+                    }
+                }
+                if sent % 4096 == 0 {
+                    worker.step_while(|| probe.less_than(input.time()));
+                }
+            }
+            result.borrow_mut().counts.merge(&reader_counts);
+        }
+        drop(input);
+        while !probe.done() {
+            worker.step_or_park(None);
+        }
+        let mut r = std::mem::take(&mut *result.borrow_mut());
+        if worker.index() == 0 {
+            r.plan = Some(handles.snapshot.borrow().clone());
+            r.stats = Some(handles.stats.borrow().clone());
+        }
+        (r.plan, r.revisions, r.counts, r.stats, r.exports, r.ticks)
+    })
+    .map_err(|message| Error::Timely { message })?;
+
+    let mut out = RunOutput {
+        plan: Plan::empty(),
+        revisions: Vec::new(),
+        counts: RejectCounts::default(),
+        stats: SegmentStats::default(),
+        wall: Duration::ZERO,
+        exports: None,
+        ticks: Vec::new(),
+    };
+    let mut exports = Exports::default();
+    for result in guards.join() {
+        let (plan, revisions, counts, stats, ex, ticks) =
+            result.map_err(|message| Error::Timely { message })?;
+        out.ticks.extend(ticks);
+        if let Some(p) = plan {
+            out.plan = p;
+        }
+        if let Some(s) = stats {
+            out.stats = s;
+        }
+        out.revisions.extend(revisions);
+        out.counts.merge(&counts);
+        exports.poses.extend(ex.poses);
+        exports.percepts.extend(ex.percepts);
+        exports.events.extend(ex.events);
+        exports.coherences.extend(ex.coherences);
+        exports.assignments.extend(ex.assignments);
+    }
+    out.revisions.sort_by_key(|r| r.t_ns);
+    if exports_requested(&out, &exports) {
+        exports
+            .poses
+            .sort_by(|a, b| (&a.robot, a.t_ns).cmp(&(&b.robot, b.t_ns)));
+        exports.percepts.sort_by(|a, b| {
+            (&a.robot, a.t_ns, &a.object_id).cmp(&(&b.robot, b.t_ns, &b.object_id))
+        });
+        exports.events.sort_by(|a, b| {
+            (a.t_ns, &a.observer, &a.subject).cmp(&(b.t_ns, &b.observer, &b.subject))
+        });
+        exports.coherences.sort_by(|a, b| {
+            (&a.robot, a.t_ns, a.hypothesis).cmp(&(&b.robot, b.t_ns, b.hypothesis))
+        });
+        exports
+            .assignments
+            .sort_by(|a, b| (&a.entity, a.t_ns).cmp(&(&b.entity, b.t_ns)));
+        out.exports = Some(exports);
+    }
+    out.wall = started.elapsed();
+    Ok(out)
+}
+
+fn exports_requested(_out: &RunOutput, exports: &Exports) -> bool {
+    !(exports.poses.is_empty() && exports.coherences.is_empty())
+}

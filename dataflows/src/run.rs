@@ -8,6 +8,7 @@
 //! `read = accepted + rejected`.
 
 use std::cell::RefCell;
+use std::collections::BTreeMap;
 use std::rc::Rc;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -195,6 +196,40 @@ where
             let mut max_ms: u64 = 0;
             let mut first_event: Option<(i64, Instant)> = None;
             let mut sent = 0u64;
+            let mut last_t_ns: std::collections::HashMap<String, i64> = Default::default();
+            // Records wait here until the watermark (latest time less the lateness)
+            // passes them, then enter the dataflow in time order at their own time.
+            let mut buffer: BTreeMap<u64, Vec<Observation>> = BTreeMap::new();
+            let mut release = |upto: u64,
+                               buffer: &mut BTreeMap<u64, Vec<Observation>>,
+                               input: &mut InputHandleVec<u64, Observation>,
+                               worker: &mut timely::worker::Worker| {
+                while let Some(entry) = buffer.first_entry() {
+                    if *entry.key() > upto {
+                        break;
+                    }
+                    let t = *entry.key();
+                    let mut batch = entry.remove();
+                    if t > *input.time() {
+                        if options.sync_every_tick {
+                            let before = handles.stats.borrow().reclusterings;
+                            let tick_started = Instant::now();
+                            input.advance_to(t);
+                            worker.step_while(|| probe.less_than(input.time()));
+                            let reclustered = handles.stats.borrow().reclusterings != before;
+                            result.borrow_mut().ticks.push(TickTiming {
+                                t_ms: t,
+                                wall_ns: tick_started.elapsed().as_nanos() as u64,
+                                reclustered,
+                            });
+                        } else {
+                            input.advance_to(t);
+                            worker.step();
+                        }
+                    }
+                    input.send_batch(&mut batch);
+                }
+            };
             for item in source.into_iter().flatten() {
                 let obs = match item {
                     SourceItem::Observation(o) => o,
@@ -212,10 +247,24 @@ where
                         continue;
                     }
                 };
+                // A robot's own stream must move forward; skew between robots is what
+                // the lateness allows for.
+                match last_t_ns.get(&obs.robot) {
+                    Some(&last) if obs.t_ns < last => {
+                        reader_counts.reject(&RejectReason::TimeWentBackwards);
+                        continue;
+                    }
+                    Some(&last) if obs.t_ns == last => {
+                        reader_counts.reject(&RejectReason::DuplicateTimestamp);
+                        continue;
+                    }
+                    _ => {}
+                }
                 if t_ms < *input.time() {
                     reader_counts.reject(&RejectReason::Late);
                     continue;
                 }
+                last_t_ns.insert(obs.robot.clone(), obs.t_ns);
                 if let Some(speed) = options.speed.filter(|s| *s > 0.0) {
                     let (t0, w0) = *first_event.get_or_insert((obs.t_ns, Instant::now()));
                     let due =
@@ -224,34 +273,20 @@ where
                         worker.step_or_park(Some(due - w0.elapsed()));
                     }
                 }
-                input.send_batch(&mut vec![obs]);
-                // `send_batch` sends at the input's current time; re-time by advancing first.
+                buffer.entry(t_ms).or_default().push(obs);
                 sent += 1;
-                if t_ms > max_ms {
-                    max_ms = t_ms;
-                }
-                let target = max_ms.saturating_sub(lateness);
-                if target > *input.time() {
-                    if options.sync_every_tick {
-                        let before = handles.stats.borrow().reclusterings;
-                        let tick_started = Instant::now();
-                        input.advance_to(target);
-                        worker.step_while(|| probe.less_than(input.time()));
-                        let reclustered = handles.stats.borrow().reclusterings != before;
-                        result.borrow_mut().ticks.push(TickTiming {
-                            t_ms: target,
-                            wall_ns: tick_started.elapsed().as_nanos() as u64,
-                            reclustered,
-                        });
-                    } else {
-                        input.advance_to(target);
-                        worker.step();
-                    }
-                }
+                max_ms = max_ms.max(t_ms);
+                release(
+                    max_ms.saturating_sub(lateness),
+                    &mut buffer,
+                    &mut input,
+                    worker,
+                );
                 if sent % 4096 == 0 {
                     worker.step_while(|| probe.less_than(input.time()));
                 }
             }
+            release(u64::MAX, &mut buffer, &mut input, worker);
             result.borrow_mut().counts.merge(&reader_counts);
         }
         drop(input);

@@ -533,7 +533,7 @@ pub fn segment<'scope>(
                             let Some((cap, mut records)) = pending.remove(&t) else {
                                 break;
                             };
-                            records.sort_by_key(input_time);
+                            records.sort_by_cached_key(input_time);
                             for r in records {
                                 seg.push(r, &mut out);
                             }
@@ -582,11 +582,19 @@ pub fn segment<'scope>(
     )
 }
 
-fn input_time(i: &SegmentInput) -> (i64, u8) {
+fn input_time(i: &SegmentInput) -> (i64, u8, String, String, usize) {
+    // A total order, so that arrival order (which differs with the number of workers)
+    // never changes the result.
     match i {
-        SegmentInput::Pose(p) => (p.t_ns, 0),
-        SegmentInput::Object(o) => (o.t_ns, 1),
-        SegmentInput::Event(e) => (e.t_ns, 2),
-        SegmentInput::Coherence(c) => (c.t_ns, 3),
+        SegmentInput::Pose(p) => (p.t_ns, 0, p.robot.clone(), String::new(), 0),
+        SegmentInput::Object(o) => (o.t_ns, 1, o.robot.clone(), o.object_id.clone(), 0),
+        SegmentInput::Event(e) => (e.t_ns, 2, e.observer.clone(), e.subject.clone(), 0),
+        SegmentInput::Coherence(c) => (
+            c.t_ns,
+            3,
+            c.robot.clone(),
+            String::new(),
+            c.hypothesis.index(),
+        ),
     }
 }

@@ -12,7 +12,7 @@
 //! | Search | no object to approach or push is remembered, and the task is not yet done | unexplored space ahead: centroid of unexplored cells of the search area in a forward cone (nearest unexplored cell when the cone holds none) | follow a clamped cubic spline at search speed |
 //! | Approach | an object of an approach kind is remembered, farther than `approach_stop_m` | for boxes the push position behind the box (opposite the destination), else the object | spline at approach speed, arriving facing the object |
 //! | Push | a pushable object is remembered within `push_max_distance_m`, in front within `push_max_bearing_rad` | the destination area | spline at push speed |
-//! | Dock | no pushable object within push distance, and the task is done (with `dock_after_delivery`) | the base centre; within `dock_radius_m` of it the model stops | spline at dock speed |
+//! | Dock | no pushable object within push distance, and the task is done (with `dock_after_delivery`) | the base centre; within `dock_radius_m` of the base area (of its centre without a task map) the model stops: docked | spline at dock speed |
 //!
 //! "The task is done" is the robot's own long-term knowledge: it has had a pushable
 //! object in view inside the destination area. Without a task map it is never done,
@@ -70,7 +70,7 @@ pub struct HammerParams {
     pub push_max_distance_m: f64,
     /// Push needs the object within this bearing of the heading, rad.
     pub push_max_bearing_rad: f64,
-    /// Dock stops within this distance of the base centre, m.
+    /// Dock stops within this distance of the base area (odometry drifts), m.
     pub dock_radius_m: f64,
     /// Cell size of the exploration grid, m.
     pub grid_cell_m: f64,
@@ -104,7 +104,7 @@ impl Default for HammerParams {
             approach_offset_m: 0.7,
             push_max_distance_m: 1.2,
             push_max_bearing_rad: 0.9,
-            dock_radius_m: 0.6,
+            dock_radius_m: 1.0,
             grid_cell_m: 0.5,
             explore_fov_rad: 0.8,
             explore_range_m: 2.0,
@@ -349,7 +349,10 @@ impl HammerParams {
                     None => (state.home.x, state.home.y),
                 };
                 let d = (base.0 - state.pose.x).hypot(base.1 - state.pose.y);
-                if d <= self.dock_radius_m {
+                let inside = state.task.is_some_and(|t| {
+                    t.base.distance(state.pose.x, state.pose.y) <= self.dock_radius_m
+                });
+                if inside || d <= self.dock_radius_m {
                     return Some(Command::default());
                 }
                 let arrive = heading_to(state.pose, base);

@@ -1,0 +1,10 @@
+//! jointplan's integration tests, built into one binary: whole pipelines on simulated
+//! trials (quality against ground truth, incremental against batch, one worker
+//! against several, revisions against snapshots, bad input), and real files from
+//! `../shared/datasets` (ROS 2 bags).
+
+mod bad_input;
+mod incremental;
+mod quality;
+mod real_bags;
+mod truth_isolation;

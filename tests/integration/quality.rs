@@ -1,0 +1,65 @@
+//! Plan quality on simulated demonstrations, scored against the simulator's ground
+//! truth: trials 1–4 and 20 further seeds. The recognizer sees only the observations
+//! and the a priori task map; ground truth is read afterwards, for scoring only.
+//! Runs in batch mode (re-clustering once at the end), which `incremental.rs` shows
+//! equals the final revision of a live run.
+
+use jointplan_dataflows::Config;
+use jointplan_datasets::eval::score;
+use jointplan_datasets::sim::{simulate, SimConfig};
+use jointplan_tests::{batch, run_with};
+
+/// Frame-wise accuracy every run of this suite must reach on average.
+const MIN_MEAN_ACCURACY: f64 = 0.85;
+
+#[test]
+fn plans_match_ground_truth_over_trials_and_seeds() {
+    let mut cases: Vec<(u8, u64)> = (1..=4).map(|t| (t, 0)).collect();
+    cases.extend((1..=20).map(|k| ((k % 4 + 1) as u8, 100 + k)));
+    let mut accuracy = Vec::new();
+    let mut edit = Vec::new();
+    let mut ari = Vec::new();
+    let mut failures = Vec::new();
+    for (trial, seed) in cases {
+        let sim = simulate(&SimConfig::trial(trial, seed)).expect("simulates");
+        let config = Config {
+            task: Some(sim.task.clone()),
+            ..Config::default()
+        };
+        // Only observations go in; `sim.truth` is used below, for scoring.
+        let out = run_with(&sim.observations, &batch(&config), 1);
+        let s = score(&out.plan, &sim.truth);
+        eprintln!(
+            "trial {trial} seed {seed:>3}: accuracy {:.3} edit {:>5.1} ARI {:.3} joint push {} begins Search {} ends Dock {}",
+            s.frame_accuracy, s.edit_score, s.adjusted_rand_index, s.joint_push_found, s.begins_with_search, s.ends_with_dock
+        );
+        if !s.joint_push_found {
+            failures.push(format!(
+                "trial {trial} seed {seed}: Push not found as a joint action"
+            ));
+        }
+        if !s.begins_with_search || !s.ends_with_dock {
+            failures.push(format!(
+                "trial {trial} seed {seed}: plan does not run Search … Dock"
+            ));
+        }
+        accuracy.push(s.frame_accuracy);
+        edit.push(s.edit_score);
+        ari.push(s.adjusted_rand_index);
+    }
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    eprintln!(
+        "mean over {} runs: accuracy {:.3} (min {:.3}), edit score {:.1}, ARI {:.3}",
+        accuracy.len(),
+        mean(&accuracy),
+        accuracy.iter().copied().fold(1.0, f64::min),
+        mean(&edit),
+        mean(&ari)
+    );
+    assert!(
+        mean(&accuracy) >= MIN_MEAN_ACCURACY,
+        "mean frame accuracy {:.3} below {MIN_MEAN_ACCURACY}",
+        mean(&accuracy)
+    );
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}

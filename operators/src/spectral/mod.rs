@@ -1,0 +1,59 @@
+//! Spectral clustering kernels: spatio-temporal affinity, normalised
+//! Laplacian, eigensolvers, recursive normalised cuts and k-way clustering.
+//!
+//! Plain functions on plain data, no timely types; the clustering operator
+//! wraps [`cluster`]. The method (Takacs & Demiris, as used by Martins &
+//! Demiris) is described in `DESIGN.md`, "spectral clustering"; which parts
+//! are confirmed and which reconstructed is documented on each
+//! [`SpectralParams`] field.
+//!
+//! Data flow of one call:
+//!
+//! ```text
+//! samples, events ──affinity──▶ W ──laplacian──▶ D^{-1/2} W D^{-1/2} ──eigen──▶ eigenpairs
+//!                                                  │
+//!        Recursive: ncut (Fiedler sweep, re-normalise each cluster, recurse while Ncut < max_ncut)
+//!        KWay:      kway (NJW embedding, eigengap k, k-means++)
+//! ```
+//!
+//! Modules:
+//! * [`affinity`]: [`Sample`], [`EventLink`], dense and sparse affinities.
+//! * [`laplacian`]: degree normalisation and the matrix-free operator.
+//! * [`eigen`]: dense and partial (Krylov–Schur) eigensolvers, via faer.
+//! * [`ncut`]: recursive 2-way normalised cuts.
+//! * [`kway`]: Ng–Jordan–Weiss k-way clustering.
+//!
+//! # Examples
+//!
+//! ```
+//! use jointplan_operators::spectral::{cluster, Sample, SpectralParams};
+//!
+//! // Two robots idling 20 m apart for 50 s: two clusters.
+//! let samples: Vec<Sample> = (0..100)
+//!     .map(|i| Sample {
+//!         entity: (i % 2) as u32,
+//!         x: 20.0 * (i % 2) as f64 + 0.01 * (i as f64).sin(),
+//!         y: 0.01 * (i as f64).cos(),
+//!         t: (i / 2) as f64,
+//!     })
+//!     .collect();
+//! let c = cluster(&samples, &[], &SpectralParams::default());
+//! assert_eq!(c.k, 2);
+//! assert_eq!(c.labels[0], 0);
+//! assert_eq!(c.labels[1], 1);
+//! ```
+
+pub mod affinity;
+mod cluster;
+pub mod eigen;
+mod error;
+pub mod kway;
+pub mod laplacian;
+pub mod ncut;
+mod params;
+mod rng;
+
+pub use affinity::{build_affinity, Affinity, EventLink, Sample, SparseAffinity};
+pub use cluster::{cluster, Clustering};
+pub use error::{Result, SpectralError};
+pub use params::{SpectralMode, SpectralParams};

@@ -35,7 +35,7 @@ pub enum SourceItem {
 }
 
 /// Options of a run.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Default)]
 pub struct RunOptions {
     /// Pipeline parameters.
     pub config: Config,
@@ -48,18 +48,6 @@ pub struct RunOptions {
     /// Bring the plan up to date after every input tick, as in live use, and time each
     /// tick (see [`RunOutput::ticks`]).
     pub sync_every_tick: bool,
-}
-
-impl Default for RunOptions {
-    fn default() -> Self {
-        Self {
-            config: Config::default(),
-            timely_args: Vec::new(),
-            export: false,
-            speed: None,
-            sync_every_tick: false,
-        }
-    }
 }
 
 /// Intermediate streams, kept when exporting.
@@ -200,10 +188,10 @@ where
             // Records wait here until the watermark (latest time less the lateness)
             // passes them, then enter the dataflow in time order at their own time.
             let mut buffer: BTreeMap<u64, Vec<Observation>> = BTreeMap::new();
-            let mut release = |upto: u64,
-                               buffer: &mut BTreeMap<u64, Vec<Observation>>,
-                               input: &mut InputHandleVec<u64, Observation>,
-                               worker: &mut timely::worker::Worker| {
+            let release = |upto: u64,
+                           buffer: &mut BTreeMap<u64, Vec<Observation>>,
+                           input: &mut InputHandleVec<u64, Observation>,
+                           worker: &mut timely::worker::Worker| {
                 while let Some(entry) = buffer.first_entry() {
                     if *entry.key() > upto {
                         break;
@@ -282,7 +270,7 @@ where
                     &mut input,
                     worker,
                 );
-                if sent % 4096 == 0 {
+                if sent.is_multiple_of(4096) {
                     worker.step_while(|| probe.less_than(input.time()));
                 }
             }

@@ -88,7 +88,7 @@ mod tests {
     use super::*;
     use timely::dataflow::channels::pact::Pipeline;
     use timely::dataflow::operators::capture::Extract;
-    use timely::dataflow::operators::{Capture, ToStream};
+    use timely::dataflow::operators::Capture;
 
     struct RunningSum(i64);
     impl Step for RunningSum {

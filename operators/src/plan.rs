@@ -43,7 +43,10 @@ use timely::dataflow::operators::generic::Operator;
 use timely::dataflow::operators::Capability;
 use timely::dataflow::StreamVec;
 
-use crate::segment::SegKey;
+use crate::segment::{AssignmentTriple, SegKey};
+
+/// A confidence update as a differential `(data, time, diff)` triple.
+pub type CountTriple = (((SegKey, Hypothesis), isize), u64, isize);
 
 /// The plan's state: segment members and confidence counts.
 #[derive(Debug, Default)]
@@ -156,19 +159,19 @@ pub fn diff_steps(old: &[PlanStep], new: &[PlanStep]) -> (Vec<PlanStep>, Vec<Pla
     )
 }
 
-type AssignmentBatch = Vec<(((String, i64), SegKey), u64, isize)>;
-type CountBatch = Vec<(((SegKey, Hypothesis), isize), u64, isize)>;
+type AssignmentBatch = Vec<AssignmentTriple>;
+type CountBatch = Vec<CountTriple>;
 
 /// Builds revisions from assignment and confidence updates. The latest plan is kept in
 /// `snapshot`, which a reader may clone at any time for a full snapshot.
 pub fn build_plan<'scope>(
-    assignments: StreamVec<'scope, u64, (((String, i64), SegKey), u64, isize)>,
-    counts: StreamVec<'scope, u64, (((SegKey, Hypothesis), isize), u64, isize)>,
+    assignments: StreamVec<'scope, u64, AssignmentTriple>,
+    counts: StreamVec<'scope, u64, CountTriple>,
     snapshot: Rc<RefCell<Plan>>,
     started: Instant,
 ) -> StreamVec<'scope, u64, Revision> {
-    let to_zero_a = Exchange::new(|_: &(((String, i64), SegKey), u64, isize)| 0u64);
-    let to_zero_c = Exchange::new(|_: &(((SegKey, Hypothesis), isize), u64, isize)| 0u64);
+    let to_zero_a = Exchange::new(|_: &AssignmentTriple| 0u64);
+    let to_zero_c = Exchange::new(|_: &CountTriple| 0u64);
     assignments.binary_frontier(
         counts,
         to_zero_a,

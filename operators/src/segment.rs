@@ -43,8 +43,14 @@ use crate::spectral::{self, EventLink, Sample, SpectralParams};
 /// A plan step's identity: robot, start time (ns) and cluster id.
 pub type SegKey = (String, i64, u32);
 
+/// A robot tick: `(robot, t_ns)`.
+pub type Tick = (String, i64);
+
 /// An assignment update: `((robot, t_ns), segment)` and its difference.
-pub type AssignmentUpdate = (((String, i64), SegKey), isize);
+pub type AssignmentUpdate = ((Tick, SegKey), isize);
+
+/// An assignment update as a differential `(data, time, diff)` triple.
+pub type AssignmentTriple = ((Tick, SegKey), u64, isize);
 
 /// What the segmenter consumes.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -454,37 +460,13 @@ fn behaviour_labels(track: &RobotTrack, w: usize) -> Vec<u32> {
     out
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn short_runs_are_absorbed() {
-        let mut v = vec![1, 1, 1, 2, 1, 1, 3, 3, 3];
-        merge_short_runs(&mut v, 2);
-        assert_eq!(v, vec![1, 1, 1, 1, 1, 1, 3, 3, 3]);
-        let mut v = vec![5, 1, 1, 1];
-        merge_short_runs(&mut v, 2);
-        assert_eq!(v, vec![1, 1, 1, 1]);
-    }
-
-    #[test]
-    fn nearest_sample() {
-        let t = [0, 10, 20];
-        assert_eq!(nearest_index(&t, -5), 0);
-        assert_eq!(nearest_index(&t, 14), 1);
-        assert_eq!(nearest_index(&t, 16), 2);
-        assert_eq!(nearest_index(&t, 99), 2);
-    }
-}
-
 /// Runs the [`Segmenter`] as an operator (see the module docs for its time semantics).
 /// `stats` is updated after every re-clustering.
 pub fn segment<'scope>(
     input: StreamVec<'scope, u64, SegmentInput>,
     params: SegmentParams,
     stats: Rc<RefCell<SegmentStats>>,
-) -> StreamVec<'scope, u64, (((String, i64), SegKey), u64, isize)> {
+) -> StreamVec<'scope, u64, AssignmentTriple> {
     let cadence = params.recluster_every_ms.filter(|&c| c > 0);
     input.unary_frontier(
         Exchange::new(|_: &SegmentInput| 0u64),
@@ -596,5 +578,29 @@ fn input_time(i: &SegmentInput) -> (i64, u8, String, String, usize) {
             String::new(),
             c.hypothesis.index(),
         ),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn short_runs_are_absorbed() {
+        let mut v = vec![1, 1, 1, 2, 1, 1, 3, 3, 3];
+        merge_short_runs(&mut v, 2);
+        assert_eq!(v, vec![1, 1, 1, 1, 1, 1, 3, 3, 3]);
+        let mut v = vec![5, 1, 1, 1];
+        merge_short_runs(&mut v, 2);
+        assert_eq!(v, vec![1, 1, 1, 1]);
+    }
+
+    #[test]
+    fn nearest_sample() {
+        let t = [0, 10, 20];
+        assert_eq!(nearest_index(&t, -5), 0);
+        assert_eq!(nearest_index(&t, 14), 1);
+        assert_eq!(nearest_index(&t, 16), 2);
+        assert_eq!(nearest_index(&t, 99), 2);
     }
 }

@@ -35,8 +35,10 @@ fn every_bad_record_is_counted_with_its_reason() {
     items.push(SourceItem::Observation(late));
     let n = items.len() as u64;
 
-    let mut config = Config::default();
-    config.allowed_lateness_ms = 1_000;
+    let config = Config {
+        allowed_lateness_ms: 1_000,
+        ..Config::default()
+    };
     let out = run(
         items.into_iter(),
         RunOptions {

@@ -40,7 +40,7 @@ pub struct Args {
 }
 
 fn source(obs: &[Observation]) -> impl Iterator<Item = SourceItem> + Send + 'static {
-    obs.to_vec().into_iter().map(SourceItem::Observation)
+    Vec::from(obs).into_iter().map(SourceItem::Observation)
 }
 
 fn options(config: &Config, workers: usize) -> RunOptions {

@@ -461,6 +461,7 @@ mod tests {
             task: Some(&t),
             explored: &grid,
             home,
+            delivered: false,
         };
         let cmd = p.inverse(Hypothesis::Search, &s).unwrap();
         assert!(p.coherent(now, cmd, step(now, 0.4, 0.0), 0.5));
@@ -516,6 +517,7 @@ mod tests {
             task: Some(&t),
             explored: &grid,
             home: now,
+            delivered: false,
         };
         let cmd = p.inverse(Hypothesis::Push, &s).unwrap();
         assert!(p.coherent(now, cmd, step(now, 0.25, 0.0), 0.5));

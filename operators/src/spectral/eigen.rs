@@ -474,7 +474,7 @@ mod explore {
         ) {
             let c = self.count.fetch_add(rhs.ncols(), Ordering::Relaxed);
             let nrm = rhs.norm_l2();
-            if !(nrm > 1e-3) || !nrm.is_finite() {
+            if nrm.is_nan() || nrm <= 1e-3 || !nrm.is_finite() {
                 eprintln!("apply #{c}: input norm {nrm:e}");
             }
             let t0 = std::time::Instant::now();

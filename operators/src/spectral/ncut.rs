@@ -401,7 +401,7 @@ mod explore {
     fn print_scales() {
         let p = SpectralParams::default();
         let mut rng = SplitMix64::new(1);
-        let mut report = |name: &str, s: Vec<Sample>| {
+        let report = |name: &str, s: Vec<Sample>| {
             let t0 = std::time::Instant::now();
             let b = best_split(&s, &[], &p).map(|s| (s.ncut, s.left.len(), s.right.len()));
             let c = recursive_ncut(&s, &[], &p);

@@ -121,6 +121,7 @@ where
         timely::Config::from_args(options.timely_args.clone().into_iter())
             .map_err(|message| Error::Timely { message })?
     };
+    let export_requested = options.export;
     let options = Arc::new(options);
     let guards = timely::execute(timely_config, move |worker| {
         let handles = Handles {
@@ -319,7 +320,7 @@ where
         exports.assignments.extend(ex.assignments);
     }
     out.revisions.sort_by_key(|r| r.t_ns);
-    if exports_requested(&out, &exports) {
+    if export_requested {
         exports
             .poses
             .sort_by(|a, b| (&a.robot, a.t_ns).cmp(&(&b.robot, b.t_ns)));
@@ -339,8 +340,4 @@ where
     }
     out.wall = started.elapsed();
     Ok(out)
-}
-
-fn exports_requested(_out: &RunOutput, exports: &Exports) -> bool {
-    !(exports.poses.is_empty() && exports.coherences.is_empty())
 }

@@ -16,8 +16,19 @@ use crate::source::{FileSource, ReaderReport};
 #[derive(Debug, ClapArgs)]
 #[command(disable_help_flag = true)]
 pub struct Args {
-    /// Input file: `.mcap`, `.arrow`/`.ipc`/`.feather` or `.parquet`.
+    /// Input: a `.mcap`, `.arrow`/`.ipc`/`.feather` or `.parquet` file, or with
+    /// `--format mrclam` a folder in the UTIAS MRCLAM layout.
     pub file: PathBuf,
+    /// Input format: `auto` (by file extension) or `mrclam`.
+    #[arg(long, default_value = "auto", value_parser = ["auto", "mrclam"])]
+    pub format: String,
+    /// MRCLAM: where robots start. `origin`, or `groundtruth` to take the first Vicon
+    /// pose (ground truth then informs the start pose only, and the summary says so).
+    #[arg(long, default_value = "origin", value_parser = ["origin", "groundtruth"])]
+    pub initial_pose: String,
+    /// MRCLAM: the observation tick the ~67 Hz command stream is aggregated into.
+    #[arg(long, value_name = "SECONDS", default_value_t = 0.5)]
+    pub tick: f64,
     /// Output folder for plan.txt, plan.json and revisions.ndjson.
     #[arg(long, default_value = "out")]
     pub out: PathBuf,
@@ -30,6 +41,10 @@ pub struct Args {
     /// Stop before this time, ns since the Unix epoch.
     #[arg(long, value_name = "NS")]
     pub end: Option<i64>,
+    /// Write every intermediate stream as Parquet into DIR: poses, percepts, events,
+    /// coherences, assignments and plan steps (int64 ns time stamps, schema version).
+    #[arg(long, value_name = "DIR")]
+    pub export: Option<PathBuf>,
     /// Pace the replay at this many event seconds per wall second (default: as fast as possible).
     #[arg(long, value_name = "X")]
     pub speed: Option<f64>,
@@ -77,8 +92,114 @@ pub fn replay_file(
     Ok((out, report, config))
 }
 
+/// Loads an MRCLAM folder and runs the pipeline over it; returns the output, the
+/// configuration, and the per-file summary lines.
+pub fn replay_mrclam(
+    dir: &std::path::Path,
+    pipeline: &PipelineArgs,
+    initial_pose_from_groundtruth: bool,
+    tick_s: f64,
+    export: bool,
+) -> anyhow::Result<(RunOutput, jointplan_dataflows::Config, Vec<String>)> {
+    use jointplan_datasets::mrclam::{load, MrclamOptions};
+    use jointplan_schemas::ObjectKind;
+    anyhow::ensure!(tick_s.is_finite() && tick_s > 0.0, "--tick must be > 0");
+    let options = MrclamOptions {
+        tick_ns: (tick_s * 1e9).round() as i64,
+        initial_pose_from_groundtruth,
+        ..MrclamOptions::default()
+    };
+    let data = load(dir, &options)
+        .with_context(|| format!("cannot load MRCLAM folder {}", dir.display()))?;
+    let mut lines = Vec::new();
+    for f in &data.files {
+        lines.push(format!(
+            "{:<24} {}",
+            f.file,
+            f.counts
+                .to_string()
+                .replace('\n', "\n                           ")
+        ));
+    }
+    if !data.unknown_barcodes.is_empty() {
+        let list: Vec<String> = data
+            .unknown_barcodes
+            .iter()
+            .map(|(b, n)| format!("{b} ×{n}"))
+            .collect();
+        lines.push(format!("unknown barcodes: {}", list.join(", ")));
+    }
+    if initial_pose_from_groundtruth {
+        lines.push("initial poses: first ground-truth pose of each robot (asked for with --initial-pose groundtruth)".into());
+    }
+    let mut config = pipeline.config()?;
+    config
+        .odometry
+        .initial_poses
+        .extend(data.initial_poses.clone());
+    // The default action library on MRCLAM: robots wander among landmarks and meet each
+    // other, so Approach may target a landmark or a robot; there is no box to push.
+    if pipeline.config.is_none() {
+        config.hammer.approach_kinds = vec![ObjectKind::Robot, ObjectKind::Landmark];
+    }
+    let source = data
+        .observations
+        .into_iter()
+        .map(jointplan_dataflows::run::SourceItem::Observation);
+    let out = run_pipeline(
+        source,
+        RunOptions {
+            config: config.clone(),
+            timely_args: pipeline.timely_args(),
+            export,
+            ..RunOptions::default()
+        },
+    )
+    .context("the pipeline failed")?;
+    Ok((out, config, lines))
+}
+
 /// Runs `jointplan replay`.
 pub fn run(args: Args) -> anyhow::Result<()> {
+    if args.format == "mrclam" {
+        let (out, config, lines) = replay_mrclam(
+            &args.file,
+            &args.pipeline,
+            args.initial_pose == "groundtruth",
+            args.tick,
+            args.export.is_some(),
+        )?;
+        write_plan_files(&args.out, &out, args.revisions)?;
+        if !args.quiet {
+            print!("{}", crate::output::plan_text(&out.plan));
+            println!();
+        }
+        eprintln!("MRCLAM rows per file (read = accepted + rejected):");
+        for l in lines {
+            eprintln!("  {l}");
+        }
+        let events: std::collections::BTreeMap<String, usize> = out
+            .exports
+            .iter()
+            .flat_map(|e| e.events.iter())
+            .fold(Default::default(), |mut m, e| {
+                *m.entry(e.kind.clone()).or_default() += 1;
+                m
+            });
+        for (kind, n) in &events {
+            eprintln!("  events {kind}: {n}");
+        }
+        eprint!(
+            "{}",
+            summary(&out, None, &config, &args.pipeline.describe())
+        );
+        if let Some(dir) = &args.export {
+            for line in write_exports(dir, &out)? {
+                eprintln!("  exported:    {line}");
+            }
+        }
+        return Ok(());
+    }
     let read = ReadOptions {
         start_ns: args.start,
         end_ns: args.end,
@@ -88,10 +209,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         &read,
         &args.pipeline,
         args.speed,
-        false,
+        args.export.is_some(),
         args.quiet,
     )?;
     write_plan_files(&args.out, &out, args.revisions)?;
+    let exported = match &args.export {
+        Some(dir) => Some(write_exports(dir, &out)?),
+        None => None,
+    };
     if !args.quiet {
         print!("{}", crate::output::plan_text(&out.plan));
         println!();
@@ -101,6 +226,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         summary(&out, Some(&report), &config, &args.pipeline.describe())
     );
     eprintln!("  wrote:       {}", args.out.join("plan.json").display());
+    if let Some(lines) = exported {
+        for line in lines {
+            eprintln!("  exported:    {line}");
+        }
+    }
     match report.error.take() {
         Some(e) => Err(anyhow::Error::new(e).context(format!(
             "reading {} stopped early; the plan covers what was read before the fault",
@@ -108,4 +238,51 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         ))),
         None => Ok(()),
     }
+}
+
+/// Writes the intermediate streams of a run as Parquet files; returns one line per file.
+pub fn write_exports(dir: &std::path::Path, out: &RunOutput) -> anyhow::Result<Vec<String>> {
+    use jointplan_io::arrow::write_parquet;
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let empty = jointplan_dataflows::run::Exports::default();
+    let ex = out.exports.as_ref().unwrap_or(&empty);
+    let mut lines = Vec::new();
+    let mut put =
+        |name: &str, rows: usize, result: jointplan_io::Result<()>| -> anyhow::Result<()> {
+            let path = dir.join(name);
+            result.with_context(|| format!("cannot write {}", path.display()))?;
+            lines.push(format!("{} ({rows} rows)", path.display()));
+            Ok(())
+        };
+    put(
+        "poses.parquet",
+        ex.poses.len(),
+        write_parquet(dir.join("poses.parquet"), &ex.poses),
+    )?;
+    put(
+        "percepts.parquet",
+        ex.percepts.len(),
+        write_parquet(dir.join("percepts.parquet"), &ex.percepts),
+    )?;
+    put(
+        "events.parquet",
+        ex.events.len(),
+        write_parquet(dir.join("events.parquet"), &ex.events),
+    )?;
+    put(
+        "coherences.parquet",
+        ex.coherences.len(),
+        write_parquet(dir.join("coherences.parquet"), &ex.coherences),
+    )?;
+    put(
+        "assignments.parquet",
+        ex.assignments.len(),
+        write_parquet(dir.join("assignments.parquet"), &ex.assignments),
+    )?;
+    put(
+        "plan_steps.parquet",
+        out.plan.steps.len(),
+        write_parquet(dir.join("plan_steps.parquet"), &out.plan.steps),
+    )?;
+    Ok(lines)
 }

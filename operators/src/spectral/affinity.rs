@@ -337,20 +337,30 @@ fn dist2(a: [f64; 2], b: [f64; 2]) -> f64 {
 
 /// Squared distance from every point to its `k`-th nearest other point (or
 /// its farthest, when there are fewer than `k` others). Sweeps outward in
-/// x order with a bounded max-heap, so spread-out trajectories cost far less
-/// than `n²`.
+/// x (or y) order with a bounded max-heap, so spread-out trajectories cost
+/// far less than `n²`.
 fn kth_neighbour_dist2(xy: &[[f64; 2]], k: usize) -> Vec<f64> {
     let n = xy.len();
+    // Sweep along the axis of larger extent, so the pruning bites.
+    let extent = |axis: usize| {
+        let (lo, hi) = xy
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+                (lo.min(p[axis]), hi.max(p[axis]))
+            });
+        hi - lo
+    };
+    let axis = usize::from(extent(1) > extent(0));
     let mut order: Vec<usize> = (0..n).collect();
-    order.sort_unstable_by(|&a, &b| xy[a][0].total_cmp(&xy[b][0]).then(a.cmp(&b)));
+    order.sort_unstable_by(|&a, &b| xy[a][axis].total_cmp(&xy[b][axis]).then(a.cmp(&b)));
     let mut heap: BinaryHeap<u64> = BinaryHeap::with_capacity(k + 1);
     let mut out = vec![0.0; n];
     for (p, &i) in order.iter().enumerate() {
         heap.clear();
         let (mut left, mut right) = (p, p + 1);
         loop {
-            let dl = (left > 0).then(|| (xy[i][0] - xy[order[left - 1]][0]).abs());
-            let dr = (right < n).then(|| (xy[order[right]][0] - xy[i][0]).abs());
+            let dl = (left > 0).then(|| (xy[i][axis] - xy[order[left - 1]][axis]).abs());
+            let dr = (right < n).then(|| (xy[order[right]][axis] - xy[i][axis]).abs());
             let (dx, take_left) = match (dl, dr) {
                 (None, None) => break,
                 (Some(l), None) => (l, true),
@@ -555,8 +565,9 @@ pub fn dense_affinity(
 
 /// Sparse affinity of `samples`: for every sample its `knn` strongest
 /// neighbours inside the temporal band `|τ_i - τ_j| < 3 σ_T` (ties: lower
-/// index), symmetrised by union, plus the event links (which may fall
-/// outside the band).
+/// index), symmetrised by union, plus the event links. An event between a
+/// pair that was not kept stores just its importance (the dropped kernel
+/// value is below every kept neighbour's); events may fall outside the band.
 #[must_use]
 pub fn sparse_affinity(
     samples: &[Sample],
@@ -650,21 +661,26 @@ mod tests {
     #[test]
     fn local_scales_match_brute_force() {
         let mut rng = crate::spectral::rng::SplitMix64::new(3);
-        let samples: Vec<Sample> = (0..200)
+        let mut samples: Vec<Sample> = (0..200)
             .map(|i| s(0, rng.next_f64() * 10.0, rng.next_f64(), i as f64))
             .collect();
-        for k in [1, 8, 199, 300] {
-            let fast = local_scales(&samples, k, 1e-9);
-            for (i, a) in samples.iter().enumerate() {
-                let mut d: Vec<f64> = samples
-                    .iter()
-                    .enumerate()
-                    .filter(|&(j, _)| j != i)
-                    .map(|(_, b)| ((a.x - b.x).powi(2) + (a.y - b.y).powi(2)).sqrt())
-                    .collect();
-                d.sort_by(f64::total_cmp);
-                let want = d[(k - 1).min(d.len() - 1)];
-                assert!((fast[i] - want).abs() < 1e-12, "k={k} i={i}");
+        // A vertical stretch, so both sweep axes are exercised.
+        samples.extend((0..50).map(|i| s(1, 3.0, rng.next_f64() * 40.0, i as f64)));
+        samples.push(samples[7]);
+        for set in [&samples[..200], &samples[200..], &samples[..]] {
+            for k in [1, 8, 60, 300] {
+                let fast = local_scales(set, k, 1e-9);
+                for (i, a) in set.iter().enumerate() {
+                    let mut d: Vec<f64> = set
+                        .iter()
+                        .enumerate()
+                        .filter(|&(j, _)| j != i)
+                        .map(|(_, b)| ((a.x - b.x).powi(2) + (a.y - b.y).powi(2)).sqrt())
+                        .collect();
+                    d.sort_by(f64::total_cmp);
+                    let want = d[(k - 1).min(d.len() - 1)].max(1e-9);
+                    assert!((fast[i] - want).abs() < 1e-12, "k={k} i={i}");
+                }
             }
         }
         assert_eq!(local_scales(&[s(0, 1.0, 1.0, 0.0)], 8, 0.5), vec![0.5]);
@@ -760,9 +776,14 @@ mod tests {
             assert!(cols.len() >= 10);
             for (&j, &v) in cols.iter().zip(vals) {
                 assert_eq!(sparse.get(j, i), v);
-                assert!((dense[(i, j)] - v).abs() < 1e-14);
                 let is_event = dense[(i, j)] > 1.0;
-                assert!(is_event || (tau[i] - tau[j]).abs() < 0.3);
+                if is_event {
+                    // The kernel part is there only if the pair was kept.
+                    assert!((dense[(i, j)] - v).abs() < 1e-14 || (v - 1.0).abs() < 1e-15);
+                } else {
+                    assert!((dense[(i, j)] - v).abs() < 1e-14);
+                    assert!((tau[i] - tau[j]).abs() < 0.3);
+                }
             }
         }
         let f = sparse.to_faer().unwrap();

@@ -5,10 +5,17 @@
 //! * [`EigenMethod::Full`]: faer's dense self-adjoint eigendecomposition of
 //!   `L_sym`, `O(n³)`, for small `n`.
 //! * [`EigenMethod::Partial`]: faer's matrix-free Krylov–Schur (thick-restart
-//!   Lanczos) solver on `(I + N) / 2`, `O(nnz)` per iteration, for large `n`.
-//!   The start vector comes from a seeded [`SplitMix64`](super::rng) stream,
-//!   never from a global RNG. Falls back to `Full` when `n` is too small for
-//!   the solver's Krylov subspace.
+//!   Lanczos) solver on `(I + N) / 2`, `O(nnz)` per iteration, for large
+//!   sparse `n`. The known eigenvector `D^{1/2} 1` is deflated, and faer is
+//!   asked for one eigenpair at a time, each found one deflated in turn (see
+//!   [`partial_largest`] for why). Start vectors come from a seeded
+//!   `SplitMix64` stream, never from a global RNG. Falls back to `Full` when
+//!   `n ≤ 64`, too small for the solver's Krylov subspace.
+//!
+//! The partial solver is not used on dense affinities: Gaussian affinities of
+//! well-separated clusters have tightly clustered leading eigenvalues
+//! (differences of 1e-6), where Lanczos needs hundreds of products and is no
+//! faster than the full decomposition at n = 1000.
 //!
 //! Every eigenvector is sign-normalised (its entry of largest magnitude,
 //! lowest index on ties, is positive), so results do not depend on the
@@ -36,7 +43,8 @@ pub const PARTIAL_TOLERANCE: f64 = 1e-10;
 pub const JITTER: f64 = 1e-10;
 
 /// faer's partial solver keeps a Krylov subspace of at least this dimension
-/// (`2 × MIN_DIM` in `faer::matrix_free::eigen`) and needs `n` above it.
+/// (`2 × MIN_DIM` in `faer::matrix_free::eigen`, for one eigenpair) and
+/// needs `n` above it.
 const PARTIAL_MIN_SUBSPACE: usize = 64;
 
 /// Eigenvalues (ascending) and eigenvectors (columns, same order).
@@ -92,6 +100,13 @@ pub fn symmetric_eigen(a: MatRef<'_, f64>) -> Result<EigenPairs> {
     if !a.is_all_finite() {
         return Err(SpectralError::NonFinite);
     }
+    if n <= 1 {
+        // faer's workspace computation underflows `n - 1` for n = 0.
+        return Ok(EigenPairs {
+            values: (0..n).map(|i| a[(i, i)]).collect(),
+            vectors: Mat::identity(n, n),
+        });
+    }
     let evd = SelfAdjointEigen::new(a, Side::Lower)
         .map_err(|_| SpectralError::EigenNoConvergence { n })?;
     let values: Vec<f64> = evd.S().column_vector().iter().copied().collect();
@@ -100,97 +115,31 @@ pub fn symmetric_eigen(a: MatRef<'_, f64>) -> Result<EigenPairs> {
     Ok(EigenPairs { values, vectors })
 }
 
-/// The `k` eigenpairs of largest magnitude of the self-adjoint operator `op`
-/// (faer's Krylov–Schur solver), eigenvalues in **descending** magnitude.
-/// The start vector is drawn from SplitMix64 seeded with `seed`.
-///
-/// # Errors
-/// [`SpectralError::NotSquare`]; [`SpectralError::TooSmallForPartial`] when
-/// `n` does not exceed the solver's subspace (`max(64, 2k)`);
-/// [`SpectralError::Allocation`]; [`SpectralError::PartialNotConverged`].
-pub fn partial_largest(
-    op: &dyn LinOp<f64>,
-    k: usize,
-    seed: u64,
-    tolerance: f64,
-) -> Result<(Vec<f64>, Mat<f64>)> {
-    let n = op.nrows();
-    if op.ncols() != n {
-        return Err(SpectralError::NotSquare {
-            nrows: n,
-            ncols: op.ncols(),
-        });
-    }
-    let k = k.min(n);
-    if k == 0 {
-        return Ok((Vec::new(), Mat::zeros(n, 0)));
-    }
-    let min_n = PARTIAL_MIN_SUBSPACE.max(2 * k);
-    if n <= min_n {
-        // faer panics unless its subspace is strictly smaller than n.
-        return Err(SpectralError::TooSmallForPartial { n, min_n });
-    }
-    let params = PartialEigenParams::default();
-    let par = Par::Seq;
-    let mut mem = MemBuffer::try_new(partial_self_adjoint_eigen_scratch(op, k, par, params))
-        .map_err(|_| SpectralError::Allocation)?;
-    let mut rng = SplitMix64::new(seed);
-    let v0 = Col::<f64>::from_fn(n, |_| rng.next_f64() - 0.5);
-    let mut vectors = Mat::<f64>::zeros(n, k);
-    let mut values = vec![0.0; k];
-    let tolerance = if tolerance.is_finite() && tolerance > 0.0 {
-        tolerance
-    } else {
-        PARTIAL_TOLERANCE
-    };
-    let info = partial_self_adjoint_eigen(
-        vectors.as_mut(),
-        &mut values,
-        op,
-        v0.as_ref(),
-        tolerance,
-        par,
-        MemStack::new(&mut mem),
-        params,
-    );
-    if info.n_converged_eigen < k {
-        return Err(SpectralError::PartialNotConverged {
-            requested: k,
-            converged: info.n_converged_eigen,
-        });
-    }
-    Ok((values, vectors))
-}
-
-/// `x ↦ P (A + Ξ) P x` with `P = I - v vᵀ` (`‖v‖ = 1`) and `Ξ` a tiny
-/// diagonal: `A` with the known eigenvector `v` moved to eigenvalue 0.
+/// `x ↦ P (A + Ξ) P x` with `P = I - B Bᵀ` (`B` orthonormal columns) and `Ξ`
+/// a tiny non-negative diagonal: `A` with the eigenvectors in `B` moved to
+/// eigenvalue 0 (exactly, when they are eigenvectors of `A`).
 ///
 /// `Ξ` (entries in `[0, JITTER)`, from the seeded PRNG) keeps the Krylov
-/// subspace from becoming numerically invariant. Affinity operators are
-/// close to low rank (a smooth kernel has few large eigenvalues and a huge
-/// cluster of near-equal ones), and faer's Lanczos reorthogonalisation loop
-/// does not terminate when the next Krylov vector is pure rounding noise.
-/// With `Ξ` the next vector is at least ~`JITTER` in size. Eigenvalues move by
-/// less than `JITTER`.
+/// subspace away from exact invariance, e.g. on blocks where `A` is a
+/// multiple of the identity (isolated nodes): faer's reorthogonalisation
+/// loop does not terminate on a zero Krylov vector.
 #[derive(Debug)]
 struct Deflated<'a> {
     inner: &'a dyn LinOp<f64>,
-    v: &'a [f64],
-    jitter: Vec<f64>,
+    basis: &'a [Vec<f64>],
+    jitter: &'a [f64],
 }
 
-impl Deflated<'_> {
-    /// Removes the `v` component from every column of `m`.
-    fn project(&self, mut m: faer::MatMut<'_, f64>) {
-        for j in 0..m.ncols() {
-            let dot: f64 = self
-                .v
-                .iter()
-                .enumerate()
-                .map(|(i, &vi)| vi * m[(i, j)])
-                .sum();
-            for (i, &vi) in self.v.iter().enumerate() {
-                m[(i, j)] -= dot * vi;
+/// Removes the components along `basis` from every column of `m` (twice,
+/// the classical "twice is enough" Gram–Schmidt).
+fn project_out(basis: &[Vec<f64>], mut m: faer::MatMut<'_, f64>) {
+    for _ in 0..2 {
+        for b in basis {
+            for j in 0..m.ncols() {
+                let dot: f64 = b.iter().enumerate().map(|(i, &bi)| bi * m[(i, j)]).sum();
+                for (i, &bi) in b.iter().enumerate() {
+                    m[(i, j)] -= dot * bi;
+                }
             }
         }
     }
@@ -217,14 +166,14 @@ impl LinOp<f64> for Deflated<'_> {
         stack: &mut MemStack,
     ) {
         let mut x = rhs.to_owned();
-        self.project(x.as_mut());
+        project_out(self.basis, x.as_mut());
         self.inner.apply(out.rb_mut(), x.as_ref(), par, stack);
         for j in 0..x.ncols().min(out.ncols()) {
             for (i, &xi) in self.jitter.iter().enumerate() {
                 out[(i, j)] += xi * x[(i, j)];
             }
         }
-        self.project(out);
+        project_out(self.basis, out);
     }
 
     fn conj_apply(
@@ -238,13 +187,137 @@ impl LinOp<f64> for Deflated<'_> {
     }
 }
 
+/// One run of faer's Krylov–Schur solver for the single eigenpair of largest
+/// magnitude of `op`.
+fn largest_one(op: &dyn LinOp<f64>, v0: &Col<f64>, tolerance: f64) -> Result<(f64, Vec<f64>)> {
+    let n = op.nrows();
+    let params = PartialEigenParams::default();
+    let par = Par::Seq;
+    let mut mem = MemBuffer::try_new(partial_self_adjoint_eigen_scratch(op, 1, par, params))
+        .map_err(|_| SpectralError::Allocation)?;
+    let mut vector = Mat::<f64>::zeros(n, 1);
+    let mut value = [0.0];
+    let info = partial_self_adjoint_eigen(
+        vector.as_mut(),
+        &mut value,
+        op,
+        v0.as_ref(),
+        tolerance,
+        par,
+        MemStack::new(&mut mem),
+        params,
+    );
+    if info.n_converged_eigen < 1 || !value[0].is_finite() {
+        return Err(SpectralError::PartialNotConverged {
+            requested: 1,
+            converged: 0,
+        });
+    }
+    Ok((value[0], vector.col_as_slice(0).to_vec()))
+}
+
+/// Eigenpairs `k` at a time: the largest-magnitude eigenpair of `op`
+/// restricted to the complement of `basis`, appended to `basis`, `k` times.
+/// Returns the eigenvalues in the order found.
+fn largest_deflated(
+    op: &dyn LinOp<f64>,
+    basis: &mut Vec<Vec<f64>>,
+    k: usize,
+    seed: u64,
+    tolerance: f64,
+) -> Result<Vec<f64>> {
+    let n = op.nrows();
+    let mut rng = SplitMix64::new(seed);
+    let jitter: Vec<f64> = (0..n).map(|_| JITTER * rng.next_f64()).collect();
+    let mut values = Vec::with_capacity(k);
+    for _ in 0..k {
+        let v0 = Col::<f64>::from_fn(n, |_| rng.next_f64() - 0.5);
+        let deflated = Deflated {
+            inner: op,
+            basis,
+            jitter: &jitter,
+        };
+        let (mu, v) = largest_one(&deflated, &v0, tolerance)?;
+        // Re-orthogonalise against the basis and renormalise, so rounding
+        // in the solver does not accumulate across deflation steps.
+        let mut m = Mat::from_fn(n, 1, |i, _| v[i]);
+        project_out(basis, m.as_mut());
+        let norm = m.norm_l2();
+        if norm.is_nan() || norm <= 0.5 {
+            return Err(SpectralError::PartialNotConverged {
+                requested: k,
+                converged: values.len(),
+            });
+        }
+        basis.push((0..n).map(|i| m[(i, 0)] / norm).collect());
+        values.push(mu);
+    }
+    Ok(values)
+}
+
+/// The `k` eigenpairs of largest magnitude of the self-adjoint operator
+/// `op`, eigenvalues in **descending** magnitude, by faer's Krylov–Schur
+/// solver (`faer::matrix_free::eigen::partial_self_adjoint_eigen`).
+///
+/// faer is asked for one eigenpair at a time and the ones found are deflated
+/// (projected out) before the next run. Asking faer for several at once can
+/// hang: in faer 0.24.4 the restart step overwrites a retained Ritz vector
+/// when a later one converges before an earlier one (common with clustered
+/// eigenvalues, i.e. well-separated clusters), and the duplicated basis
+/// vector then makes its reorthogonalisation loop spin forever. With one
+/// eigenpair requested, no converged pair can follow an unconverged one.
+///
+/// Start vectors come from SplitMix64 seeded with `seed`; `tolerance` bounds
+/// the residual norm of each pair.
+///
+/// # Errors
+/// [`SpectralError::NotSquare`]; [`SpectralError::TooSmallForPartial`] when
+/// `n` does not exceed the solver's 64-dimensional subspace;
+/// [`SpectralError::Allocation`]; [`SpectralError::PartialNotConverged`].
+pub fn partial_largest(
+    op: &dyn LinOp<f64>,
+    k: usize,
+    seed: u64,
+    tolerance: f64,
+) -> Result<(Vec<f64>, Mat<f64>)> {
+    let n = op.nrows();
+    if op.ncols() != n {
+        return Err(SpectralError::NotSquare {
+            nrows: n,
+            ncols: op.ncols(),
+        });
+    }
+    let k = k.min(n);
+    if k == 0 {
+        return Ok((Vec::new(), Mat::zeros(n, 0)));
+    }
+    if n <= PARTIAL_MIN_SUBSPACE {
+        // faer panics unless its subspace is strictly smaller than n.
+        return Err(SpectralError::TooSmallForPartial {
+            n,
+            min_n: PARTIAL_MIN_SUBSPACE,
+        });
+    }
+    let tolerance = if tolerance.is_finite() && tolerance > 0.0 {
+        tolerance
+    } else {
+        PARTIAL_TOLERANCE
+    };
+    let mut basis = Vec::with_capacity(k);
+    let values = largest_deflated(op, &mut basis, k, seed, tolerance)?;
+    let mut order: Vec<usize> = (0..k).collect();
+    order.sort_by(|&a, &b| values[b].abs().total_cmp(&values[a].abs()).then(a.cmp(&b)));
+    let vectors = Mat::from_fn(n, k, |i, j| basis[order[j]][i]);
+    Ok((order.iter().map(|&j| values[j]).collect(), vectors))
+}
+
 /// Partial solver path of [`smallest_eigenpairs`], `1 ≤ k`, `n` large.
 ///
 /// `D^{1/2} 1` is always an exact eigenvector of `N` with eigenvalue 1
-/// (isolated nodes included, where it is 0), so it is deflated and only
-/// `k - 1` pairs are searched: otherwise the solver would have to separate
-/// `μ₁ = 1` from `μ₂ ≈ 1 - λ₂/2`, which for well-separated clusters differ
-/// by 1e-6 or less and take many restarts.
+/// (isolated nodes included, where it is 0), so it starts the deflation
+/// basis and only `k - 1` pairs are searched: otherwise the solver would
+/// have to separate `μ₁ = 1` from `μ₂ ≈ 1 - λ₂/2`, which for well-separated
+/// clusters differ by 1e-6 or less and take many restarts.
 fn partial_smallest(
     aff: &Affinity,
     norm: &DegreeNormalization,
@@ -260,30 +333,21 @@ fn partial_smallest(
             vectors: Mat::from_fn(n, k, |i, j| if i == j { 1.0 } else { 0.0 }),
         });
     }
-    let mut vectors = Mat::<f64>::zeros(n, k);
-    vectors.col_as_slice_mut(0).copy_from_slice(&v1);
-    let mut values = vec![0.0; k];
-    if k > 1 {
-        let op = NormalizedOperator::new(aff, norm, 0.5, 0.5)?;
-        let mut rng = SplitMix64::new(seed ^ 0x9E37_79B9_7F4A_7C15);
-        let jitter = (0..n).map(|_| JITTER * rng.next_f64()).collect();
-        let deflated = Deflated {
-            inner: &op,
-            v: &v1,
-            jitter,
-        };
-        let (mu, rest) = partial_largest(&deflated, k - 1, seed, PARTIAL_TOLERANCE)?;
-        // spec(op) = (1 + spec N) / 2 and L_sym = I - N, so λ = 2 (1 - μ);
-        // faer returns μ in descending order, i.e. λ ascending.
-        for (j, &m) in mu.iter().enumerate() {
-            values[j + 1] = (2.0 * (1.0 - m)).clamp(0.0, 2.0);
-            vectors
-                .col_as_slice_mut(j + 1)
-                .copy_from_slice(rest.col_as_slice(j));
-        }
-    }
+    let op = NormalizedOperator::new(aff, norm, 0.5, 0.5)?;
+    let mut basis = vec![v1];
+    let mu = largest_deflated(&op, &mut basis, k - 1, seed, PARTIAL_TOLERANCE)?;
+    // spec(op) = (1 + spec N) / 2 and L_sym = I - N, so λ = 2 (1 - μ).
+    let mut values = vec![0.0];
+    values.extend(mu.iter().map(|&m| (2.0 * (1.0 - m)).clamp(0.0, 2.0)));
+    // Deflation finds them in descending μ up to convergence slack; sort.
+    let mut order: Vec<usize> = (0..k).collect();
+    order.sort_by(|&a, &b| values[a].total_cmp(&values[b]).then(a.cmp(&b)));
+    let mut vectors = Mat::from_fn(n, k, |i, j| basis[order[j]][i]);
     normalize_signs(&mut vectors);
-    Ok(EigenPairs { values, vectors })
+    Ok(EigenPairs {
+        values: order.iter().map(|&j| values[j]).collect(),
+        vectors,
+    })
 }
 
 /// The `k` smallest eigenpairs of `L_sym` of `aff` (fewer if `n < k`),
@@ -301,7 +365,7 @@ pub fn smallest_eigenpairs(
 ) -> Result<EigenPairs> {
     let n = aff.n();
     let k = k.min(n);
-    if method == EigenMethod::Partial && k >= 1 && n > PARTIAL_MIN_SUBSPACE.max(2 * k) {
+    if method == EigenMethod::Partial && k >= 1 && n > PARTIAL_MIN_SUBSPACE {
         return partial_smallest(aff, norm, k, seed);
     }
     let l = normalized_laplacian(aff, norm);
@@ -439,206 +503,5 @@ mod tests {
             partial_largest(&op, 2, 0, 1e-10),
             Err(SpectralError::TooSmallForPartial { .. })
         ));
-    }
-}
-
-#[cfg(test)]
-mod explore {
-    use super::*;
-    use crate::spectral::affinity::{build_affinity, Sample};
-    use crate::spectral::params::SpectralParams;
-    use std::sync::atomic::{AtomicUsize, Ordering};
-
-    #[derive(Debug)]
-    struct Counting<'a> {
-        inner: &'a dyn LinOp<f64>,
-        count: AtomicUsize,
-        nanos: AtomicUsize,
-    }
-    impl LinOp<f64> for Counting<'_> {
-        fn apply_scratch(&self, c: usize, par: Par) -> faer::dyn_stack::StackReq {
-            self.inner.apply_scratch(c, par)
-        }
-        fn nrows(&self) -> usize {
-            self.inner.nrows()
-        }
-        fn ncols(&self) -> usize {
-            self.inner.ncols()
-        }
-        fn apply(
-            &self,
-            out: faer::MatMut<'_, f64>,
-            rhs: MatRef<'_, f64>,
-            par: Par,
-            stack: &mut MemStack,
-        ) {
-            let c = self.count.fetch_add(rhs.ncols(), Ordering::Relaxed);
-            let nrm = rhs.norm_l2();
-            if nrm.is_nan() || nrm <= 1e-3 || !nrm.is_finite() {
-                eprintln!("apply #{c}: input norm {nrm:e}");
-            }
-            let t0 = std::time::Instant::now();
-            self.inner.apply(out, rhs, par, stack);
-            self.nanos
-                .fetch_add(t0.elapsed().as_nanos() as usize, Ordering::Relaxed);
-        }
-        fn conj_apply(
-            &self,
-            out: faer::MatMut<'_, f64>,
-            rhs: MatRef<'_, f64>,
-            par: Par,
-            stack: &mut MemStack,
-        ) {
-            self.apply(out, rhs, par, stack)
-        }
-    }
-
-    fn run(
-        op: &dyn LinOp<f64>,
-        k: usize,
-        tol: f64,
-        min_dim: usize,
-        max_dim: usize,
-        restarts: usize,
-    ) -> (usize, usize, std::time::Duration, Vec<f64>) {
-        let c = Counting {
-            inner: op,
-            count: AtomicUsize::new(0),
-            nanos: AtomicUsize::new(0),
-        };
-        let n = op.nrows();
-        let params = PartialEigenParams {
-            min_dim,
-            max_dim,
-            max_restarts: restarts,
-            ..PartialEigenParams::default()
-        };
-        let mut mem = MemBuffer::new(partial_self_adjoint_eigen_scratch(&c, k, Par::Seq, params));
-        let mut rng = SplitMix64::new(0);
-        let v0 = Col::<f64>::from_fn(n, |_| rng.next_f64() - 0.5);
-        let mut vectors = Mat::<f64>::zeros(n, k);
-        let mut values = vec![0.0; k];
-        let t0 = std::time::Instant::now();
-        let info = partial_self_adjoint_eigen(
-            vectors.as_mut(),
-            &mut values,
-            &c,
-            v0.as_ref(),
-            tol,
-            Par::Seq,
-            MemStack::new(&mut mem),
-            params,
-        );
-        eprintln!(
-            "    in apply: {} ms",
-            c.nanos.load(Ordering::Relaxed) / 1_000_000
-        );
-        (
-            info.n_converged_eigen,
-            c.count.load(Ordering::Relaxed),
-            t0.elapsed(),
-            values.iter().map(|&m| 2.0 * (1.0 - m)).collect(),
-        )
-    }
-
-    #[test]
-    #[ignore]
-    fn matvec_speed() {
-        let p = SpectralParams::default();
-        let n = 1000;
-        let mut rng = SplitMix64::new(1);
-        let s: Vec<Sample> = (0..n)
-            .map(|i| Sample {
-                entity: (i % 10) as u32,
-                x: rng.next_f64(),
-                y: rng.next_f64(),
-                t: i as f64,
-            })
-            .collect();
-        let aff = build_affinity(&s, &[], &p);
-        let norm = DegreeNormalization::new(&aff);
-        let op = NormalizedOperator::new(&aff, &norm, 0.5, 0.5).unwrap();
-        let mut x = Mat::<f64>::zeros(n, 1);
-        let rhs = Mat::<f64>::from_fn(n, 1, |i, _| i as f64);
-        let mut mem = MemBuffer::new(faer::dyn_stack::StackReq::EMPTY);
-        let t0 = std::time::Instant::now();
-        for _ in 0..100 {
-            op.apply(x.as_mut(), rhs.as_ref(), Par::Seq, MemStack::new(&mut mem));
-        }
-        eprintln!("100 op matvecs {:?}", t0.elapsed());
-        let Affinity::Dense(w) = &aff else { return };
-        let t0 = std::time::Instant::now();
-        for _ in 0..100 {
-            faer::linalg::matmul::matmul(
-                x.as_mut(),
-                faer::Accum::Replace,
-                w.as_ref(),
-                rhs.as_ref(),
-                1.0,
-                Par::Seq,
-            );
-        }
-        eprintln!("100 faer matmul {:?}", t0.elapsed());
-        let t0 = std::time::Instant::now();
-        let mut acc = 0.0;
-        for _ in 0..100 {
-            for i in 0..n {
-                acc += w
-                    .col_as_slice(i)
-                    .iter()
-                    .zip(rhs.col_as_slice(0))
-                    .map(|(a, b)| a * b)
-                    .sum::<f64>();
-            }
-        }
-        eprintln!("100 manual dots {:?} {acc}", t0.elapsed());
-    }
-
-    #[test]
-    #[ignore]
-    fn count_matvecs() {
-        let p = SpectralParams::default();
-        for (name, n, spread) in [
-            ("walking", 1000usize, 3.0),
-            ("one blob", 1000, 0.0),
-            ("walking", 300, 3.0),
-            ("one blob", 300, 0.0),
-        ] {
-            let mut rng = SplitMix64::new(1);
-            let e = 10;
-            let s: Vec<Sample> = (0..n)
-                .map(|i| Sample {
-                    entity: (i % e) as u32,
-                    x: (i % e) as f64 * spread + rng.next_f64() + (i / e) as f64 * 0.05,
-                    y: rng.next_f64(),
-                    t: (i / e) as f64,
-                })
-                .collect();
-            let aff = build_affinity(&s, &[], &p);
-            let norm = DegreeNormalization::new(&aff);
-            let t0 = std::time::Instant::now();
-            let full = smallest_eigenpairs(&aff, &norm, 12, EigenMethod::Full, 0).unwrap();
-            eprintln!(
-                "{name} n={n}: full {:?} λ = {:?}",
-                t0.elapsed(),
-                &full.values[..12]
-            );
-            let v1 = norm.trivial_eigenvector();
-            let op = NormalizedOperator::new(&aff, &norm, 0.5, 0.5).unwrap();
-            let mut r2 = SplitMix64::new(5);
-            let defl = Deflated {
-                inner: &op,
-                v: &v1,
-                jitter: (0..n).map(|_| JITTER * r2.next_f64()).collect(),
-            };
-            for tol in [1e-5, 1e-9] {
-                for k in [1usize, 8] {
-                    for (mi, ma) in [(0, 0), (32, 128)] {
-                        let (conv, mv, el, vals) = run(&defl, k, tol, mi, ma, 30);
-                        eprintln!("  tol {tol:e} k {k} dims {mi}/{ma}: conv {conv} {mv} matvecs {el:?} {:?}", &vals[..conv.min(3)]);
-                    }
-                }
-            }
-        }
     }
 }

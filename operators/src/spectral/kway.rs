@@ -3,14 +3,22 @@
 //!
 //! 1. Build the affinity of all samples once (no recursion).
 //! 2. Take the `k_max + 1` smallest eigenvalues `λ₁ ≤ … ` of `L_sym`
-//!    (largest of `D^{-1/2} W D^{-1/2}`), and choose the `k ∈ 1..=k_max`
-//!    with the largest gap `λ_{k+1} - λ_k` (lowest `k` on ties).
-//! 3. Embed sample `i` as row `i` of the first `k` eigenvectors, scaled to
-//!    unit length (NJW; zero rows stay zero).
-//! 4. k-means++ seeding from [`SplitMix64`](super::rng) with the configured
-//!    seed, then Lloyd iterations until no assignment changes (at most
-//!    [`KMEANS_MAX_ITER`]). Ties go to the lowest centre; an emptied cluster
-//!    keeps its centre. Clusters that end up empty are not counted in `k`.
+//!    (largest of `D^{-1/2} W D^{-1/2}`), and rank `k ∈ 1..=k_max` by the
+//!    gap `λ_{k+1} - λ_k` (largest first, lowest `k` on ties).
+//! 3. For each ranked `k > 1`, until `k = 1` comes up: embed sample `i` as
+//!    row `i` of the first `k` eigenvectors, scaled to unit length (NJW;
+//!    zero rows stay zero), and run k-means++ (seeded
+//!    `SplitMix64`) then Lloyd iterations until no assignment
+//!    changes (at most [`KMEANS_MAX_ITER`]; ties go to the lowest centre, an
+//!    emptied cluster keeps its centre).
+//! 4. Accept the first partition that passes the same validity measure as
+//!    the recursive mode: every cluster, cut off from the rest, has
+//!    `Ncut(C, V∖C) < max_ncut` ([`one_vs_rest_ncuts`]). Otherwise one
+//!    cluster. Without this check the eigengap of structureless data (one
+//!    blob, one steady drive) still picks some `k > 1`, because the spectrum
+//!    of a chain-like graph has no gap and grows with `k`.
+//!
+//! Clusters that end up empty are not counted in `k`.
 
 use faer::{Mat, MatRef};
 
@@ -147,28 +155,53 @@ pub fn kmeans(points: MatRef<'_, f64>, k: usize, seed: u64, max_iter: usize) -> 
         .collect()
 }
 
-/// k-way normalised cut `Σ_c cut(c, V∖c) / assoc(c, V)` of `labels`.
+/// `k` ranked by eigengap `values[k] - values[k-1]`, largest first (lowest
+/// `k` on ties), for `k ∈ 1..=k_max` (`values` ascending eigenvalues of
+/// `L_sym`); just `[1]` when fewer than two values.
 #[must_use]
-pub fn kway_ncut(aff: &Affinity, labels: &[usize]) -> f64 {
+pub fn eigengap_ranking(values: &[f64], k_max: usize) -> Vec<usize> {
+    let top = k_max.min(values.len().saturating_sub(1));
+    if top == 0 {
+        return vec![1];
+    }
+    let mut ks: Vec<usize> = (1..=top).collect();
+    ks.sort_by(|&a, &b| {
+        let ga = values[a] - values[a - 1];
+        let gb = values[b] - values[b - 1];
+        gb.total_cmp(&ga).then(a.cmp(&b))
+    });
+    ks
+}
+
+/// For each cluster `c` of `labels` (ids `0..=max`), the 2-way normalised
+/// cut of `c` against all other samples:
+/// `cut(c, V∖c) / assoc(c, V) + cut(c, V∖c) / assoc(V∖c, V)`, 0 for an empty
+/// or isolated side.
+#[must_use]
+pub fn one_vs_rest_ncuts(aff: &Affinity, labels: &[usize]) -> Vec<f64> {
     let k = labels.iter().copied().max().map_or(0, |m| m + 1);
     let (mut cut, mut assoc) = (vec![0.0; k], vec![0.0; k]);
+    let mut vol = 0.0;
     for (i, &li) in labels.iter().enumerate().take(aff.n()) {
         aff.for_each_in_row(i, |j, w| {
             assoc[li] += w;
+            vol += w;
             if labels.get(j).is_some_and(|&lj| lj != li) {
                 cut[li] += w;
             }
         });
     }
+    let ratio = |c: f64, a: f64| if a > 0.0 { c / a } else { 0.0 };
     cut.iter()
         .zip(&assoc)
-        .map(|(&c, &a)| if a > 0.0 { c / a } else { 0.0 })
-        .sum()
+        .map(|(&c, &a)| ratio(c, a) + ratio(c, (vol - a).max(0.0)))
+        .collect()
 }
 
 /// k-way clustering of `samples` (see the module doc) with `k ≤ k_max` and
-/// `k ≤ max_clusters`. `ncut_values` holds the k-way Ncut of the result,
-/// or nothing when `k = 1`. An eigensolver failure gives one cluster.
+/// `k ≤ max_clusters`. `ncut_values` holds [`one_vs_rest_ncuts`] of the
+/// result, label by label, or nothing when `k = 1`. An eigensolver failure
+/// gives one cluster.
 #[must_use]
 pub fn kway_cluster(
     samples: &[Sample],
@@ -185,7 +218,7 @@ pub fn kway_cluster(
     let aff = build_affinity(samples, events, &p);
     let norm = DegreeNormalization::new(&aff);
     let wanted = (k_max + 1).min(n);
-    let method = if n > p.full_eigen_limit {
+    let method = if matches!(aff, Affinity::Sparse(_)) {
         EigenMethod::Partial
     } else {
         EigenMethod::Full
@@ -197,18 +230,27 @@ pub fn kway_cluster(
             Err(e)
         }
     });
-    let raw = match pairs {
-        Ok(pairs) => {
-            let k = eigengap_k(&pairs.values, k_max);
+    let mut raw = vec![0; n];
+    if let Ok(pairs) = pairs {
+        for k in eigengap_ranking(&pairs.values, k_max) {
+            if k <= 1 {
+                break;
+            }
             let u = njw_embedding(pairs.vectors.as_ref(), k);
-            kmeans(u.as_ref(), k, p.seed, KMEANS_MAX_ITER)
+            let candidate = kmeans(u.as_ref(), k, p.seed, KMEANS_MAX_ITER);
+            if one_vs_rest_ncuts(&aff, &candidate)
+                .iter()
+                .all(|&v| v < p.max_ncut)
+            {
+                raw = candidate;
+                break;
+            }
         }
-        Err(_) => vec![0; n],
-    };
+    }
     let (labels, k) = canonical_labels(samples, &raw);
     let ncut_values = if k > 1 {
         let as_usize: Vec<usize> = labels.iter().map(|&l| l as usize).collect();
-        vec![kway_ncut(&aff, &as_usize)]
+        one_vs_rest_ncuts(&aff, &as_usize)
     } else {
         Vec::new()
     };
@@ -216,5 +258,97 @@ pub fn kway_cluster(
         labels,
         k,
         ncut_values,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn blobs(centres: &[(f64, f64)], per: usize, seed: u64) -> Vec<Sample> {
+        let mut rng = SplitMix64::new(seed);
+        let mut out = Vec::new();
+        for (b, &(cx, cy)) in centres.iter().enumerate() {
+            for i in 0..per {
+                out.push(Sample {
+                    entity: b as u32,
+                    x: cx + rng.next_f64() - 0.5,
+                    y: cy + rng.next_f64() - 0.5,
+                    t: i as f64,
+                });
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn eigengap_picks_the_largest_gap() {
+        assert_eq!(eigengap_k(&[0.0, 0.0, 0.0, 0.9, 1.0], 4), 3);
+        assert_eq!(eigengap_k(&[0.0, 0.5, 0.6], 5), 1);
+        assert_eq!(eigengap_k(&[0.0], 5), 1);
+        assert_eq!(eigengap_k(&[], 5), 1);
+        // k_max bounds the choice.
+        assert_eq!(eigengap_k(&[0.0, 0.05, 0.2, 0.9], 2), 2);
+        assert_eq!(eigengap_ranking(&[0.0, 0.05, 0.2, 0.9], 3), vec![3, 2, 1]);
+        assert_eq!(eigengap_ranking(&[0.0], 3), vec![1]);
+    }
+
+    #[test]
+    fn eigengap_picks_three_on_three_separated_blobs() {
+        let s = blobs(&[(0.0, 0.0), (20.0, 0.0), (0.0, 20.0)], 60, 1);
+        let c = kway_cluster(&s, &[], &SpectralParams::default(), 8);
+        assert_eq!(c.k, 3);
+        for b in 0..3 {
+            let l = c.labels[b * 60];
+            assert!(c.labels[b * 60..(b + 1) * 60].iter().all(|&x| x == l));
+        }
+        assert_eq!(c.ncut_values.len(), 3);
+        assert!(c.ncut_values.iter().all(|&v| v < 1e-6));
+        // The same through the entry point and mode switch.
+        let p = SpectralParams {
+            mode: crate::spectral::SpectralMode::KWay { k_max: 8 },
+            ..SpectralParams::default()
+        };
+        assert_eq!(crate::spectral::cluster(&s, &[], &p), c);
+    }
+
+    #[test]
+    fn kmeans_is_deterministic_and_separates_points() {
+        let pts = Mat::from_fn(
+            8,
+            2,
+            |i, j| if (i < 4) == (j == 0) { 1.0 } else { 0.0 } + i as f64 * 1e-3,
+        );
+        let a = kmeans(pts.as_ref(), 2, 9, KMEANS_MAX_ITER);
+        assert_eq!(a, kmeans(pts.as_ref(), 2, 9, KMEANS_MAX_ITER));
+        assert!(a[..4].iter().all(|&l| l == a[0]));
+        assert!(a[4..].iter().all(|&l| l == a[4]));
+        assert_ne!(a[0], a[4]);
+        // Degenerate inputs.
+        assert_eq!(
+            kmeans(Mat::<f64>::zeros(0, 2).as_ref(), 3, 0, 10),
+            Vec::<usize>::new()
+        );
+        assert_eq!(kmeans(Mat::<f64>::zeros(5, 2).as_ref(), 3, 0, 10).len(), 5);
+        assert_eq!(kmeans(pts.as_ref(), 1, 0, 10), vec![0; 8]);
+    }
+
+    #[test]
+    fn embedding_rows_are_unit_or_zero() {
+        let v = Mat::from_fn(3, 3, |i, j| if i == 2 { 0.0 } else { (i + j) as f64 });
+        let u = njw_embedding(v.as_ref(), 2);
+        assert_eq!(u.ncols(), 2);
+        for i in 0..2 {
+            assert!(((u[(i, 0)].powi(2) + u[(i, 1)].powi(2)) - 1.0).abs() < 1e-15);
+        }
+        assert_eq!((u[(2, 0)], u[(2, 1)]), (0.0, 0.0));
+    }
+
+    #[test]
+    fn kway_on_a_single_blob_is_one_cluster() {
+        let s = blobs(&[(0.0, 0.0)], 100, 2);
+        let c = kway_cluster(&s, &[], &SpectralParams::default(), 8);
+        assert_eq!(c.k, 1);
+        assert!(c.ncut_values.is_empty());
     }
 }

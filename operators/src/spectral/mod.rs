@@ -28,12 +28,13 @@
 //! ```
 //! use jointplan_operators::spectral::{cluster, Sample, SpectralParams};
 //!
-//! // Two robots idling 20 m apart for 50 s: two clusters.
-//! let samples: Vec<Sample> = (0..100)
+//! // Two robots idling 20 m apart for 50 s, with some sensor jitter.
+//! let jitter = |i: u64| (i.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 40) as f64 / 16_777_216.0 * 0.1;
+//! let samples: Vec<Sample> = (0..100u64)
 //!     .map(|i| Sample {
 //!         entity: (i % 2) as u32,
-//!         x: 20.0 * (i % 2) as f64 + 0.01 * (i as f64).sin(),
-//!         y: 0.01 * (i as f64).cos(),
+//!         x: 20.0 * (i % 2) as f64 + jitter(i),
+//!         y: jitter(i + 1000),
 //!         t: (i / 2) as f64,
 //!     })
 //!     .collect();

@@ -247,7 +247,7 @@ pub fn best_split_of(aff: &Affinity, tau: &[f64], params: &SpectralParams) -> Op
         return None;
     }
     let norm = DegreeNormalization::new(core_aff);
-    let method = if m > p.full_eigen_limit {
+    let method = if matches!(core_aff, Affinity::Sparse(_)) {
         EigenMethod::Partial
     } else {
         EigenMethod::Full
@@ -388,169 +388,280 @@ pub fn recursive_ncut(
 }
 
 #[cfg(test)]
-mod explore {
+mod tests {
     use super::*;
     use crate::spectral::rng::SplitMix64;
 
-    fn noise(rng: &mut SplitMix64, a: f64) -> f64 {
+    pub(super) fn noise(rng: &mut SplitMix64, a: f64) -> f64 {
         (rng.next_f64() - 0.5) * 2.0 * a
     }
 
+    /// Two robots at home bases 30 m apart, driving (5 s) to meet, pushing
+    /// side by side for 30 s, driving back and idling at home again.
+    /// 1 sample/s, 100 s, 200 samples; entity e's sample at t is `e * 100 + t`.
+    pub(super) fn joint_scenario(rng: &mut SplitMix64) -> Vec<Sample> {
+        let mut out = Vec::new();
+        for e in 0..2u32 {
+            let side = if e == 0 { -1.0 } else { 1.0 };
+            let home = (side * 15.0, 0.0);
+            let meet = (0.0, side * 0.3);
+            for i in 0..100 {
+                let t = f64::from(i);
+                let lerp = |a: (f64, f64), b: (f64, f64), u: f64| {
+                    (a.0 + (b.0 - a.0) * u, a.1 + (b.1 - a.1) * u)
+                };
+                let wander = (home.0 + (t / 5.0).cos(), home.1 + (t / 5.0).sin());
+                let (x, y) = match i {
+                    0..35 => wander,
+                    35..40 => lerp(wander, meet, (t - 34.0) / 6.0),
+                    40..70 => (meet.0 + (t - 40.0) * 0.1, meet.1),
+                    70..75 => lerp((meet.0 + 3.0, meet.1), wander, (t - 69.0) / 6.0),
+                    _ => wander,
+                };
+                out.push(Sample {
+                    entity: e,
+                    x: x + noise(rng, 0.05),
+                    y: y + noise(rng, 0.05),
+                    t,
+                });
+            }
+        }
+        out
+    }
+
+    fn blob(
+        rng: &mut SplitMix64,
+        entity: u32,
+        cx: f64,
+        cy: f64,
+        r: f64,
+        n: usize,
+        t0: f64,
+    ) -> Vec<Sample> {
+        (0..n)
+            .map(|i| Sample {
+                entity,
+                x: cx + noise(rng, r),
+                y: cy + noise(rng, r),
+                t: t0 + i as f64 * 0.5,
+            })
+            .collect()
+    }
+
+    fn params() -> SpectralParams {
+        SpectralParams::default()
+    }
+
     #[test]
-    #[ignore]
-    fn print_scales() {
-        let p = SpectralParams::default();
-        let mut rng = SplitMix64::new(1);
-        let report = |name: &str, s: Vec<Sample>| {
-            let t0 = std::time::Instant::now();
-            let b = best_split(&s, &[], &p).map(|s| (s.ncut, s.left.len(), s.right.len()));
-            let c = recursive_ncut(&s, &[], &p);
-            println!(
-                "{name:40} n={:5} best={b:?} k={} ncuts={:?} {:?}",
-                s.len(),
-                c.k,
-                c.ncut_values,
-                t0.elapsed()
-            );
+    fn ncut_value_of_a_small_graph() {
+        // Two triangles (weight 1) joined by one edge of weight 0.1.
+        let mut w = faer::Mat::<f64>::zeros(6, 6);
+        let mut link = |a: usize, b: usize, v: f64| {
+            w[(a, b)] = v;
+            w[(b, a)] = v;
         };
-        for n in [50, 100, 200, 400] {
-            let s = (0..n)
+        for (a, b) in [(0, 1), (1, 2), (0, 2), (3, 4), (4, 5), (3, 5)] {
+            link(a, b, 1.0);
+        }
+        link(2, 3, 0.1);
+        let aff = Affinity::Dense(w);
+        let side = [true, true, true, false, false, false];
+        // cut = 0.1, assoc(A) = assoc(B) = 6.1.
+        assert!((ncut_value(&aff, &side) - 2.0 * 0.1 / 6.1).abs() < 1e-15);
+        assert_eq!(ncut_value(&aff, &[false; 6]), 0.0);
+        let (comp, count) = connected_components(&aff, 0.5);
+        assert_eq!(count, 2);
+        assert_eq!(comp, vec![0, 0, 0, 1, 1, 1]);
+        // The sweep over a vector separating the triangles finds that cut.
+        let degrees = aff.degrees();
+        let y = [-1.0, -0.9, -0.8, 0.8, 0.9, 1.0];
+        let (got, value) = sweep_split(&aff, &degrees, &y, 1).unwrap();
+        assert_eq!(got, side.to_vec());
+        assert!((value - 2.0 * 0.1 / 6.1).abs() < 1e-12);
+        // Sizes are enforced; a constant vector gives no candidate.
+        assert!(sweep_split(&aff, &degrees, &y, 4).is_none());
+        assert!(sweep_split(&aff, &degrees, &[0.5; 6], 1).is_none());
+    }
+
+    #[test]
+    fn two_blobs_apart_in_space_give_two_clusters() {
+        let mut rng = SplitMix64::new(1);
+        let mut s = blob(&mut rng, 0, 0.0, 0.0, 0.5, 100, 0.0);
+        s.extend(blob(&mut rng, 1, 10.0, 0.0, 0.5, 100, 0.0));
+        let c = recursive_ncut(&s, &[], &params());
+        assert_eq!(c.k, 2, "{:?}", c.ncut_values);
+        assert!(c.labels[..100].iter().all(|&l| l == c.labels[0]));
+        assert!(c.labels[100..].iter().all(|&l| l == c.labels[100]));
+        assert_ne!(c.labels[0], c.labels[100]);
+        assert_eq!(c.ncut_values.len(), 1);
+        assert!(c.ncut_values[0] < 1e-6);
+    }
+
+    #[test]
+    fn one_place_two_phases_far_apart_in_time_split_in_time() {
+        let mut rng = SplitMix64::new(2);
+        let mut s = blob(&mut rng, 0, 3.0, 4.0, 0.3, 50, 0.0);
+        s.extend(blob(&mut rng, 0, 3.0, 4.0, 0.3, 50, 100.0));
+        let c = recursive_ncut(&s, &[], &params());
+        assert_eq!(c.k, 2, "{:?}", c.ncut_values);
+        assert!(c.labels[..50].iter().all(|&l| l == 0));
+        assert!(c.labels[50..].iter().all(|&l| l == 1));
+    }
+
+    #[test]
+    fn a_single_tight_blob_stays_one_cluster() {
+        let mut rng = SplitMix64::new(3);
+        for (entities, n) in [(1u32, 100usize), (1, 200), (2, 200), (4, 400)] {
+            let s: Vec<Sample> = (0..n)
                 .map(|i| Sample {
-                    entity: 0,
+                    entity: i as u32 % entities,
                     x: noise(&mut rng, 0.2),
                     y: noise(&mut rng, 0.2),
-                    t: i as f64 * 0.5,
+                    t: (i as u32 / entities) as f64 * 0.5,
                 })
                 .collect();
-            report(&format!("stationary blob {n}"), s);
+            let c = recursive_ncut(&s, &[], &params());
+            assert_eq!(
+                c.k, 1,
+                "{entities} entities, {n} samples: {:?}",
+                c.ncut_values
+            );
+            assert!(c.labels.iter().all(|&l| l == 0));
+            assert!(c.ncut_values.is_empty());
         }
-        for e in [2usize, 4] {
-            let s = (0..100 * e)
-                .map(|i| Sample {
-                    entity: (i % e) as u32,
-                    x: noise(&mut rng, 0.5),
-                    y: noise(&mut rng, 0.5),
-                    t: (i / e) as f64 * 0.5,
-                })
-                .collect();
-            report(&format!("{e} entities in one blob"), s);
+    }
+
+    #[test]
+    fn joint_phase_samples_of_both_entities_share_a_cluster() {
+        let s = joint_scenario(&mut SplitMix64::new(4));
+        let events: Vec<EventLink> = (41..69)
+            .map(|t| EventLink {
+                a: 0,
+                b: 1,
+                t: f64::from(t),
+                importance: 1.0,
+            })
+            .collect();
+        for ev in [&[][..], &events[..]] {
+            let c = recursive_ncut(&s, ev, &params());
+            let joint = c.labels[50];
+            for t in 42..68 {
+                assert_eq!(c.labels[t], joint, "entity 0 at t={t}");
+                assert_eq!(c.labels[100 + t], joint, "entity 1 at t={t}");
+            }
+            // A cluster of its own: neither robot's time at home is in it,
+            // and the two homes are apart.
+            for t in (0..30).chain(80..100) {
+                assert_ne!(c.labels[t], joint);
+                assert_ne!(c.labels[100 + t], joint);
+            }
+            assert_ne!(c.labels[10], c.labels[110]);
+            assert!(c.k >= 3 && c.k <= 6, "k = {}", c.k);
         }
-        for n in [100, 200] {
-            let s = (0..n)
+    }
+
+    #[test]
+    fn ncut_scale() {
+        // Pins the two regimes `max_ncut` separates (see its doc).
+        let mut rng = SplitMix64::new(5);
+        let best = |s: &[Sample]| best_split(s, &[], &params()).map_or(f64::INFINITY, |b| b.ncut);
+        let continuous = [
+            blob(&mut rng, 0, 0.0, 0.0, 0.2, 100, 0.0),
+            blob(&mut rng, 0, 0.0, 0.0, 0.2, 200, 0.0),
+            (0..100)
                 .map(|i| Sample {
                     entity: 0,
                     x: i as f64 * 0.1 + noise(&mut rng, 0.02),
                     y: noise(&mut rng, 0.02),
                     t: i as f64 * 0.5,
                 })
-                .collect();
-            report(&format!("straight line {n}"), s);
+                .collect(),
+            (0..200)
+                .map(|i| Sample {
+                    entity: i % 2,
+                    x: noise(&mut rng, 0.5),
+                    y: noise(&mut rng, 0.5),
+                    t: f64::from(i / 2),
+                })
+                .collect::<Vec<_>>(),
+        ];
+        for s in &continuous {
+            let v = best(s);
+            assert!(v > 0.022 && v < 0.08, "continuous activity cut at {v}");
         }
-        let s = (0..100)
+        let mut gap = blob(&mut rng, 0, 0.0, 0.0, 0.2, 50, 0.0);
+        gap.extend(blob(&mut rng, 0, 0.0, 0.0, 0.2, 50, 100.0));
+        let move_then_stop: Vec<Sample> = (0..100)
             .map(|i| {
-                let t = if i < 50 { i as f64 } else { 100.0 + i as f64 };
-                Sample {
-                    entity: 0,
-                    x: noise(&mut rng, 0.2),
-                    y: noise(&mut rng, 0.2),
-                    t,
-                }
-            })
-            .collect();
-        report("time gap (2 phases same place)", s);
-        let s = (0..100)
-            .map(|i| {
-                let x = if i < 50 { 0.0 } else { 5.0 };
-                Sample {
-                    entity: 0,
-                    x: x + noise(&mut rng, 0.2),
-                    y: noise(&mut rng, 0.2),
-                    t: i as f64,
-                }
-            })
-            .collect();
-        report("jump in place, continuous time", s);
-        let s = (0..100)
-            .map(|i| {
-                let x = if i < 50 { i as f64 * 0.1 } else { 5.0 };
+                let x = if i < 50 { f64::from(i) * 0.1 } else { 5.0 };
                 Sample {
                     entity: 0,
                     x: x + noise(&mut rng, 0.01),
                     y: noise(&mut rng, 0.01),
-                    t: i as f64,
+                    t: f64::from(i),
                 }
             })
             .collect();
-        report("move then stop", s);
-        let s = (0..200)
-            .map(|i| {
-                let e = i % 2;
-                Sample {
-                    entity: e as u32,
-                    x: 10.0 * e as f64 + noise(&mut rng, 0.3),
-                    y: noise(&mut rng, 0.3),
-                    t: (i / 2) as f64,
-                }
-            })
-            .collect();
-        report("two blobs apart", s);
-        for n in [1000usize, 2000] {
-            let e = 10;
-            let s = (0..n)
-                .map(|i| Sample {
-                    entity: (i % e) as u32,
-                    x: (i % e) as f64 * 3.0 + noise(&mut rng, 1.0) + (i / e) as f64 * 0.05,
-                    y: noise(&mut rng, 1.0),
-                    t: (i / e) as f64,
-                })
-                .collect();
-            report(&format!("{e} entities walking {n}"), s);
+        for s in [&gap, &move_then_stop, &joint_scenario(&mut rng)] {
+            let v = best(s);
+            assert!(v < 0.005, "structure cut at {v}");
         }
     }
-}
-
-#[cfg(test)]
-mod timing {
-    use super::*;
-    use crate::spectral::rng::SplitMix64;
-    use std::time::Instant;
 
     #[test]
-    #[ignore]
-    fn time_pieces() {
-        let p = SpectralParams::default();
-        let mut rng = SplitMix64::new(1);
-        for n in [300usize, 1000, 2000] {
-            let e = 10;
-            let s: Vec<Sample> = (0..n)
-                .map(|i| Sample {
-                    entity: (i % e) as u32,
-                    x: (i % e) as f64 * 3.0 + rng.next_f64() + (i / e) as f64 * 0.05,
-                    y: rng.next_f64(),
-                    t: (i / e) as f64,
-                })
-                .collect();
-            let t0 = Instant::now();
-            let aff = build_affinity(&s, &[], &p);
-            let t1 = Instant::now();
-            let norm = DegreeNormalization::new(&aff);
-            let full = if n <= 1500 {
-                Some(smallest_eigenpairs(&aff, &norm, 2, EigenMethod::Full, 0).unwrap())
-            } else {
-                None
-            };
-            let t2 = Instant::now();
-            let part = smallest_eigenpairs(&aff, &norm, 2, EigenMethod::Partial, 0).unwrap();
-            let t3 = Instant::now();
-            let y: Vec<f64> = (0..n)
-                .map(|i| norm.inv_sqrt_degrees[i] * part.vectors[(i, 1)])
-                .collect();
-            let sw = sweep_split(&aff, &norm.degrees, &y, 10);
-            let t4 = Instant::now();
-            let k9 = smallest_eigenpairs(&aff, &norm, 9, EigenMethod::Partial, 0).unwrap();
-            let t5 = Instant::now();
-            println!("n={n} affinity {:?} full {:?} partial {:?} sweep {:?} partial9 {:?}  λ={:?} vs {:?} ncut={:?}", t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, full.map(|f| f.values), part.values, sw.map(|s| s.1));
-            let _ = k9;
+    fn caps_and_sizes_are_respected() {
+        let mut rng = SplitMix64::new(6);
+        let mut s = Vec::new();
+        for b in 0..6 {
+            s.extend(blob(&mut rng, b, 20.0 * f64::from(b), 0.0, 0.3, 40, 0.0));
+        }
+        let all = recursive_ncut(&s, &[], &params());
+        assert_eq!(all.k, 6);
+        let capped = recursive_ncut(
+            &s,
+            &[],
+            &SpectralParams {
+                max_clusters: 4,
+                ..params()
+            },
+        );
+        assert_eq!(capped.k, 4);
+        assert_eq!(capped.ncut_values.len(), 3);
+        let big = recursive_ncut(
+            &s,
+            &[],
+            &SpectralParams {
+                min_cluster_size: 100,
+                ..params()
+            },
+        );
+        let mut sizes = vec![0usize; big.k];
+        for &l in &big.labels {
+            sizes[l as usize] += 1;
+        }
+        assert!(sizes.iter().all(|&n| n >= 100), "{sizes:?}");
+    }
+
+    #[test]
+    fn sparse_path_finds_the_same_structure() {
+        // Above `dense_limit`, sparse affinity and partial eigensolver.
+        let mut rng = SplitMix64::new(7);
+        let mut s = Vec::new();
+        for (e, (x, t0)) in [(0.0, 0.0), (8.0, 0.0), (0.0, 200.0)]
+            .into_iter()
+            .enumerate()
+        {
+            s.extend(blob(&mut rng, e as u32, x, 0.0, 1.0, 150, t0));
+        }
+        let p = SpectralParams {
+            dense_limit: 100,
+            ..params()
+        };
+        let c = recursive_ncut(&s, &[], &p);
+        assert_eq!(c.k, 3, "{:?}", c.ncut_values);
+        for b in 0..3 {
+            let l = c.labels[b * 150];
+            assert!(c.labels[b * 150..(b + 1) * 150].iter().all(|&x| x == l));
         }
     }
 }

@@ -47,15 +47,17 @@ pub struct SpectralParams {
     /// do not divide by zero. Reconstructed: 1e-6 m, far below odometry noise.
     pub min_sigma_s: f64,
     /// Validity threshold: a 2-way split is accepted only if its normalised
-    /// cut is below this value (Ncut ∈ [0, 2]). Reconstructed: 0.05.
+    /// cut is below this value (Ncut ∈ [0, 2]). Reconstructed: 0.02.
     ///
-    /// Why 0.05: with σ_T = 0.1 a cut through *continuous* activity is never
-    /// free. Cutting a stationary blob or a steadily moving entity in two
-    /// costs Ncut ≈ 0.1–0.2, because neighbouring samples on both sides of the
-    /// cut stay similar. Real structure is an order of magnitude cheaper: a
-    /// pause between phases, a change of place, or robots parting give
-    /// Ncut ≈ 0.001–0.02. 0.05 sits between the two regimes (see the
-    /// `ncut_scale` tests in `ncut.rs`).
+    /// Why 0.02: with `N_T = 100` samples per entity, cutting *continuous*
+    /// activity in two is never cheap, because neighbouring samples on both
+    /// sides of the cut stay similar: the best cut of a stationary blob, of a
+    /// steady straight drive, or of several entities milling in one place
+    /// costs Ncut ≈ 0.025–0.065. Real structure is at least an order of
+    /// magnitude cheaper: a pause between phases, a change of place or
+    /// speed, robots meeting or parting give Ncut ≈ 1e-7–1e-2. 0.02 sits
+    /// below the first regime with some margin (see the `ncut_scale` test in
+    /// `ncut.rs`, which pins these numbers).
     pub max_ncut: f64,
     /// Neither side of an accepted split may have fewer samples. Reconstructed:
     /// 10, i.e. `N_S + 2`, so each part still has a full `N_S` neighbourhood
@@ -70,18 +72,13 @@ pub struct SpectralParams {
     /// Recursive normalised cuts or k-way embedding. Reconstructed:
     /// [`SpectralMode::Recursive`].
     pub mode: SpectralMode,
-    /// Up to this many samples the affinity is a dense matrix; above it a
-    /// sparse one (temporal band of `3 σ_T` intersected with the `knn`
-    /// strongest neighbours). Reconstructed: 1500 (a dense 1500² matrix is
-    /// 18 MB).
+    /// Up to this many samples the affinity is a dense matrix and its
+    /// eigenpairs come from a full dense eigendecomposition (`O(n³)`, about
+    /// 0.3 s at n = 1000); above it the affinity is sparse (temporal band of
+    /// `3 σ_T` intersected with the `knn` strongest neighbours) and faer's
+    /// matrix-free partial eigensolver is used. Reconstructed: 1500 (a dense
+    /// 1500² matrix is 18 MB).
     pub dense_limit: usize,
-    /// Above this many samples the eigenpairs are computed by faer's
-    /// matrix-free partial self-adjoint solver (Krylov–Schur / Lanczos)
-    /// instead of a full `O(n³)` dense eigendecomposition, also for dense
-    /// affinities. Reconstructed: 256, where the full decomposition starts
-    /// to cost more than the few hundred matrix–vector products of the
-    /// partial solver.
-    pub full_eigen_limit: usize,
     /// Neighbours kept per sample in the sparse affinity (before
     /// symmetrisation). Reconstructed: 16 = `2 N_S`, so every sample's
     /// scale-defining neighbourhood is in the graph.
@@ -98,12 +95,11 @@ impl Default for SpectralParams {
             sigma_t: 0.1,
             sigma_s: None,
             min_sigma_s: 1e-6,
-            max_ncut: 0.05,
+            max_ncut: 0.02,
             min_cluster_size: 10,
             max_clusters: 32,
             mode: SpectralMode::Recursive,
             dense_limit: 1500,
-            full_eigen_limit: 256,
             knn: 16,
             seed: 0x6A6F_696E_7470_6C61,
         }
@@ -191,7 +187,6 @@ impl SpectralParams {
                 SpectralMode::Recursive => SpectralMode::Recursive,
             },
             dense_limit: self.dense_limit,
-            full_eigen_limit: self.full_eigen_limit,
             knn: one(self.knn, d.knn),
             seed: self.seed,
         }

@@ -184,7 +184,11 @@ where
             let mut reader_counts = RejectCounts::default();
             let mut max_ms: u64 = 0;
             let mut first_event: Option<(i64, Instant)> = None;
-            let mut sent = 0u64;
+            let cadence = options
+                .config
+                .segment
+                .recluster_every_ms
+                .is_some_and(|c| c > 0);
             let mut last_t_ns: std::collections::HashMap<String, i64> = Default::default();
             // Records wait here until the watermark (latest time less the lateness)
             // passes them, then enter the dataflow in time order at their own time.
@@ -204,7 +208,14 @@ where
                             let before = handles.stats.borrow().reclusterings;
                             let tick_started = Instant::now();
                             input.advance_to(t);
-                            worker.step_while(|| probe.less_than(input.time()));
+                            // With a cadence the plan catches up with the input at every
+                            // tick; in batch mode the segmenter holds its output back to
+                            // the end, so waiting for the probe would never return.
+                            if cadence {
+                                worker.step_while(|| probe.less_than(input.time()));
+                            } else {
+                                worker.step();
+                            }
                             let reclustered = handles.stats.borrow().reclusterings != before;
                             result.borrow_mut().ticks.push(TickTiming {
                                 t_ms: t,
@@ -263,7 +274,6 @@ where
                     }
                 }
                 buffer.entry(t_ms).or_default().push(obs);
-                sent += 1;
                 max_ms = max_ms.max(t_ms);
                 release(
                     max_ms.saturating_sub(lateness),
@@ -271,9 +281,6 @@ where
                     &mut input,
                     worker,
                 );
-                if sent.is_multiple_of(4096) {
-                    worker.step_while(|| probe.less_than(input.time()));
-                }
             }
             release(u64::MAX, &mut buffer, &mut input, worker);
             result.borrow_mut().counts.merge(&reader_counts);

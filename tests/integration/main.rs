@@ -5,6 +5,7 @@
 
 mod bad_input;
 mod incremental;
+mod mrclam;
 mod quality;
 mod real_bags;
 mod truth_isolation;

@@ -1,6 +1,7 @@
-//! Segments every robot's observations into plan steps: windowed spatio-temporal
-//! affinity over resampled trajectories, spectral clustering, and a split where the
-//! recognised behaviour changes. The "detailed" refresh of the plan.
+//! Segments every robot's observations into plan steps: spatio-temporal affinity over
+//! the resampled trajectories of everything seen so far (one window: the whole
+//! history), spectral clustering, and a split where the recognised behaviour changes.
+//! The "detailed" refresh of the plan.
 //!
 //! Input is one stream of [`SegmentInput`]: robot poses, sightings of tracked objects
 //! (boxes), events and coherences, all exchanged to worker 0 (one interacting group;

@@ -242,47 +242,27 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 
 /// Writes the intermediate streams of a run as Parquet files; returns one line per file.
 pub fn write_exports(dir: &std::path::Path, out: &RunOutput) -> anyhow::Result<Vec<String>> {
-    use jointplan_io::arrow::write_parquet;
+    fn put<T: jointplan_schemas::ArrowRecord>(
+        dir: &std::path::Path,
+        name: &str,
+        rows: &[T],
+        lines: &mut Vec<String>,
+    ) -> anyhow::Result<()> {
+        let path = dir.join(name);
+        jointplan_io::arrow::write_parquet(&path, rows)
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        lines.push(format!("{} ({} rows)", path.display(), rows.len()));
+        Ok(())
+    }
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let empty = jointplan_dataflows::run::Exports::default();
     let ex = out.exports.as_ref().unwrap_or(&empty);
     let mut lines = Vec::new();
-    let mut put =
-        |name: &str, rows: usize, result: jointplan_io::Result<()>| -> anyhow::Result<()> {
-            let path = dir.join(name);
-            result.with_context(|| format!("cannot write {}", path.display()))?;
-            lines.push(format!("{} ({rows} rows)", path.display()));
-            Ok(())
-        };
-    put(
-        "poses.parquet",
-        ex.poses.len(),
-        write_parquet(dir.join("poses.parquet"), &ex.poses),
-    )?;
-    put(
-        "percepts.parquet",
-        ex.percepts.len(),
-        write_parquet(dir.join("percepts.parquet"), &ex.percepts),
-    )?;
-    put(
-        "events.parquet",
-        ex.events.len(),
-        write_parquet(dir.join("events.parquet"), &ex.events),
-    )?;
-    put(
-        "coherences.parquet",
-        ex.coherences.len(),
-        write_parquet(dir.join("coherences.parquet"), &ex.coherences),
-    )?;
-    put(
-        "assignments.parquet",
-        ex.assignments.len(),
-        write_parquet(dir.join("assignments.parquet"), &ex.assignments),
-    )?;
-    put(
-        "plan_steps.parquet",
-        out.plan.steps.len(),
-        write_parquet(dir.join("plan_steps.parquet"), &out.plan.steps),
-    )?;
+    put(dir, "poses.parquet", &ex.poses, &mut lines)?;
+    put(dir, "percepts.parquet", &ex.percepts, &mut lines)?;
+    put(dir, "events.parquet", &ex.events, &mut lines)?;
+    put(dir, "coherences.parquet", &ex.coherences, &mut lines)?;
+    put(dir, "assignments.parquet", &ex.assignments, &mut lines)?;
+    put(dir, "plan_steps.parquet", &out.plan.steps, &mut lines)?;
     Ok(lines)
 }

@@ -106,6 +106,10 @@ struct WorkerResult {
     ticks: Vec<TickTiming>,
 }
 
+/// Without `sync_every_tick`, the driver steps the dataflow once per this many input
+/// times.
+const STEP_EVERY_ADVANCES: u64 = 64;
+
 type SharedSource = Arc<Mutex<Option<Box<dyn Iterator<Item = SourceItem> + Send>>>>;
 
 /// Runs the pipeline over `source`.
@@ -193,10 +197,11 @@ where
             // Records wait here until the watermark (latest time less the lateness)
             // passes them, then enter the dataflow in time order at their own time.
             let mut buffer: BTreeMap<u64, Vec<Observation>> = BTreeMap::new();
-            let release = |upto: u64,
-                           buffer: &mut BTreeMap<u64, Vec<Observation>>,
-                           input: &mut InputHandleVec<u64, Observation>,
-                           worker: &mut timely::worker::Worker| {
+            let mut advances: u64 = 0;
+            let mut release = |upto: u64,
+                               buffer: &mut BTreeMap<u64, Vec<Observation>>,
+                               input: &mut InputHandleVec<u64, Observation>,
+                               worker: &mut timely::worker::Worker| {
                 while let Some(entry) = buffer.first_entry() {
                     if *entry.key() > upto {
                         break;
@@ -224,7 +229,13 @@ where
                             });
                         } else {
                             input.advance_to(t);
-                            worker.step();
+                            // Let the dataflow catch up now and then, not at every tick:
+                            // operators then see many times per activation, which is where
+                            // timely and differential are efficient.
+                            advances += 1;
+                            if advances % STEP_EVERY_ADVANCES == 0 {
+                                worker.step();
+                            }
                         }
                     }
                     input.send_batch(&mut batch);

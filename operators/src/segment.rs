@@ -118,8 +118,14 @@ pub struct SegmentStats {
 
 #[derive(Debug, Default)]
 struct RobotTrack {
+    /// Poses `(t_ns, x, y)`, in time order.
     ticks: Vec<(i64, f64, f64)>,
-    coherence: BTreeMap<i64, [bool; 5]>,
+    /// Coherences of each tick, aligned with `ticks`.
+    rows: Vec<[bool; 5]>,
+    /// Coherences that arrived before their tick's pose.
+    early: BTreeMap<i64, [bool; 5]>,
+    /// The segment each tick is assigned to, `(start_ns, cluster)`, aligned with `ticks`.
+    assigned: Vec<(i64, u32)>,
 }
 
 /// The segmentation state: everything seen so far, and the assignment last emitted.
@@ -129,7 +135,6 @@ pub struct Segmenter {
     robots: BTreeMap<String, RobotTrack>,
     objects: BTreeMap<String, Vec<(i64, f64, f64)>>,
     events: Vec<Event>,
-    current: HashMap<(String, i64), SegKey>,
     last_segment: HashMap<String, SegKey>,
     next_cluster: u32,
     stats: SegmentStats,
@@ -143,7 +148,6 @@ impl Segmenter {
             robots: BTreeMap::new(),
             objects: BTreeMap::new(),
             events: Vec::new(),
-            current: HashMap::new(),
             last_segment: HashMap::new(),
             next_cluster: 0,
             stats: SegmentStats::default(),
@@ -169,6 +173,9 @@ impl Segmenter {
                     return;
                 }
                 track.ticks.push((p.t_ns, p.x, p.y));
+                track
+                    .rows
+                    .push(track.early.remove(&p.t_ns).unwrap_or_default());
                 let key = match self.last_segment.get(&p.robot) {
                     Some(k) => k.clone(),
                     None => {
@@ -178,7 +185,7 @@ impl Segmenter {
                         k
                     }
                 };
-                self.current.insert((p.robot.clone(), p.t_ns), key.clone());
+                track.assigned.push((key.1, key.2));
                 out.push((((p.robot, p.t_ns), key), 1));
                 self.stats.updates += 1;
             }
@@ -193,7 +200,10 @@ impl Segmenter {
             SegmentInput::Event(e) => self.events.push(e),
             SegmentInput::Coherence(c) => {
                 let track = self.robots.entry(c.robot).or_default();
-                let row = track.coherence.entry(c.t_ns).or_default();
+                let row = match track.ticks.binary_search_by_key(&c.t_ns, |t| t.0) {
+                    Ok(i) => &mut track.rows[i],
+                    Err(_) => track.early.entry(c.t_ns).or_default(),
+                };
                 row[c.hypothesis.index()] = c.coherent;
             }
         }
@@ -289,10 +299,8 @@ impl Segmenter {
         let mut overlap: BTreeMap<(u32, u32), u64> = BTreeMap::new();
         for (robot, labels) in &raw {
             let track = &self.robots[robot];
-            for (i, &label) in labels.iter().enumerate() {
-                if let Some(old) = self.current.get(&(robot.clone(), track.ticks[i].0)) {
-                    *overlap.entry((label, old.2)).or_default() += 1;
-                }
+            for (&label, old) in labels.iter().zip(&track.assigned) {
+                *overlap.entry((label, old.1)).or_default() += 1;
             }
         }
         let mut pairs: Vec<((u32, u32), u64)> = overlap.into_iter().collect();
@@ -321,7 +329,9 @@ impl Segmenter {
         // Segments per robot, and the differences against what was emitted.
         let min_run = self.params.min_step_ticks.max(1);
         for (robot, labels) in raw {
-            let track = &self.robots[&robot];
+            let Some(track) = self.robots.get_mut(&robot) else {
+                continue;
+            };
             let mut clusters: Vec<u32> = labels
                 .iter()
                 .map(|l| stable.get(l).copied().unwrap_or(0))
@@ -340,23 +350,20 @@ impl Segmenter {
                 if i > 0 && (clusters[i] != clusters[i - 1] || behaviour[i] != behaviour[i - 1]) {
                     start = i;
                 }
-                let key: SegKey = (robot.clone(), track.ticks[start].0, clusters[i]);
-                let at = (robot.clone(), track.ticks[i].0);
-                match self.current.get(&at) {
-                    Some(old) if *old == key => {}
-                    old => {
-                        if let Some(old) = old {
-                            out.push(((at.clone(), old.clone()), -1));
-                        }
-                        out.push(((at.clone(), key.clone()), 1));
-                        self.stats.updates += 1;
-                        self.current.insert(at, key.clone());
-                    }
+                let key = (track.ticks[start].0, clusters[i]);
+                let old = track.assigned[i];
+                if old != key {
+                    let at = (robot.clone(), track.ticks[i].0);
+                    out.push(((at.clone(), (robot.clone(), old.0, old.1)), -1));
+                    out.push(((at, (robot.clone(), key.0, key.1)), 1));
+                    self.stats.updates += 1;
+                    track.assigned[i] = key;
                 }
                 last_key = Some(key);
             }
-            if let Some(k) = last_key {
-                self.last_segment.insert(robot, k);
+            if let Some((start_ns, cluster)) = last_key {
+                self.last_segment
+                    .insert(robot.clone(), (robot, start_ns, cluster));
             }
         }
         self.stats.reclusterings += 1;
@@ -429,11 +436,7 @@ fn behaviour_labels(track: &RobotTrack, w: usize) -> Vec<u32> {
         Hypothesis::Search,
         Hypothesis::Idle,
     ];
-    let rows: Vec<[bool; 5]> = track
-        .ticks
-        .iter()
-        .map(|t| track.coherence.get(&t.0).copied().unwrap_or_default())
-        .collect();
+    let rows = &track.rows;
     let n = rows.len();
     let mut prefix = vec![[0u32; 5]; n + 1];
     for i in 0..n {

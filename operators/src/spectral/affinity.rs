@@ -221,6 +221,12 @@ impl Affinity {
     /// Row sums `d_i = Σ_j W_ij`.
     #[must_use]
     pub fn degrees(&self) -> Vec<f64> {
+        if let Self::Dense(m) = self {
+            // Symmetric: row sums are column sums, and columns are contiguous.
+            return (0..m.ncols())
+                .map(|j| m.col_as_slice(j).iter().sum())
+                .collect();
+        }
         (0..self.n())
             .map(|i| {
                 let mut d = 0.0;
@@ -252,9 +258,16 @@ impl Affinity {
     /// representation.
     pub(crate) fn restrict(&self, nodes: &[usize]) -> Self {
         match self {
-            Self::Dense(_) => Self::Dense(Mat::from_fn(nodes.len(), nodes.len(), |a, b| {
-                self.get(nodes[a], nodes[b])
-            })),
+            Self::Dense(m) => {
+                let mut out = Mat::zeros(nodes.len(), nodes.len());
+                for (b, &j) in nodes.iter().enumerate() {
+                    let src = m.col_as_slice(j);
+                    for (dst, &i) in out.col_as_slice_mut(b).iter_mut().zip(nodes) {
+                        *dst = src[i];
+                    }
+                }
+                Self::Dense(out)
+            }
             Self::Sparse(s) => {
                 let mut new_index = vec![usize::MAX; s.n()];
                 for (k, &i) in nodes.iter().enumerate() {
@@ -457,12 +470,77 @@ impl Prepared {
         let dt = self.tau[i] - self.tau[j];
         let e = dist2(self.xy[i], self.xy[j]) / (self.sigma[i] * self.sigma[j])
             + dt * dt * self.inv_two_sigma_t2;
-        let w = (-e).exp();
+        let w = exp_neg(e);
         if w.is_finite() {
             w
         } else {
             0.0
         }
+    }
+
+    /// `out[i - lo] = kernel(i, j)` for `i` in `lo..n`, in a loop the compiler
+    /// vectorises.
+    fn kernel_column(&self, j: usize, lo: usize, out: &mut Vec<f64>) {
+        let [xj, yj] = self.xy[j];
+        let (tj, sj) = (self.tau[j], self.sigma[j]);
+        let c = self.inv_two_sigma_t2;
+        out.clear();
+        out.extend(
+            self.xy[lo..]
+                .iter()
+                .zip(&self.tau[lo..])
+                .zip(&self.sigma[lo..])
+                .map(|((&[x, y], &t), &s)| {
+                    let (dx, dy, dt) = (x - xj, y - yj, t - tj);
+                    let e = (dx * dx + dy * dy) / (s * sj) + dt * dt * c;
+                    let w = exp_neg(e);
+                    if w.is_finite() {
+                        w
+                    } else {
+                        0.0
+                    }
+                }),
+        );
+    }
+}
+
+/// `e^{-x}` for `x ≥ 0` (and NaN for NaN), to within 2 ulp of the correctly rounded
+/// value, in straight-line code that vectorises: `x` is split as `k ln 2 + r` with
+/// `|r| ≤ ln 2 / 2`, `e^{-r}` is a degree-13 Taylor polynomial (truncation below
+/// 1e-17) and `2^{-k}` is built from its exponent bits. Results below `e^{-708}` (the
+/// smallest normal number's order) flush to 0: affinities that small are far below
+/// any edge the clustering can see.
+#[inline]
+pub(crate) fn exp_neg(x: f64) -> f64 {
+    const LOG2E: f64 = std::f64::consts::LOG2_E;
+    // ln 2 split so that k · LN2_HI is exact for |k| < 2^20.
+    const LN2_HI: f64 = 6.931_471_803_691_238e-1;
+    const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+    let big = !(x <= 708.0); // NaN too
+    let x = x.min(708.0);
+    let k = (x * LOG2E + 0.5).floor();
+    let r = (k * LN2_HI - x) + k * LN2_LO; // -x - (-k ln 2) = r, |r| ≤ ln2/2
+                                           // Horner for Σ r^n / n!, n = 0..=13.
+    let mut p = 1.0 / 6_227_020_800.0;
+    p = p * r + 1.0 / 479_001_600.0;
+    p = p * r + 1.0 / 39_916_800.0;
+    p = p * r + 1.0 / 3_628_800.0;
+    p = p * r + 1.0 / 362_880.0;
+    p = p * r + 1.0 / 40_320.0;
+    p = p * r + 1.0 / 5_040.0;
+    p = p * r + 1.0 / 720.0;
+    p = p * r + 1.0 / 120.0;
+    p = p * r + 1.0 / 24.0;
+    p = p * r + 1.0 / 6.0;
+    p = p * r + 0.5;
+    p = p * r + 1.0;
+    p = p * r + 1.0;
+    // 2^{-k}, k in [0, 1022] here (negative k only for x < 0.35, k ≥ -1).
+    let scale = f64::from_bits(((1023.0 - k) as u64) << 52);
+    if big {
+        0.0
+    } else {
+        p * scale
     }
 }
 
@@ -549,9 +627,11 @@ pub fn dense_affinity(
     let n = samples.len();
     let prep = Prepared::new(samples, &p);
     let mut w = Mat::zeros(n, n);
+    let mut col = Vec::with_capacity(n);
     for j in 0..n {
-        for i in j + 1..n {
-            let v = prep.kernel(i, j);
+        prep.kernel_column(j, j + 1, &mut col);
+        for (k, &v) in col.iter().enumerate() {
+            let i = j + 1 + k;
             w[(i, j)] = v;
             w[(j, i)] = v;
         }
@@ -641,6 +721,22 @@ pub fn build_affinity(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn exp_neg_matches_libm() {
+        let mut worst: f64 = 0.0;
+        for i in 0..2_000_000u32 {
+            let x = f64::from(i) * 708.0 / 2_000_000.0;
+            let want = (-x).exp();
+            let got = exp_neg(x);
+            worst = worst.max(((got - want) / want).abs());
+        }
+        assert!(worst < 4.5e-16, "worst relative error {worst:e}");
+        assert_eq!(exp_neg(0.0), 1.0);
+        assert_eq!(exp_neg(709.0), 0.0);
+        assert_eq!(exp_neg(f64::INFINITY), 0.0);
+        assert_eq!(exp_neg(f64::NAN), 0.0);
+    }
 
     fn s(entity: u32, x: f64, y: f64, t: f64) -> Sample {
         Sample { entity, x, y, t }

@@ -63,6 +63,9 @@ pub enum EigenMethod {
     Full,
     /// Matrix-free partial eigendecomposition (Krylov–Schur).
     Partial,
+    /// Lanczos on the dense deflated `N` for the Fiedler pair only
+    /// ([`super::lanczos::fiedler_pair`]); other `k`, and sparse affinities, use `Full`.
+    Lanczos,
 }
 
 /// Flips each column so its entry of largest magnitude is positive.
@@ -367,6 +370,9 @@ pub fn smallest_eigenpairs(
     let k = k.min(n);
     if method == EigenMethod::Partial && k >= 1 && n > PARTIAL_MIN_SUBSPACE {
         return partial_smallest(aff, norm, k, seed);
+    }
+    if method == EigenMethod::Lanczos && k == 2 && matches!(aff, Affinity::Dense(_)) {
+        return super::lanczos::fiedler_pair(aff, norm, seed);
     }
     let l = normalized_laplacian(aff, norm);
     let all = symmetric_eigen(l.as_ref())?;

@@ -83,6 +83,24 @@ pub fn normalized_affinity(aff: &Affinity, norm: &DegreeNormalization) -> Mat<f6
     let n = aff.n();
     let s = &norm.inv_sqrt_degrees;
     let mut m = Mat::zeros(n, n);
+    if let Affinity::Dense(w) = aff {
+        if s.len() == n {
+            // Symmetric: fill column by column from W's contiguous columns.
+            for j in 0..n {
+                let col = m.col_as_slice_mut(j);
+                if norm.is_isolated(j) {
+                    col[j] = 1.0;
+                    continue;
+                }
+                let sj = s[j];
+                for ((out, &wij), &si) in col.iter_mut().zip(w.col_as_slice(j)).zip(s) {
+                    *out = si * wij * sj;
+                }
+                col[j] = 0.0;
+            }
+            return m;
+        }
+    }
     for i in 0..n {
         if norm.is_isolated(i) {
             m[(i, i)] = 1.0;

@@ -20,6 +20,7 @@
 //! * [`affinity`]: [`Sample`], [`EventLink`], dense and sparse affinities.
 //! * [`laplacian`]: degree normalisation and the matrix-free operator.
 //! * [`eigen`]: dense and partial (Krylov–Schur) eigensolvers, via faer.
+//! * [`lanczos`]: the Fiedler pair of a dense affinity by Lanczos iteration.
 //! * [`ncut`]: recursive 2-way normalised cuts.
 //! * [`kway`]: Ng–Jordan–Weiss k-way clustering.
 //!
@@ -49,6 +50,7 @@ mod cluster;
 pub mod eigen;
 mod error;
 pub mod kway;
+pub mod lanczos;
 pub mod laplacian;
 pub mod ncut;
 mod params;

@@ -38,6 +38,11 @@ use super::params::SpectralParams;
 /// spectral gap the dense solver resolves.
 pub const EDGE_EPS: f64 = 1e-8;
 
+/// Dense clusters above this many samples get their Fiedler vector by Lanczos
+/// iteration ([`super::lanczos`]); smaller ones by a full decomposition, which is as
+/// cheap there.
+pub const LANCZOS_MIN: usize = 48;
+
 /// A 2-way split of a cluster's samples.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Split {
@@ -247,14 +252,17 @@ pub fn best_split_of(aff: &Affinity, tau: &[f64], params: &SpectralParams) -> Op
         return None;
     }
     let norm = DegreeNormalization::new(core_aff);
-    let method = if matches!(core_aff, Affinity::Sparse(_)) {
-        EigenMethod::Partial
-    } else {
-        EigenMethod::Full
+    let method = match core_aff {
+        Affinity::Sparse(_) => EigenMethod::Partial,
+        Affinity::Dense(_) if m > LANCZOS_MIN => EigenMethod::Lanczos,
+        Affinity::Dense(_) => EigenMethod::Full,
     };
     let pairs = match smallest_eigenpairs(core_aff, &norm, 2, method, p.seed) {
         Ok(e) => e,
-        Err(_) if method == EigenMethod::Partial && m <= p.dense_limit => {
+        Err(_)
+            if method == EigenMethod::Lanczos
+                || (method == EigenMethod::Partial && m <= p.dense_limit) =>
+        {
             smallest_eigenpairs(core_aff, &norm, 2, EigenMethod::Full, p.seed).ok()?
         }
         Err(_) => return None,

@@ -233,7 +233,7 @@ where
                             // operators then see many times per activation, which is where
                             // timely and differential are efficient.
                             advances += 1;
-                            if advances % STEP_EVERY_ADVANCES == 0 {
+                            if advances.is_multiple_of(STEP_EVERY_ADVANCES) {
                                 worker.step();
                             }
                         }

@@ -516,7 +516,7 @@ pub(crate) fn exp_neg(x: f64) -> f64 {
     // ln 2 split so that k · LN2_HI is exact for |k| < 2^20.
     const LN2_HI: f64 = 6.931_471_803_691_238e-1;
     const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
-    let big = !(x <= 708.0); // NaN too
+    let big = x.is_nan() || x > 708.0;
     let x = x.min(708.0);
     let k = (x * LOG2E + 0.5).floor();
     let r = (k * LN2_HI - x) + k * LN2_LO; // -x - (-k ln 2) = r, |r| ≤ ln2/2

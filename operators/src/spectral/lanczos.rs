@@ -180,7 +180,7 @@ fn tridiagonal_eigenvector(alpha: &[f64], beta: &[f64], theta: f64) -> Vec<f64> 
             d[i + 1] = tmp - l * d[i + 1];
             if i + 1 < m - 1 {
                 du2[i] = du[i + 1];
-                du[i + 1] = -l * du[i + 1];
+                du[i + 1] *= -l;
             }
         }
         dl[i] = 0.0;
@@ -268,8 +268,8 @@ fn lanczos_top(
             .iter()
             .fold(0.0f64, |x, &y| x.max(y.abs()))
             .max(f64::MIN_POSITIVE);
-        let last = step + 1 == steps || !(b > 1e-12 * scale);
-        if last || m % CHECK_EVERY == 0 {
+        let last = step + 1 == steps || b.is_nan() || b <= 1e-12 * scale;
+        if last || m.is_multiple_of(CHECK_EVERY) {
             let theta = largest_eigenvalue(&alpha, &beta);
             let s = tridiagonal_eigenvector(&alpha, &beta, theta);
             let residual = b * s[m - 1].abs();

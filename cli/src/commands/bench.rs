@@ -1,11 +1,14 @@
 //! `jointplan bench`: throughput and latency figures, and incremental against
 //! from-scratch. Reports; asserts nothing (machines are shared and noisy).
 //!
-//! Figures: records/s replaying a simulated trial and a simulated team; wall time per
-//! sparse revision (an input tick that does not re-cluster) and per re-clustering
-//! tick, in a run that brings the plan up to date after every tick as in live use;
-//! and the total cost of keeping the plan current incrementally against recomputing
-//! it from scratch (a batch run over everything so far) at the same cadence.
+//! Figures, on a simulated trial: records/s replaying it (and a simulated team); wall
+//! time per sparse revision (an input tick that does not re-cluster) and per
+//! re-clustering tick, in a run that brings the plan up to date after every tick as in
+//! live use; and the total cost of keeping the plan current that way against
+//! recomputing it from scratch (a batch run over everything so far) at every tick, and
+//! at every re-clustering boundary. On MRCLAM Dataset 7 (when `../shared` is there):
+//! load time, replay with re-clustering every 5 s of event time on 1 and 2 workers, one
+//! batch plan, and a batch plan from scratch at every 5 s boundary.
 
 use std::time::{Duration, Instant};
 
@@ -34,9 +37,62 @@ pub struct Args {
     /// Worker counts to measure the trial replay with.
     #[arg(long, value_delimiter = ',', default_value = "1,2")]
     pub workers: Vec<usize>,
-    /// Skip the from-scratch comparison (it runs one batch plan per cadence boundary).
+    /// Skip the from-scratch comparisons (they run one batch plan per tick, and per
+    /// cadence boundary).
     #[arg(long)]
     pub no_scratch: bool,
+    /// An MRCLAM folder to measure (default: Dataset 7 under `../shared`, if present).
+    #[arg(long, value_name = "DIR")]
+    pub mrclam: Option<std::path::PathBuf>,
+    /// Skip the MRCLAM figures.
+    #[arg(long)]
+    pub no_mrclam: bool,
+    /// Skip the simulated team.
+    #[arg(long)]
+    pub no_team: bool,
+}
+
+/// Total wall time of batch plans from scratch over every prefix `obs[..=i]` that ends
+/// at one of `cuts` (times in ns, ascending); returns the time and the number of plans.
+fn from_scratch(
+    obs: &[Observation],
+    cuts: &[i64],
+    config: &Config,
+) -> anyhow::Result<(Duration, usize)> {
+    let batch = Config {
+        segment: jointplan_operators::segment::SegmentParams {
+            recluster_every_ms: None,
+            ..config.segment.clone()
+        },
+        ..config.clone()
+    };
+    let mut total = Duration::ZERO;
+    for &cut in cuts {
+        let upto = obs.partition_point(|o| o.t_ns <= cut);
+        let started = Instant::now();
+        run_pipeline(source(&obs[..upto]), options(&batch, 1))?;
+        total += started.elapsed();
+    }
+    Ok((total, cuts.len()))
+}
+
+/// Re-clustering boundaries (ns) every `every_ms` of event time over `obs`, and its end.
+fn boundaries(obs: &[Observation], every_ms: i64) -> Vec<i64> {
+    let (Some(first), Some(last)) = (
+        obs.iter().map(|o| o.t_ns).min(),
+        obs.iter().map(|o| o.t_ns).max(),
+    ) else {
+        return Vec::new();
+    };
+    let every = every_ms.max(1) * 1_000_000;
+    let mut out = Vec::new();
+    let mut b = (first / 1_000_000).div_euclid(every_ms.max(1)) * every + every;
+    while b < last {
+        out.push(b);
+        b += every;
+    }
+    out.push(last);
+    out
 }
 
 fn source(obs: &[Observation]) -> impl Iterator<Item = SourceItem> + Send + 'static {
@@ -122,24 +178,26 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             one_worker = Some(d);
         }
     }
-    let team = simulate(&SimConfig::team(
-        args.team,
-        (args.team / 2).max(1),
-        args.seed,
-    ))
-    .context("simulating the team")?;
-    let team_config = Config {
-        task: Some(team.task.clone()),
-        ..Config::default()
-    };
-    for &w in &args.workers {
-        throughput(
-            &format!("replay/team{}/workers_{w}", args.team),
-            &team.observations,
-            &team_config,
-            w,
-            args.repeat.min(3),
-        )?;
+    if !args.no_team {
+        let team = simulate(&SimConfig::team(
+            args.team,
+            (args.team / 2).max(1),
+            args.seed,
+        ))
+        .context("simulating the team")?;
+        let team_config = Config {
+            task: Some(team.task.clone()),
+            ..Config::default()
+        };
+        for &w in &args.workers {
+            throughput(
+                &format!("replay/team{}/workers_{w}", args.team),
+                &team.observations,
+                &team_config,
+                w,
+                args.repeat.min(3),
+            )?;
+        }
     }
 
     println!("\n-- live: plan brought up to date after every tick");
@@ -184,42 +242,110 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     );
 
     if !args.no_scratch {
-        println!("\n-- from scratch: a batch plan over everything so far, at every re-clustering boundary");
+        let mut obs = trial.observations.clone();
+        obs.sort_by_key(|o| o.t_ns);
+        let mut ticks: Vec<i64> = obs.iter().map(|o| o.t_ns).collect();
+        ticks.dedup();
         let every_ms = config.segment.recluster_every_ms.unwrap_or(5_000).max(1) as i64;
-        let batch = Config {
-            segment: jointplan_operators::segment::SegmentParams {
-                recluster_every_ms: None,
-                ..config.segment.clone()
-            },
-            ..config.clone()
-        };
-        let t0 = trial.observations.first().map_or(0, |o| o.t_ns);
-        let t1 = trial.observations.last().map_or(0, |o| o.t_ns);
-        let mut boundary_ms = (t0 / 1_000_000).div_euclid(every_ms) * every_ms + every_ms;
-        let mut scratch = Duration::ZERO;
-        let mut runs = 0;
-        while boundary_ms * 1_000_000 <= t1 + every_ms * 1_000_000 {
-            let upto: Vec<Observation> = trial
-                .observations
-                .iter()
-                .filter(|o| o.t_ns / 1_000_000 <= boundary_ms)
-                .cloned()
-                .collect();
-            let started = Instant::now();
-            run_pipeline(source(&upto), options(&batch, 1))?;
-            scratch += started.elapsed();
-            runs += 1;
-            boundary_ms += every_ms;
-        }
+        let incremental_s = (incremental_total as f64 * 1e-9).max(1e-9);
+        println!("\n-- from scratch: a batch plan over everything so far");
+        let (per_tick, n) = from_scratch(&obs, &ticks, &config)?;
         println!(
-            "from scratch, whole trial                     {:>8.1} ms over {runs} plans",
-            scratch.as_secs_f64() * 1e3
+            "from scratch at every tick                    {:>8.1} ms over {n} plans",
+            per_tick.as_secs_f64() * 1e3
         );
-        let ratio = scratch.as_secs_f64() / (incremental_total as f64 * 1e-9).max(1e-9);
-        println!("ratio from-scratch / incremental              {ratio:>8.1}x");
+        println!(
+            "ratio from-scratch / incremental, every tick  {:>8.1}x",
+            per_tick.as_secs_f64() / incremental_s
+        );
+        let (per_boundary, n) = from_scratch(&obs, &boundaries(&obs, every_ms), &config)?;
+        println!(
+            "from scratch at every {:>4.1} s boundary        {:>8.1} ms over {n} plans",
+            every_ms as f64 * 1e-3,
+            per_boundary.as_secs_f64() * 1e3
+        );
+        println!(
+            "ratio from-scratch / incremental, boundaries  {:>8.1}x",
+            per_boundary.as_secs_f64() / incremental_s
+        );
+    }
+    let mrclam = args.mrclam.clone().or_else(|| {
+        let d = std::path::PathBuf::from("../shared/datasets/mrclam/MRCLAM_Dataset7");
+        d.is_dir().then_some(d)
+    });
+    if let (Some(dir), false) = (mrclam, args.no_mrclam) {
+        bench_mrclam(&dir, &args)?;
     }
     if let Some(d) = one_worker {
         println!("\ntrial replay, 1 worker: {:.1} ms", d.as_secs_f64() * 1e3);
+    }
+    Ok(())
+}
+
+/// The MRCLAM figures (see the module docs).
+fn bench_mrclam(dir: &std::path::Path, args: &Args) -> anyhow::Result<()> {
+    use jointplan_datasets::mrclam::{load, MrclamOptions};
+    use jointplan_schemas::ObjectKind;
+    println!("\n-- MRCLAM: {}", dir.display());
+    let started = Instant::now();
+    let data = load(dir, &MrclamOptions::default())
+        .with_context(|| format!("cannot load {}", dir.display()))?;
+    let load_wall = started.elapsed();
+    let rows: u64 = data.files.iter().map(|f| f.counts.read()).sum();
+    println!(
+        "load (parse, aggregate into 0.5 s ticks)      {:>8.1} ms  {rows} rows, {} observations",
+        load_wall.as_secs_f64() * 1e3,
+        data.observations.len()
+    );
+    let mut config = Config::default();
+    config.hammer.approach_kinds = vec![ObjectKind::Robot, ObjectKind::Landmark];
+    let obs = data.observations;
+    for &w in &args.workers {
+        let mut walls = Vec::new();
+        let mut last = None;
+        for _ in 0..args.repeat.clamp(1, 3) {
+            let started = Instant::now();
+            last = Some(run_pipeline(source(&obs), options(&config, w))?);
+            walls.push(started.elapsed());
+        }
+        let m = median(walls);
+        let (k, reclusterings, recluster_ms) = last.map_or((0, 0, 0.0), |o| {
+            (
+                o.plan.clusters,
+                o.stats.reclusterings,
+                o.stats.recluster_wall_ns as f64 * 1e-6,
+            )
+        });
+        println!(
+            "replay, re-cluster every 5 s, workers_{w}       {:>8.1} ms  ({reclusterings} re-clusterings, {recluster_ms:.0} ms; {k} clusters)",
+            m.as_secs_f64() * 1e3
+        );
+        println!(
+            "  with loading                                {:>8.1} ms",
+            (m + load_wall).as_secs_f64() * 1e3
+        );
+    }
+    let batch = Config {
+        segment: jointplan_operators::segment::SegmentParams {
+            recluster_every_ms: None,
+            ..config.segment.clone()
+        },
+        ..config.clone()
+    };
+    let started = Instant::now();
+    run_pipeline(source(&obs), options(&batch, 1))?;
+    println!(
+        "one batch plan at the end                     {:>8.1} ms",
+        started.elapsed().as_secs_f64() * 1e3
+    );
+    if !args.no_scratch {
+        let mut sorted = obs.clone();
+        sorted.sort_by_key(|o| o.t_ns);
+        let (total, n) = from_scratch(&sorted, &boundaries(&sorted, 5_000), &config)?;
+        println!(
+            "from scratch at every 5 s boundary            {:>8.1} ms over {n} plans",
+            total.as_secs_f64() * 1e3
+        );
     }
     Ok(())
 }

@@ -333,12 +333,11 @@ pub fn fiedler_pair(aff: &Affinity, norm_: &DegreeNormalization, seed: u64) -> R
     if v1.iter().all(|&v| v == 0.0) {
         return Err(SpectralError::EigenNoConvergence { n });
     }
-    let mut nm = normalized_affinity(aff, norm_);
-    if !nm.is_all_finite() {
+    // L + εI = (1 + ε) I - N.
+    let mut shifted = normalized_affinity(aff, norm_);
+    if !shifted.is_all_finite() {
         return Err(SpectralError::NonFinite);
     }
-    // L + εI = (1 + ε) I - N, in place of N.
-    let mut shifted = nm.clone();
     for j in 0..n {
         for v in shifted.col_as_slice_mut(j) {
             *v = -*v;
@@ -362,6 +361,7 @@ pub fn fiedler_pair(aff: &Affinity, norm_: &DegreeNormalization, seed: u64) -> R
     let (lambda2, y) = match lambda2 {
         Some(found) => found,
         None => {
+            let nm = normalized_affinity(aff, norm_);
             let found = lanczos_top(
                 &v1,
                 |q, w| matmul(w.as_mut(), Accum::Replace, nm.as_ref(), q, 1.0, Par::Seq),
@@ -373,10 +373,9 @@ pub fn fiedler_pair(aff: &Affinity, norm_: &DegreeNormalization, seed: u64) -> R
             (1.0 - found.0, found.1)
         }
     };
-    nm = Mat::from_fn(n, 2, |i, j| if j == 0 { v1[i] } else { y[i] });
     Ok(EigenPairs {
         values: vec![0.0, lambda2.clamp(0.0, 2.0)],
-        vectors: nm,
+        vectors: Mat::from_fn(n, 2, |i, j| if j == 0 { v1[i] } else { y[i] }),
     })
 }
 

@@ -54,6 +54,25 @@ pub struct Split {
     pub ncut: f64,
 }
 
+/// `Σ a_i b_i` with four accumulators (vectorises; fixed order, so repeatable).
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let mut acc = [0.0f64; 4];
+    let mut ca = a.chunks_exact(4);
+    let mut cb = b.chunks_exact(4);
+    for (x, y) in (&mut ca).zip(&mut cb) {
+        for k in 0..4 {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    let tail: f64 = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(x, y)| x * y)
+        .sum();
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
+}
+
 /// `c / a` with `0 / 0 = 0` (an empty-volume side with no cut costs nothing).
 fn ratio(cut: f64, assoc: f64) -> f64 {
     if assoc > 0.0 {
@@ -71,6 +90,22 @@ fn ratio(cut: f64, assoc: f64) -> f64 {
 pub fn ncut_value(aff: &Affinity, in_a: &[bool]) -> f64 {
     let side = |i: usize| in_a.get(i).copied().unwrap_or(false);
     let (mut cut, mut assoc_a, mut assoc_b) = (0.0, 0.0, 0.0);
+    if let Affinity::Dense(m) = aff {
+        // Column by column (W is symmetric), with B as a 0/1 mask: vectorises.
+        let n = m.ncols();
+        let in_b: Vec<f64> = (0..n).map(|j| f64::from(u8::from(!side(j)))).collect();
+        for i in 0..n {
+            let col = m.col_as_slice(i);
+            let d: f64 = col.iter().sum();
+            if side(i) {
+                assoc_a += d;
+                cut += dot(col, &in_b);
+            } else {
+                assoc_b += d;
+            }
+        }
+        return ratio(cut, assoc_a) + ratio(cut, assoc_b);
+    }
     for i in 0..aff.n() {
         let a = side(i);
         aff.for_each_in_row(i, |j, w| {
@@ -95,6 +130,25 @@ pub fn connected_components(aff: &Affinity, min_weight: f64) -> (Vec<usize>, usi
     let mut comp = vec![usize::MAX; n];
     let mut count = 0;
     let mut stack = Vec::new();
+    if let Affinity::Dense(m) = aff {
+        for root in 0..n {
+            if comp[root] != usize::MAX {
+                continue;
+            }
+            comp[root] = count;
+            stack.push(root);
+            while let Some(i) = stack.pop() {
+                for (j, &w) in m.col_as_slice(i).iter().enumerate() {
+                    if w > min_weight && comp[j] == usize::MAX {
+                        comp[j] = count;
+                        stack.push(j);
+                    }
+                }
+            }
+            count += 1;
+        }
+        return (comp, count);
+    }
     for root in 0..n {
         if comp[root] != usize::MAX {
             continue;
@@ -141,17 +195,31 @@ pub fn sweep_split(
     let mut in_a = vec![false; n];
     let (mut cut, mut assoc) = (0.0f64, 0.0f64);
     let mut best: Option<(usize, f64)> = None;
+    // Dense: +1 outside A, -1 inside, so moving i into A changes the cut by
+    // Σ_{j ≠ i} sign_j W_ij, a vectorised dot product.
+    let mut sign = if matches!(aff, Affinity::Dense(_)) {
+        vec![1.0f64; n]
+    } else {
+        Vec::new()
+    };
     for p in 0..n - 1 {
         let i = order[p];
-        aff.for_each_in_row(i, |j, w| {
-            if j != i {
-                if in_a[j] {
-                    cut -= w;
-                } else {
-                    cut += w;
-                }
+        match aff {
+            Affinity::Dense(m) => {
+                let col = m.col_as_slice(i);
+                cut += dot(col, &sign) - sign[i] * col[i];
+                sign[i] = -1.0;
             }
-        });
+            Affinity::Sparse(_) => aff.for_each_in_row(i, |j, w| {
+                if j != i {
+                    if in_a[j] {
+                        cut -= w;
+                    } else {
+                        cut += w;
+                    }
+                }
+            }),
+        }
         in_a[i] = true;
         assoc += degrees[i];
         let size_a = p + 1;

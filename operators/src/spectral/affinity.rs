@@ -516,9 +516,14 @@ pub(crate) fn exp_neg(x: f64) -> f64 {
     // ln 2 split so that k · LN2_HI is exact for |k| < 2^20.
     const LN2_HI: f64 = 6.931_471_803_691_238e-1;
     const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+    // 1.5 × 2^52: adding it rounds to an integer, which then sits in the low
+    // mantissa bits (no `floor` call, which baseline x86-64 does not vectorise).
+    const ROUND: f64 = 6_755_399_441_055_744.0;
     let big = x.is_nan() || x > 708.0;
     let x = x.min(708.0);
-    let k = (x * LOG2E + 0.5).floor();
+    let t = x * LOG2E + ROUND;
+    let k = t - ROUND;
+    let ki = (t.to_bits() as i64).wrapping_sub(ROUND.to_bits() as i64);
     let r = (k * LN2_HI - x) + k * LN2_LO; // -x - (-k ln 2) = r, |r| ≤ ln2/2
                                            // Horner for Σ r^n / n!, n = 0..=13.
     let mut p = 1.0 / 6_227_020_800.0;
@@ -535,8 +540,8 @@ pub(crate) fn exp_neg(x: f64) -> f64 {
     p = p * r + 0.5;
     p = p * r + 1.0;
     p = p * r + 1.0;
-    // 2^{-k}, k in [0, 1022] here (negative k only for x < 0.35, k ≥ -1).
-    let scale = f64::from_bits(((1023.0 - k) as u64) << 52);
+    // 2^{-k}, k in [0, 1022] here.
+    let scale = f64::from_bits((1023i64.wrapping_sub(ki) as u64) << 52);
     if big {
         0.0
     } else {

@@ -13,7 +13,8 @@ use std::path::{Path, PathBuf};
 use mcap::records::{op, Record};
 use mcap::MAGIC;
 
-use crate::mcap::{McapFile, Scan};
+use crate::mcap::{ChannelDef, ChannelKind, McapFile, Scan};
+use crate::ros2::{MessageType, TopicPatterns};
 use crate::{Error, Result};
 
 /// One channel of an inspected file.
@@ -199,6 +200,42 @@ fn read_header(file: &mut McapFile) -> Result<(String, String)> {
             offset: at,
             source,
         }),
+    }
+}
+
+impl InspectReport {
+    /// How the observation reader takes each channel, by id: `Ok` with what it reads
+    /// (the robot, and the ROS 2 type), or `Err` with why it skips the channel.
+    pub fn readings(
+        &self,
+        patterns: &TopicPatterns,
+    ) -> Vec<(ChannelSummary, std::result::Result<String, String>)> {
+        let non_empty = |s: &str| (!s.is_empty()).then(|| s.to_string());
+        self.channels
+            .iter()
+            .map(|c| {
+                let def = ChannelDef {
+                    id: c.id,
+                    topic: c.topic.clone(),
+                    message_encoding: c.message_encoding.clone(),
+                    schema_name: non_empty(&c.schema_name),
+                    schema_encoding: non_empty(&c.schema_encoding),
+                };
+                let reading = def.classify(patterns).map(|kind| match kind {
+                    ChannelKind::Observations { robot } => {
+                        format!("observations of robot `{robot}`")
+                    }
+                    ChannelKind::Ros2 { robot, ty } => {
+                        let what = match ty {
+                            MessageType::Twist => "commands",
+                            MessageType::Odometry | MessageType::PoseStamped => "poses",
+                        };
+                        format!("{what} of robot `{robot}` ({ty}, CDR)")
+                    }
+                });
+                (c.clone(), reading)
+            })
+            .collect()
     }
 }
 

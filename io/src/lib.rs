@@ -9,7 +9,10 @@
 //! come out as [`Item::Rejected`] with a reason, never silently dropped; a truncated or
 //! damaged file ends the stream with an error that names the file and byte offset, after
 //! everything readable before the damage. [`inspect()`] describes any MCAP file, ROS 2 bags
-//! included.
+//! included. ROS 2 bags (`ros2` profile, CDR `geometry_msgs/msg/Twist`,
+//! `nav_msgs/msg/Odometry`, `geometry_msgs/msg/PoseStamped`) are read as observations too,
+//! the robot of each topic named by [`ros2::TopicPatterns`] (see [`ros2`] and
+//! [`open_observations_with`]).
 //!
 //! ```no_run
 //! use jointplan_io::{open_observations, write_observations, Item, ReadOptions};
@@ -34,6 +37,7 @@ pub mod arrow;
 pub mod error;
 pub mod inspect;
 pub mod mcap;
+pub mod ros2;
 #[cfg(test)]
 #[allow(clippy::unwrap_used, reason = "tests may unwrap")]
 mod test_support;
@@ -141,11 +145,21 @@ pub fn open_observations(
     path: impl AsRef<Path>,
     options: &ReadOptions,
 ) -> Result<ObservationSource> {
+    open_observations_with(path, options, &ros2::TopicPatterns::default())
+}
+
+/// Like [`open_observations`], with the patterns that name the robot of each ROS 2 topic
+/// of an MCAP file (ignored by the other formats).
+pub fn open_observations_with(
+    path: impl AsRef<Path>,
+    options: &ReadOptions,
+    patterns: &ros2::TopicPatterns,
+) -> Result<ObservationSource> {
     let path = path.as_ref();
     let format = Format::from_path(path)?;
     match format {
         Format::Mcap => {
-            let reader = McapObservationReader::open(path, options)?;
+            let reader = McapObservationReader::open_with(path, options, patterns)?;
             Ok(ObservationSource {
                 format,
                 task: reader.task(),

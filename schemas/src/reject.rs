@@ -43,6 +43,11 @@ pub enum RejectReason {
         /// What is wrong.
         what: String,
     },
+    /// A CDR-encoded (ROS 2) message did not decode.
+    Cdr {
+        /// What is wrong, e.g. `message too short`.
+        what: String,
+    },
 }
 
 impl fmt::Display for RejectReason {
@@ -57,6 +62,7 @@ impl fmt::Display for RejectReason {
             RejectReason::Late => f.write_str("later than allowed lateness"),
             RejectReason::UnknownChannel { topic } => write!(f, "unknown channel {topic}"),
             RejectReason::Malformed { what } => write!(f, "malformed: {what}"),
+            RejectReason::Cdr { what } => write!(f, "CDR {what}"),
         }
     }
 }

@@ -30,6 +30,7 @@ use jointplan_schemas::decode::{
 };
 use jointplan_schemas::{Observation, RejectReason};
 
+use crate::ros2::{MessageType, TopicPatterns, CDR_ENCODING};
 use crate::{Error, Result};
 
 /// Profile written to the MCAP header of observation files.
@@ -200,13 +201,67 @@ pub(crate) struct ChannelDef {
     pub schema_encoding: Option<String>,
 }
 
+/// What a channel carries, for a reader.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub(crate) enum ChannelKind {
+    /// jointplan's JSON observations of one robot.
+    Observations { robot: String },
+    /// ROS 2 CDR messages of one robot, of a type jointplan reads.
+    Ros2 { robot: String, ty: MessageType },
+}
+
+impl ChannelKind {
+    pub fn robot(&self) -> &str {
+        match self {
+            ChannelKind::Observations { robot } | ChannelKind::Ros2 { robot, .. } => robot,
+        }
+    }
+}
+
 impl ChannelDef {
-    /// The robot whose observations this channel carries, or why it carries none.
-    pub fn classify(&self) -> std::result::Result<String, String> {
+    /// What this channel carries (the robot of a ROS 2 topic by `patterns`), or why it
+    /// carries nothing a reader takes.
+    pub fn classify(&self, patterns: &TopicPatterns) -> std::result::Result<ChannelKind, String> {
+        if let Some(ty) = self
+            .schema_name
+            .as_deref()
+            .and_then(MessageType::from_schema_name)
+        {
+            if self.message_encoding != CDR_ENCODING {
+                return Err(format!(
+                    "message encoding `{}` is not `{CDR_ENCODING}`, the only one read for {ty}",
+                    self.message_encoding
+                ));
+            }
+            return match patterns.robot(&self.topic) {
+                Some(robot) => Ok(ChannelKind::Ros2 {
+                    robot: robot.to_string(),
+                    ty,
+                }),
+                None => Err(format!(
+                    "{ty} topic matches no topic pattern ({patterns}) naming its robot"
+                )),
+            };
+        }
         let Some(robot) = robot_from_topic(&self.topic) else {
-            return Err(format!(
-                "topic is not of the form {TOPIC_PREFIX}<id>{TOPIC_SUFFIX}"
-            ));
+            let ros = self.message_encoding == CDR_ENCODING
+                || self
+                    .schema_encoding
+                    .as_deref()
+                    .is_some_and(|e| e.starts_with("ros"));
+            return Err(match (&self.schema_name, ros) {
+                (Some(name), true) => {
+                    let read: Vec<&str> =
+                        MessageType::ALL.iter().map(|t| t.schema_name()).collect();
+                    format!(
+                        "ROS 2 type `{name}` (message encoding `{}`) is not one jointplan \
+                         reads ({})",
+                        self.message_encoding,
+                        read.join(", ")
+                    )
+                }
+                _ => format!("topic is not of the form {TOPIC_PREFIX}<id>{TOPIC_SUFFIX}"),
+            });
         };
         if self.message_encoding != OBSERVATION_ENCODING {
             return Err(format!(
@@ -218,7 +273,9 @@ impl ChannelDef {
             (Some(name), Some(encoding))
                 if name == OBSERVATION_SCHEMA_NAME && encoding == OBSERVATION_SCHEMA_ENCODING =>
             {
-                Ok(robot.to_string())
+                Ok(ChannelKind::Observations {
+                    robot: robot.to_string(),
+                })
             }
             (Some(name), Some(encoding)) => Err(format!(
                 "schema `{name}` ({encoding}) is not `{OBSERVATION_SCHEMA_NAME}` \

@@ -1,7 +1,7 @@
 //! Reads observations from an MCAP file in log-time order, with bounded memory.
 
 use std::cmp::{Ordering, Reverse};
-use std::collections::{BinaryHeap, HashMap};
+use std::collections::{BinaryHeap, HashMap, VecDeque};
 use std::path::Path;
 
 use jointplan_schemas::decode::observation_from_json;
@@ -12,9 +12,10 @@ use mcap::{McapError, Summary};
 
 use super::file::{for_each_record, parse_message, Segment, RECORD_PREFIX};
 use super::{
-    crc32, ChannelDef, Item, McapFile, ReadOptions, SkippedChannel, TimeBounds,
+    crc32, ChannelDef, ChannelKind, Item, McapFile, ReadOptions, SkippedChannel, TimeBounds,
     TASK_METADATA_CRC_KEY, TASK_METADATA_KEY, TASK_METADATA_NAME,
 };
+use crate::ros2::{self, MessageType, TopicPatterns};
 use crate::{Error, Result};
 
 /// Reads observations from an MCAP file: an iterator of `Result<Item>` in log-time order
@@ -37,6 +38,15 @@ use crate::{Error, Result};
 ///   way the indexed reader does: a segment is loaded (one seek and read) only when the
 ///   earliest pending message is not earlier than the segment's first log time. Segments
 ///   outside the time range are skipped.
+///
+/// Channels of jointplan observations (`/robots/<id>/observation`, JSON) and ROS 2
+/// channels of the types [`ros2`](crate::ros2) decodes (CDR Twist, Odometry, PoseStamped;
+/// the robot from the topic by [`TopicPatterns`]) are read; every other channel is skipped
+/// and reported with the reason by [`skipped_channels`](Self::skipped_channels). ROS 2
+/// observations are held until a later time stamp arrives, so that a pose and a command
+/// of one robot at one time stamp (an Odometry stamped t and a Twist logged at t) come out
+/// as one observation; other repeats come out as they are, and the pipeline counts them
+/// as duplicate time stamps.
 ///
 /// Either way the iterator yields every record it could read, then the fault (if any) as
 /// [`Error::Truncated`] or [`Error::Corrupt`] with the path and byte offset, then `None`. A
@@ -64,6 +74,11 @@ pub struct McapObservationReader {
     task: Option<TaskMap>,
     /// The fault the scan stopped at, delivered once the records before it are.
     pending: Option<Error>,
+    /// ROS 2 observations at the newest time stamp seen, waiting for a message of the
+    /// same robot and time to merge with (at most [`MAX_HELD`]).
+    held: Vec<jointplan_schemas::Observation>,
+    /// Items ready to hand out, in order.
+    ready: VecDeque<Result<Item>>,
     done: bool,
 }
 
@@ -74,7 +89,7 @@ enum Engine {
 
 struct ChannelState {
     def: ChannelDef,
-    kind: std::result::Result<String, String>,
+    kind: std::result::Result<ChannelKind, String>,
     skipped_messages: u64,
 }
 
@@ -94,6 +109,16 @@ impl McapObservationReader {
     /// does not decode, or nothing at all is readable (not an MCAP file, or damaged before
     /// its first message). Faults after readable records come from the iterator instead.
     pub fn open(path: impl AsRef<Path>, options: &ReadOptions) -> Result<Self> {
+        Self::open_with(path, options, &TopicPatterns::default())
+    }
+
+    /// Like [`open`](Self::open), with the patterns that name the robot of each ROS 2
+    /// topic.
+    pub fn open_with(
+        path: impl AsRef<Path>,
+        options: &ReadOptions,
+        patterns: &TopicPatterns,
+    ) -> Result<Self> {
         let bounds = options.bounds()?;
         let mut file = McapFile::open(path.as_ref())?;
         // Without chunk indexes (a file written without chunks) the summary cannot locate the
@@ -122,6 +147,7 @@ impl McapObservationReader {
                     channels,
                     task,
                     None,
+                    patterns,
                 ));
             }
         }
@@ -141,6 +167,7 @@ impl McapObservationReader {
             channels,
             task,
             scan.fault,
+            patterns,
         ))
     }
 
@@ -150,11 +177,12 @@ impl McapObservationReader {
         channels: Vec<ChannelDef>,
         task: Option<TaskMap>,
         pending: Option<Error>,
+        patterns: &TopicPatterns,
     ) -> Self {
         let channels = channels
             .into_iter()
             .map(|def| {
-                let kind = def.classify();
+                let kind = def.classify(patterns);
                 (
                     def.id,
                     ChannelState {
@@ -171,6 +199,8 @@ impl McapObservationReader {
             channels,
             task,
             pending,
+            held: Vec::new(),
+            ready: VecDeque::new(),
             done: false,
         }
     }
@@ -204,7 +234,7 @@ impl McapObservationReader {
         let mut robots: Vec<String> = self
             .channels
             .values()
-            .filter_map(|c| c.kind.as_ref().ok().cloned())
+            .filter_map(|c| c.kind.as_ref().ok().map(|k| k.robot().to_string()))
             .collect();
         robots.sort();
         robots.dedup();
@@ -255,12 +285,20 @@ impl McapObservationReader {
             Ok(obs) => Item::Observation(obs),
         }
     }
-}
 
-impl Iterator for McapObservationReader {
-    type Item = Result<Item>;
+    fn decode_ros2(robot: &str, ty: MessageType, topic: &str, msg: &RawMessage) -> Item {
+        match ros2::observation(robot, ty, msg.log_time, &msg.data) {
+            Ok(obs) => Item::Observation(obs),
+            Err(reason) => Item::Rejected {
+                reason,
+                topic: topic.to_string(),
+                log_time_ns: msg.log_time,
+            },
+        }
+    }
 
-    fn next(&mut self) -> Option<Self::Item> {
+    /// The next item, and whether it came from a ROS 2 channel.
+    fn next_item(&mut self) -> Option<Result<(Item, bool)>> {
         if self.done {
             return None;
         }
@@ -288,9 +326,74 @@ impl Iterator for McapObservationReader {
                     source: McapError::UnknownChannel(0, msg.channel_id),
                 }));
             };
+            let topic = &channel.def.topic;
             match &channel.kind {
-                Ok(robot) => return Some(Ok(Self::decode(robot, &channel.def.topic, &msg))),
+                Ok(ChannelKind::Observations { robot }) => {
+                    return Some(Ok((Self::decode(robot, topic, &msg), false)))
+                }
+                Ok(ChannelKind::Ros2 { robot, ty }) => {
+                    return Some(Ok((Self::decode_ros2(robot, *ty, topic, &msg), true)))
+                }
                 Err(_) => channel.skipped_messages += 1,
+            }
+        }
+    }
+}
+
+/// The most ROS 2 observations held back for merging (stamps that go backwards could
+/// otherwise hold them all).
+const MAX_HELD: usize = 256;
+
+impl McapObservationReader {
+    /// Takes a ROS 2 observation: merges it into a held one of the same robot and time
+    /// that it complements, or holds it, releasing those held with earlier time stamps.
+    fn hold(&mut self, obs: jointplan_schemas::Observation) {
+        for h in &mut self.held {
+            if let Some(merged) = ros2::merge(h, &obs) {
+                *h = merged;
+                return;
+            }
+        }
+        let (earlier, later): (Vec<_>, Vec<_>) = std::mem::take(&mut self.held)
+            .into_iter()
+            .partition(|h| h.t_ns < obs.t_ns);
+        self.ready
+            .extend(earlier.into_iter().map(|o| Ok(Item::Observation(o))));
+        self.held = later;
+        if self.held.len() >= MAX_HELD {
+            let o = self.held.remove(0);
+            self.ready.push_back(Ok(Item::Observation(o)));
+        }
+        self.held.push(obs);
+    }
+
+    fn release_held(&mut self) {
+        self.ready.extend(
+            std::mem::take(&mut self.held)
+                .into_iter()
+                .map(|o| Ok(Item::Observation(o))),
+        );
+    }
+}
+
+impl Iterator for McapObservationReader {
+    type Item = Result<Item>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        loop {
+            if let Some(item) = self.ready.pop_front() {
+                return Some(item);
+            }
+            match self.next_item() {
+                None if self.held.is_empty() => return None,
+                None => self.release_held(),
+                Some(Ok((Item::Observation(o), true))) => self.hold(o),
+                // ROS 2 rejections need not wait for the observations held.
+                Some(Ok((item @ Item::Rejected { .. }, true))) => return Some(Ok(item)),
+                Some(other) => {
+                    self.release_held();
+                    self.ready.push_back(other.map(|(item, _)| item));
+                }
             }
         }
     }

@@ -7,7 +7,7 @@ use std::sync::{Arc, Mutex};
 use anyhow::Context;
 use indicatif::ProgressBar;
 use jointplan_dataflows::run::SourceItem;
-use jointplan_io::{open_observations, Item, ObservationSource, ReadOptions, SkippedChannel};
+use jointplan_io::{open_observations_with, Item, ObservationSource, ReadOptions, SkippedChannel};
 use jointplan_schemas::TaskMap;
 
 /// What the reader left behind once the run consumed it.
@@ -32,9 +32,10 @@ impl FileSource {
     pub fn open(
         path: &Path,
         options: &ReadOptions,
+        patterns: &jointplan_io::ros2::TopicPatterns,
         progress: ProgressBar,
     ) -> anyhow::Result<(Self, Option<TaskMap>, Arc<Mutex<ReaderReport>>)> {
-        let inner = open_observations(path, options)
+        let inner = open_observations_with(path, options, patterns)
             .with_context(|| format!("cannot open {}", path.display()))?;
         let task = inner.task().cloned();
         let report = Arc::new(Mutex::new(ReaderReport::default()));

@@ -52,6 +52,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let (out, report, config) = replay_file(
         &mcap,
         &ReadOptions::all(),
+        &jointplan_io::ros2::TopicPatterns::default(),
         &args.pipeline,
         None,
         false,

@@ -8,3 +8,4 @@ pub mod inspect;
 pub mod pipeline_args;
 pub mod replay;
 pub mod simulate;
+pub mod topics;

@@ -53,6 +53,8 @@ pub struct Args {
     pub quiet: bool,
     #[command(flatten)]
     pub pipeline: PipelineArgs,
+    #[command(flatten)]
+    pub topics: super::topics::TopicArgs,
     /// Print help.
     #[arg(long, action = clap::ArgAction::Help)]
     pub help: Option<bool>,
@@ -62,6 +64,7 @@ pub struct Args {
 pub fn replay_file(
     file: &std::path::Path,
     read: &ReadOptions,
+    patterns: &jointplan_io::ros2::TopicPatterns,
     pipeline: &PipelineArgs,
     speed: Option<f64>,
     export: bool,
@@ -69,7 +72,7 @@ pub fn replay_file(
 ) -> anyhow::Result<(RunOutput, ReaderReport, jointplan_dataflows::Config)> {
     let mut config = pipeline.config()?;
     let bar = progress::records(&format!("replaying {}", file.display()), quiet);
-    let (source, task, report) = FileSource::open(file, read, bar)?;
+    let (source, task, report) = FileSource::open(file, read, patterns, bar)?;
     if config.task.is_none() {
         config.task = task;
     }
@@ -204,9 +207,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         start_ns: args.start,
         end_ns: args.end,
     };
+    let patterns = args.topics.patterns(args.pipeline.config.as_deref())?;
     let (out, mut report, config) = replay_file(
         &args.file,
         &read,
+        &patterns,
         &args.pipeline,
         args.speed,
         args.export.is_some(),

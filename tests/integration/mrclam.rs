@@ -1,12 +1,16 @@
 //! The real UTIAS MRCLAM Dataset 7 (`../shared/datasets/mrclam/MRCLAM_Dataset7`):
 //! loaded rows reconcile with the files, and the pipeline turns the five robots'
 //! aggregated command ticks into a plan whose steps cover every robot's span. The
-//! Vicon files are never read here: poses come from integrating commands.
+//! Vicon files are never read here: poses come from integrating commands. Written to
+//! Parquet (as `jointplan convert --format mrclam` does) and read back, the folder gives
+//! the same observations and the same plan.
 
 use std::collections::BTreeMap;
 
+use jointplan_dataflows::run::{run, RunOptions, SourceItem};
 use jointplan_dataflows::Config;
 use jointplan_datasets::mrclam::{load, MrclamOptions};
+use jointplan_io::{open_observations, write_observations, Item, ReadOptions};
 use jointplan_schemas::ObjectKind;
 use jointplan_tests::{batch, run_with, shared_datasets};
 
@@ -32,6 +36,38 @@ fn dataset7_replays_to_a_five_robot_plan() {
     let mut config = Config::default();
     config.hammer.approach_kinds = vec![ObjectKind::Robot, ObjectKind::Landmark];
     let out = run_with(&data.observations, &batch(&config), 1);
+    // The Parquet round trip: same observations, same plan.
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let parquet = tmp.path().join("dataset7.parquet");
+    write_observations(&parquet, &data.observations, None).expect("writes");
+    let items: Vec<Item> = open_observations(&parquet, &ReadOptions::all())
+        .expect("opens")
+        .collect::<Result<_, _>>()
+        .expect("reads");
+    let read_back: Vec<_> = items
+        .iter()
+        .filter_map(|i| match i {
+            Item::Observation(o) => Some(o.clone()),
+            Item::Rejected { .. } => None,
+        })
+        .collect();
+    assert_eq!(read_back.len(), items.len(), "no row rejected");
+    assert_eq!(read_back, data.observations);
+    let from_file = run(
+        items.into_iter().filter_map(|i| match i {
+            Item::Observation(o) => Some(SourceItem::Observation(o)),
+            Item::Rejected { .. } => None,
+        }),
+        RunOptions {
+            config: batch(&config),
+            ..RunOptions::default()
+        },
+    )
+    .expect("the pipeline runs");
+    assert_eq!(
+        from_file.plan, out.plan,
+        "the Parquet file plans like the folder"
+    );
     assert_eq!(out.counts.read(), data.observations.len() as u64);
     assert_eq!(out.counts.read(), out.counts.accepted());
     assert_eq!(out.plan.robots, vec!["1", "2", "3", "4", "5"]);

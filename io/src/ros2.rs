@@ -117,8 +117,9 @@ enum Token {
 /// Which part of a topic names the robot: a topic with one `{robot}` placeholder.
 ///
 /// `{robot}` matches one or more characters other than `/`, `*` any run of characters
-/// other than `/` (one path segment or part of one), `**` anything, `/` included; every
-/// other character matches itself, and the whole topic must match. Examples:
+/// other than `/` (one path segment or part of one), `**` anything, `/` included (so
+/// `/**/x` needs a segment before `x`: it matches `/a/x`, not `/x`); every other
+/// character matches itself, and the whole topic must match. Examples:
 /// `/{robot}/**` (the default: the first path segment), `/{robot}/cmd_vel`,
 /// `/fleet/robot_{robot}/*`, `/**/{robot}/odom`.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -954,7 +955,7 @@ mod tests {
             })
         );
         let mut ps = hex(POSE_STAMPED_LE);
-        ps[19] = b'x';
+        ps[20] = b'x';
         assert_eq!(
             decode(MessageType::PoseStamped, &ps),
             Err(RejectReason::Cdr {
@@ -1035,7 +1036,8 @@ mod tests {
         assert_eq!(p.robot("/fleet/robot_/odom"), None);
         let p: TopicPattern = "/**/{robot}/odom".parse().unwrap();
         assert_eq!(p.robot("/a/b/c/odom"), Some("c"));
-        assert_eq!(p.robot("/c/odom"), Some("c"));
+        // `**` between two slashes still leaves both slashes to match.
+        assert_eq!(p.robot("/c/odom"), None);
         let p: TopicPattern = "/{robot}_cmd".parse().unwrap();
         assert_eq!(p.robot("/a_b_cmd"), Some("a_b"));
         let two = TopicPatterns::parse(&["/{robot}/cmd_vel", "/odom_{robot}"]).unwrap();

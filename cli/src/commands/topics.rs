@@ -45,3 +45,44 @@ impl TopicArgs {
         Ok(TopicPatterns::parse(&patterns)?)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn flags_then_the_config_file_then_the_default() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let toml = dir.path().join("p.toml");
+        std::fs::write(
+            &toml,
+            "topic_patterns = [\"/fleet/{robot}/*\"]\n[segment]\nn_t = 50\n",
+        )
+        .expect("writes");
+        let json = dir.path().join("p.json");
+        std::fs::write(&json, r#"{"allowed_lateness_ms": 5}"#).expect("writes");
+        let none = TopicArgs::default();
+        let p = none.patterns(Some(&toml)).expect("parses");
+        assert_eq!(p.robot("/fleet/r7/odom"), Some("r7"));
+        assert_eq!(p.robot("/r7/odom"), None);
+        assert_eq!(
+            none.patterns(Some(&json)).expect("parses"),
+            TopicPatterns::default()
+        );
+        assert_eq!(
+            none.patterns(None).expect("parses"),
+            TopicPatterns::default()
+        );
+        let flag = TopicArgs {
+            topic_patterns: vec!["/{robot}_odom".into()],
+        };
+        let p = flag.patterns(Some(&toml)).expect("parses");
+        assert_eq!(p.robot("/r7_odom"), Some("r7"));
+        assert_eq!(p.robot("/fleet/r7/odom"), None);
+        let bad = TopicArgs {
+            topic_patterns: vec!["/cmd_vel".into()],
+        };
+        let err = bad.patterns(None).expect_err("no {robot}");
+        assert!(err.to_string().contains("{robot}"), "{err}");
+    }
+}

@@ -592,7 +592,7 @@ pub mod encode {
         }
 
         fn put<const N: usize>(&mut self, mut bytes: [u8; N]) {
-            while (self.buf.len() - 4) % N != 0 {
+            while !(self.buf.len() - 4).is_multiple_of(N) {
                 self.buf.push(0);
             }
             if self.little == cfg!(target_endian = "big") {

@@ -6,6 +6,8 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod commands;
+mod figures;
+mod foxglove;
 mod output;
 mod progress;
 mod source;
@@ -29,6 +31,8 @@ enum Command {
     Demo(commands::demo::Args),
     /// Replay an MCAP, Arrow IPC or Parquet file and write the plan.
     Replay(commands::replay::Args),
+    /// Replay a file and write one self-contained HTML report: plan table, figures, summary, scores.
+    Report(commands::report::Args),
     /// Simulate the search-and-rescue demonstration into an MCAP file plus ground truth.
     Simulate(commands::simulate::Args),
     /// Show channels, schemas, message counts and time range of any MCAP file.
@@ -46,6 +50,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Demo(a) => commands::demo::run(a),
         Command::Replay(a) => commands::replay::run(a),
+        Command::Report(a) => commands::report::run(a),
         Command::Simulate(a) => commands::simulate::run(a),
         Command::Inspect(a) => commands::inspect::run(a),
         Command::Convert(a) => commands::convert::run(a),

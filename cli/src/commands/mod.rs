@@ -7,4 +7,5 @@ pub mod eval;
 pub mod inspect;
 pub mod pipeline_args;
 pub mod replay;
+pub mod report;
 pub mod simulate;

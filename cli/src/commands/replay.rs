@@ -51,6 +51,17 @@ pub struct Args {
     /// No progress bar and no plan on standard output.
     #[arg(short, long)]
     pub quiet: bool,
+    /// Write the figures plan.svg, plan.png, spacetime.svg and spacetime.png into DIR.
+    #[arg(long, value_name = "DIR")]
+    pub figures: Option<PathBuf>,
+    /// Ground truth CSV (`robot,t_ns,action,group`) to draw beneath the learned actions
+    /// in the figures; display only, never fed to the pipeline.
+    #[arg(long, value_name = "FILE")]
+    pub truth: Option<PathBuf>,
+    /// Write the plan next to the input data as MCAP with Foxglove schemas
+    /// (`foxglove.SceneUpdate`, `foxglove.Log`, `jointplan.PlanStep`).
+    #[arg(long, value_name = "FILE")]
+    pub mcap_out: Option<PathBuf>,
     #[command(flatten)]
     pub pipeline: PipelineArgs,
     /// Print help.
@@ -161,15 +172,25 @@ pub fn replay_mrclam(
 
 /// Runs `jointplan replay`.
 pub fn run(args: Args) -> anyhow::Result<()> {
+    let is_mcap = args.format != "mrclam" && args.file.extension().is_some_and(|e| e == "mcap");
+    let extras = super::report::Extras {
+        figures: args.figures.as_deref(),
+        truth: args.truth.as_deref(),
+        mcap_out: args.mcap_out.as_deref(),
+        input_mcap: is_mcap.then_some(args.file.as_path()),
+    };
     if args.format == "mrclam" {
         let (out, config, lines) = replay_mrclam(
             &args.file,
             &args.pipeline,
             args.initial_pose == "groundtruth",
             args.tick,
-            args.export.is_some(),
+            args.export.is_some() || extras.needs_exports(),
         )?;
         write_plan_files(&args.out, &out, args.revisions)?;
+        for line in super::report::write_replay_extras(&extras, &out, &config)? {
+            eprintln!("  wrote:       {line}");
+        }
         if !args.quiet {
             print!("{}", crate::output::plan_text(&out.plan));
             println!();
@@ -209,10 +230,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         &read,
         &args.pipeline,
         args.speed,
-        args.export.is_some(),
+        args.export.is_some() || extras.needs_exports(),
         args.quiet,
     )?;
     write_plan_files(&args.out, &out, args.revisions)?;
+    let extra_lines = super::report::write_replay_extras(&extras, &out, &config)?;
     let exported = match &args.export {
         Some(dir) => Some(write_exports(dir, &out)?),
         None => None,
@@ -226,6 +248,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         summary(&out, Some(&report), &config, &args.pipeline.describe())
     );
     eprintln!("  wrote:       {}", args.out.join("plan.json").display());
+    for line in extra_lines {
+        eprintln!("  wrote:       {line}");
+    }
     if let Some(lines) = exported {
         for line in lines {
             eprintln!("  exported:    {line}");

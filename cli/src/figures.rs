@@ -358,36 +358,37 @@ fn draw_plan<DB: DrawingBackend>(
             style,
         ))?;
     }
-    // Connectors between joint partners, at the middle of their overlap.
+    // Connectors from each joint step to its partner in the nearest row below, where
+    // the overlap is wide enough to see (the dark strip marks every joint step).
     for step in &input.plan.steps {
         let Some(ya) = row_of(&step.robot, false) else {
             continue;
         };
-        for other in input
+        let partner = input
             .plan
             .steps
             .iter()
-            .filter(|o| step.joint_with.contains(&o.robot) && o.robot > step.robot)
-            .filter(|o| o.cluster == step.cluster)
-        {
-            let (s, e) = (
-                step.start_ns.max(other.start_ns),
-                step.end_ns.min(other.end_ns),
-            );
-            let Some(yb) = row_of(&other.robot, false) else {
-                continue;
-            };
-            if e < s {
-                continue;
-            }
-            // Near the overlap's start, where it hides no letter.
-            let x = input.secs(s + (e - s) / 10);
-            let (lo, hi) = if ya < yb { (ya, yb) } else { (yb, ya) };
-            chart.draw_series(LineSeries::new(
-                [(x, lo + 0.86), (x, hi + 0.14)],
-                JOINT.stroke_width(2),
-            ))?;
+            .filter(|o| step.joint_with.contains(&o.robot) && o.cluster == step.cluster)
+            .filter(|o| o.start_ns <= step.end_ns && step.start_ns <= o.end_ns)
+            .filter_map(|o| row_of(&o.robot, false).map(|y| (y, o)))
+            .filter(|(y, _)| *y < ya)
+            .max_by(|a, b| a.0.total_cmp(&b.0));
+        let Some((yb, other)) = partner else {
+            continue;
+        };
+        let (s, e) = (
+            step.start_ns.max(other.start_ns),
+            step.end_ns.min(other.end_ns),
+        );
+        if input.secs(e) - input.secs(s) < 14.0 / px_per_s {
+            continue;
         }
+        // Near the overlap's start, where it hides no letter.
+        let x = input.secs(s + (e - s) / 10);
+        chart.draw_series(LineSeries::new(
+            [(x, yb + 0.86), (x, ya + 0.14)],
+            JOINT.mix(0.7).stroke_width(2),
+        ))?;
     }
     // Ground truth.
     if let Some(truth) = input.truth {
@@ -445,8 +446,8 @@ fn draw_plan_legend<DB: DrawingBackend>(
     .collect();
     area.draw(&Text::new(
         format!(
-            "{}    dark strip and line = joint action",
-            letters.join("   ")
+            "{}  ·  dark strip and line = joint action",
+            letters.join("  ·  ")
         ),
         (150, 22),
         left_middle(18),
@@ -497,7 +498,7 @@ fn padded_range(values: impl Iterator<Item = f64>) -> std::ops::Range<f64> {
 type Coordinate = fn(f64, f64) -> f64;
 
 /// At most this many points per robot are drawn (evenly thinned beyond).
-const MAX_POINTS_PER_ROBOT: usize = 2500;
+const MAX_POINTS_PER_ROBOT: usize = 1200;
 
 fn draw_spacetime<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
@@ -636,7 +637,7 @@ fn draw_spacetime<DB: DrawingBackend>(
     }
     let mut legend = vec![
         "points: ticks, colour = cluster".to_string(),
-        "circle / triangle: alternate robots, name at the end of each track".to_string(),
+        "circles, triangles: alternate robots, named at the end of each track".to_string(),
     ];
     if !boxes.is_empty() {
         legend.push("× box sighted".into());
@@ -644,7 +645,7 @@ fn draw_spacetime<DB: DrawingBackend>(
     if input.task.is_some() {
         legend.push("bands: base, destination".into());
     }
-    legend_area.draw(&Text::new(legend.join("    "), (100, 30), left_middle(17)))?;
+    legend_area.draw(&Text::new(legend.join("  ·  "), (100, 30), left_middle(17)))?;
     if input.poses.is_empty() {
         root.draw(&Text::new(
             "no poses (run without exports)".to_string(),
@@ -933,6 +934,68 @@ mod tests {
         assert_eq!((w, h), (WIDTH, SPACETIME_HEIGHT));
         let distinct: std::collections::HashSet<&[u8]> = px.chunks(3).collect();
         assert!(distinct.len() > 10);
+    }
+
+    #[test]
+    fn spacetime_colours_points_by_assigned_cluster_and_draws_the_task_map() {
+        let plan = plan();
+        let poses = poses();
+        // Every r1 tick in cluster 2 (whatever its plan step says); r2 unassigned.
+        let assignments: Vec<Assignment> = poses
+            .iter()
+            .filter(|p| p.robot == "r1")
+            .map(|p| Assignment {
+                entity: p.robot.clone(),
+                t_ns: p.t_ns,
+                cluster: 2,
+            })
+            .collect();
+        let percepts: Vec<Percept> = (60..64)
+            .map(|k| Percept {
+                robot: "r1".into(),
+                t_ns: T0 + k * S,
+                object_id: "box1".into(),
+                kind: ObjectKind::Box,
+                x: 3.0,
+                y: 1.0,
+                last_seen_ns: T0 + k * S,
+                in_view: true,
+            })
+            .collect();
+        let area = |name: &str, x0: f64, x1: f64| jointplan_schemas::Area {
+            name: name.into(),
+            x_min: x0,
+            y_min: 0.0,
+            x_max: x1,
+            y_max: 1.0,
+        };
+        let task = TaskMap {
+            base: area("base", 0.0, 1.0),
+            search: area("search", 2.0, 4.0),
+            destination: area("destination", 5.0, 6.0),
+            bounds: area("bounds", 0.0, 6.0),
+        };
+        let input = FigureInput {
+            plan: &plan,
+            poses: &poses,
+            assignments: &assignments,
+            percepts: &percepts,
+            task: Some(&task),
+            truth: None,
+        };
+        let svg = spacetime_svg(&input).unwrap();
+        let t = texts(&svg);
+        assert_eq!(t.iter().filter(|x| *x == "base").count(), 2);
+        assert_eq!(t.iter().filter(|x| *x == "destination").count(), 2);
+        assert!(t.iter().any(|x| x.contains("box sighted")));
+        let fill = format!("fill=\"{}\"", Palette::of_plan(&plan).hex(2).to_uppercase());
+        let r1_points = svg
+            .split("<circle")
+            .skip(1)
+            .filter(|c| c.split("/>").next().is_some_and(|c| c.contains(&fill)))
+            .count();
+        // r1 is drawn as circles, in both panels.
+        assert_eq!(r1_points, 2 * assignments.len());
     }
 
     #[test]

@@ -59,6 +59,28 @@ fn pose(x: f64, y: f64, z: f64, theta: f64) -> Value {
     })
 }
 
+/// The primitive arrays of a `foxglove.SceneEntity`; those not drawn are written empty.
+const PRIMITIVES: [&str; 8] = [
+    "arrows",
+    "cubes",
+    "spheres",
+    "cylinders",
+    "lines",
+    "triangles",
+    "texts",
+    "models",
+];
+
+/// Adds the primitive arrays an entity lacks, empty.
+fn complete(mut entity: Value) -> Value {
+    if let Some(o) = entity.as_object_mut() {
+        for k in PRIMITIVES {
+            o.entry(k).or_insert_with(|| json!([]));
+        }
+    }
+    entity
+}
+
 fn number() -> Value {
     json!({"type": "number"})
 }
@@ -106,7 +128,12 @@ pub fn scene_update_schema() -> Value {
         "metadata": {"type": "array", "items": kv},
         "cubes": {"type": "array", "items": shape.clone()},
         "spheres": {"type": "array", "items": shape},
-        "texts": {"type": "array", "items": text}
+        "texts": {"type": "array", "items": text},
+        "arrows": {"type": "array"},
+        "cylinders": {"type": "array"},
+        "lines": {"type": "array"},
+        "triangles": {"type": "array"},
+        "models": {"type": "array"}
     }));
     let deletion = object(
         json!({"timestamp": schema_time(), "type": {"type": "integer"}, "id": {"type": "string"}}),
@@ -187,13 +214,13 @@ pub fn task_scene(task: &TaskMap, t_ns: i64) -> Value {
         .iter()
         .map(|(name, a, rgb)| {
             let (cx, cy) = a.centre();
-            json!({
+            complete(json!({
                 "timestamp": time(t_ns), "frame_id": FRAME, "id": format!("area/{name}"),
                 "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": false,
                 "metadata": [{"key": "area", "value": name}],
                 "cubes": [area_cube(a, *rgb)], "spheres": [],
                 "texts": [label(cx, cy, name.to_string())]
-            })
+            }))
         })
         .collect();
     json!({"deletions": [], "entities": entities})
@@ -237,7 +264,7 @@ pub fn pose_scenes(input: &FigureInput<'_>) -> Vec<(i64, Value)> {
             .action_at(&p.robot, p.t_ns)
             .map_or("-", |s| s.action.as_str());
         let cluster_text = cluster.map_or("none".to_string(), |c| c.to_string());
-        by_time.entry(p.t_ns).or_default().push(json!({
+        by_time.entry(p.t_ns).or_default().push(complete(json!({
             "timestamp": time(p.t_ns), "frame_id": FRAME, "id": format!("robot/{}", p.robot),
             "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": false,
             "metadata": [
@@ -248,7 +275,7 @@ pub fn pose_scenes(input: &FigureInput<'_>) -> Vec<(i64, Value)> {
             "cubes": [],
             "spheres": [{"pose": pose(p.x, p.y, 0.15, p.theta), "size": {"x": 0.3, "y": 0.3, "z": 0.3}, "color": colour(&palette, cluster, 1.0)}],
             "texts": [label(p.x, p.y, format!("{} {} c{}", p.robot, action, cluster_text))]
-        }));
+        })));
     }
     for b in input
         .percepts
@@ -256,13 +283,12 @@ pub fn pose_scenes(input: &FigureInput<'_>) -> Vec<(i64, Value)> {
         .filter(|p| p.kind == ObjectKind::Box && p.in_view)
     {
         let cluster = clusters.get(&(b.object_id.as_str(), b.t_ns)).copied();
-        by_time.entry(b.t_ns).or_default().push(json!({
+        by_time.entry(b.t_ns).or_default().push(complete(json!({
             "timestamp": time(b.t_ns), "frame_id": FRAME, "id": format!("box/{}", b.object_id),
             "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": false,
             "metadata": [{"key": "box", "value": b.object_id}, {"key": "seen_by", "value": b.robot}],
             "cubes": [{"pose": pose(b.x, b.y, 0.1, 0.0), "size": {"x": 0.25, "y": 0.25, "z": 0.2}, "color": colour(&palette, cluster, 0.9)}],
-            "spheres": [], "texts": []
-        }));
+        })));
     }
     by_time
         .into_iter()
@@ -483,6 +509,9 @@ mod tests {
             if schema == "foxglove.SceneUpdate" && m.channel.topic == SCENE_TOPIC {
                 let e = &v["entities"][0];
                 assert_eq!(e["id"], "robot/r1");
+                for k in PRIMITIVES {
+                    assert!(e[k].is_array(), "{k}");
+                }
                 assert_eq!(
                     e["spheres"][0]["color"],
                     colour(&Palette::of_plan(&plan), Some(1), 1.0)

@@ -109,14 +109,11 @@ pub fn write_replay_extras(
             counts.len()
         ));
     }
-    if let (Some(t), true) = (
-        &truth,
-        extras.figures.is_none() && extras.mcap_out.is_none(),
-    ) {
-        lines.push(format!(
-            "truth read ({} rows) but nothing to draw it in: add --figures DIR",
+    if let (Some(t), None) = (&truth, extras.figures) {
+        eprintln!(
+            "note: --truth ({} rows) is only drawn in figures; add --figures DIR",
             t.len()
-        ));
+        );
     }
     Ok(lines)
 }

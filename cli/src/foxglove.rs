@@ -8,6 +8,9 @@
 //! | `/jointplan/plan` | `foxglove.Log` | plan step, at its start: "r1 Push 60.0–100.0 s, cluster 2, joint with r2" |
 //! | `/jointplan/plan_step` | `jointplan.PlanStep` | plan step, at its start: the step as in `plan.json` |
 //!
+//! The input's metadata records (the `jointplan.task` map) are copied too, so the
+//! result can itself be replayed.
+//!
 //! The Foxglove schemas are given as JSON Schema holding the fields written here (Foxglove
 //! recognises them by name); `jointplan.PlanStep` is documented by its own schema.
 //! Entities are in the frame `world` (the odometry frame), z = 0.
@@ -328,6 +331,17 @@ pub fn write_mcap(
                 .with_context(|| format!("cannot write {}", out.display()))?;
             *counts.entry(message.channel.topic.clone()).or_default() += 1;
         }
+        // Metadata records (the task map among them) keep the file a jointplan input.
+        if let Ok(records) = mcap::read::LinearReader::new(&bytes) {
+            for record in records {
+                let Ok(record) = record else { break };
+                if let mcap::records::Record::Metadata(m) = record {
+                    writer
+                        .write_metadata(&m)
+                        .with_context(|| format!("cannot write {}", out.display()))?;
+                }
+            }
+        }
     }
     let err = || format!("cannot write {}", out.display());
     let json_schema = |w: &mut Writer<BufWriter<File>>, name: &str, schema: Value| {
@@ -529,5 +543,46 @@ mod tests {
         assert_eq!(seen[SCENE_TOPIC], ("foxglove.SceneUpdate".into(), 4));
         assert_eq!(seen[TASK_TOPIC], ("foxglove.SceneUpdate".into(), 1));
         assert_eq!(seen[LOG_TOPIC], ("foxglove.Log".into(), 1));
+    }
+
+    #[test]
+    fn copies_input_messages_and_task_metadata() {
+        use jointplan_io::mcap::McapObservationWriter;
+        use jointplan_schemas::Observation;
+        let dir = tempfile::tempdir().unwrap();
+        let input = dir.path().join("in.mcap");
+        let area = |name: &str| Area {
+            name: name.into(),
+            x_min: 0.0,
+            y_min: 0.0,
+            x_max: 1.0,
+            y_max: 1.0,
+        };
+        let task = TaskMap {
+            base: area("base"),
+            search: area("search"),
+            destination: area("destination"),
+            bounds: area("bounds"),
+        };
+        let mut w = McapObservationWriter::create(&input, Some(&task)).unwrap();
+        for k in 0..3 {
+            w.write(&Observation::new("r1", T0 + k)).unwrap();
+        }
+        w.finish().unwrap();
+        let plan = Plan::empty();
+        let figure = FigureInput {
+            plan: &plan,
+            poses: &[],
+            assignments: &[],
+            percepts: &[],
+            task: None,
+            truth: None,
+        };
+        let out = dir.path().join("out.mcap");
+        let counts = write_mcap(&out, Some(&input), &figure).unwrap();
+        assert_eq!(counts["/robots/r1/observation"], 3);
+        let source =
+            jointplan_io::open_observations(&out, &jointplan_io::ReadOptions::all()).unwrap();
+        assert_eq!(source.task(), Some(&task));
     }
 }

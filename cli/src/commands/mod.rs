@@ -7,5 +7,6 @@ pub mod eval;
 pub mod inspect;
 pub mod pipeline_args;
 pub mod replay;
+pub mod report;
 pub mod simulate;
 pub mod topics;

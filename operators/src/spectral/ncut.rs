@@ -43,6 +43,10 @@ pub const EDGE_EPS: f64 = 1e-8;
 /// cheap there.
 pub const LANCZOS_MIN: usize = 48;
 
+/// When both sides of an accepted split have at least this many samples, their best
+/// splits are searched on two threads.
+pub const PARALLEL_MIN: usize = 96;
+
 /// A 2-way split of a cluster's samples.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Split {
@@ -444,8 +448,25 @@ pub fn recursive_ncut(
             break;
         };
         ncut_values.push(value);
-        let right = Leaf::new(split.right, samples, events, &p, &mut buf);
-        let left = Leaf::new(split.left, samples, events, &p, &mut buf);
+        let (left, right) = if split.left.len().min(split.right.len()) >= PARALLEL_MIN {
+            // Each side's best split depends only on its own samples: find both at
+            // once, on two threads. The result is the same as one after the other.
+            std::thread::scope(|scope| {
+                let right = scope.spawn(|| {
+                    let mut buf = Vec::with_capacity(split.right.len());
+                    Leaf::new(split.right, samples, events, &p, &mut buf)
+                });
+                let left = Leaf::new(split.left, samples, events, &p, &mut buf);
+                let right = right
+                    .join()
+                    .unwrap_or_else(|e| std::panic::resume_unwind(e));
+                (left, right)
+            })
+        } else {
+            let right = Leaf::new(split.right, samples, events, &p, &mut buf);
+            let left = Leaf::new(split.left, samples, events, &p, &mut buf);
+            (left, right)
+        };
         leaves.insert(li, right);
         leaves.insert(li, left);
     }

@@ -113,22 +113,8 @@ fn convert_mrclam(args: &Args) -> anyhow::Result<()> {
         data.robots.len()
     );
     println!("MRCLAM rows per file (read = accepted + rejected):");
-    for f in &data.files {
-        println!(
-            "  {:<24} {}",
-            f.file,
-            f.counts
-                .to_string()
-                .replace('\n', "\n                           ")
-        );
-    }
-    if !data.unknown_barcodes.is_empty() {
-        let list: Vec<String> = data
-            .unknown_barcodes
-            .iter()
-            .map(|(b, n)| format!("{b} ×{n}"))
-            .collect();
-        println!("  unknown barcodes: {}", list.join(", "));
+    for line in super::replay::mrclam_file_lines(&data) {
+        println!("  {line}");
     }
     if !data.initial_poses.is_empty() {
         println!("  initial poses (the first ground-truth pose, as each robot's first pose):");

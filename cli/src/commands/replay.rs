@@ -106,6 +106,30 @@ pub fn replay_file(
     Ok((out, report, config))
 }
 
+/// One line per MRCLAM file (read = accepted + rejected, by reason), then the unknown
+/// barcodes, if any.
+pub fn mrclam_file_lines(data: &jointplan_datasets::mrclam::MrclamDataset) -> Vec<String> {
+    let mut lines = Vec::new();
+    for f in &data.files {
+        lines.push(format!(
+            "{:<24} {}",
+            f.file,
+            f.counts
+                .to_string()
+                .replace('\n', "\n                           ")
+        ));
+    }
+    if !data.unknown_barcodes.is_empty() {
+        let list: Vec<String> = data
+            .unknown_barcodes
+            .iter()
+            .map(|(b, n)| format!("{b} ×{n}"))
+            .collect();
+        lines.push(format!("unknown barcodes: {}", list.join(", ")));
+    }
+    lines
+}
+
 /// Loads an MRCLAM folder and runs the pipeline over it; returns the output, the
 /// configuration, and the per-file summary lines.
 pub fn replay_mrclam(
@@ -125,24 +149,7 @@ pub fn replay_mrclam(
     };
     let data = load(dir, &options)
         .with_context(|| format!("cannot load MRCLAM folder {}", dir.display()))?;
-    let mut lines = Vec::new();
-    for f in &data.files {
-        lines.push(format!(
-            "{:<24} {}",
-            f.file,
-            f.counts
-                .to_string()
-                .replace('\n', "\n                           ")
-        ));
-    }
-    if !data.unknown_barcodes.is_empty() {
-        let list: Vec<String> = data
-            .unknown_barcodes
-            .iter()
-            .map(|(b, n)| format!("{b} ×{n}"))
-            .collect();
-        lines.push(format!("unknown barcodes: {}", list.join(", ")));
-    }
+    let mut lines = mrclam_file_lines(&data);
     if initial_pose_from_groundtruth {
         lines.push("initial poses: first ground-truth pose of each robot (asked for with --initial-pose groundtruth)".into());
     }

@@ -248,6 +248,10 @@ pub fn sweep_split(
 
 fn split_from_side(aff: &Affinity, side: Vec<bool>) -> Split {
     let ncut = ncut_value(aff, &side);
+    split_with(side, ncut)
+}
+
+fn split_with(side: Vec<bool>, ncut: f64) -> Split {
     let (mut left, mut right) = (Vec::new(), Vec::new());
     for (i, &a) in side.iter().enumerate() {
         if a {
@@ -345,9 +349,10 @@ pub fn best_split_of(aff: &Affinity, tau: &[f64], params: &SpectralParams) -> Op
     let y: Vec<f64> = (0..m)
         .map(|i| norm.inv_sqrt_degrees[i] * pairs.vectors[(i, 1)])
         .collect();
-    let (core_side, _) = sweep_split(core_aff, &norm.degrees, &y, min_size)?;
+    let (core_side, core_ncut) = sweep_split(core_aff, &norm.degrees, &y, min_size)?;
     let Some(core_nodes) = core_nodes else {
-        return Some(split_from_side(aff, core_side));
+        // The core is the whole graph: the sweep's exact Ncut is the split's.
+        return Some(split_with(core_side, core_ncut));
     };
     let mut side = vec![false; n];
     let (mut sum, mut cnt) = ([0.0f64; 2], [0usize; 2]);

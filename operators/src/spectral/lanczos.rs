@@ -1,11 +1,14 @@
 //! The Fiedler pair of a dense affinity by Lanczos iteration.
 //!
-//! A 2-way normalised cut needs only the second eigenvector of `L_sym`, i.e. the
-//! eigenvector of the second largest eigenvalue of `N = D^{-1/2} W D^{-1/2}`. The
-//! largest, 1, belongs to the known vector `D^{1/2} 1`, so Lanczos runs on `N` with
-//! that vector projected out and converges to the largest remaining eigenvalue:
-//! `O(n²)` per step against the `O(n³)` of a full decomposition, and it stops as soon
-//! as the Ritz pair's residual `‖N y - θ y‖` is below [`FIEDLER_TOLERANCE`].
+//! A 2-way normalised cut needs only the second eigenvector of `L_sym`; its first,
+//! for eigenvalue 0, is the known vector `D^{1/2} 1`, which is projected out. Lanczos
+//! then runs on `(L_sym + εI)^{-1}` ([`SHIFT`]): one Cholesky factorisation
+//! (`n³/3`, on faer's blocked kernels) and two triangular solves per step. The inverse
+//! maps the small eigenvalues of `L_sym` to large, well separated ones, so a handful
+//! of steps reach the relative residual [`FIEDLER_TOLERANCE`], where Lanczos on `N`
+//! itself needs `n/4` or more (the smooth trajectories of a demonstration give `N`
+//! many eigenvalues close to 1). If the factorisation fails, Lanczos on `N` is the
+//! fallback, and the caller falls back to the full decomposition after that.
 //!
 //! Every Lanczos vector is re-orthogonalised against all earlier ones (twice), so the
 //! basis stays orthonormal to rounding and no spurious copies of converged Ritz
@@ -29,7 +32,7 @@ use super::error::{Result, SpectralError};
 use super::laplacian::{normalized_affinity, DegreeNormalization};
 use super::rng::SplitMix64;
 
-/// Residual norm at which the Ritz pair is accepted (`N` has norm ≤ 1).
+/// Ritz residual, relative to the Ritz value, at which the pair is accepted.
 pub const FIEDLER_TOLERANCE: f64 = 1e-6;
 
 /// Lanczos steps at most (fewer when `n` is smaller).

@@ -134,25 +134,6 @@ pub fn connected_components(aff: &Affinity, min_weight: f64) -> (Vec<usize>, usi
     let mut comp = vec![usize::MAX; n];
     let mut count = 0;
     let mut stack = Vec::new();
-    if let Affinity::Dense(m) = aff {
-        for root in 0..n {
-            if comp[root] != usize::MAX {
-                continue;
-            }
-            comp[root] = count;
-            stack.push(root);
-            while let Some(i) = stack.pop() {
-                for (j, &w) in m.col_as_slice(i).iter().enumerate() {
-                    if w > min_weight && comp[j] == usize::MAX {
-                        comp[j] = count;
-                        stack.push(j);
-                    }
-                }
-            }
-            count += 1;
-        }
-        return (comp, count);
-    }
     for root in 0..n {
         if comp[root] != usize::MAX {
             continue;

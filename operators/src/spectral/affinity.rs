@@ -348,6 +348,118 @@ fn dist2(a: [f64; 2], b: [f64; 2]) -> f64 {
     }
 }
 
+/// [`kth_neighbour_dist2`] on a uniform grid: each point visits the rings of
+/// cells around its own until the nearest unvisited ring is farther than its
+/// `k`-th best, so it reads a few dozen points whatever `n`. The same squared
+/// distances as the sweep, so the same values. `None` (use the sweep) when
+/// there are at most `k` others or the points' extent is degenerate.
+fn kth_neighbour_dist2_grid(xy: &[[f64; 2]], k: usize) -> Option<Vec<f64>> {
+    let n = xy.len();
+    if k == 0 || n <= k + 1 {
+        return None;
+    }
+    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+    for p in xy {
+        for a in 0..2 {
+            lo[a] = lo[a].min(p[a]);
+            hi[a] = hi[a].max(p[a]);
+        }
+    }
+    let (w, h) = (hi[0] - lo[0], hi[1] - lo[1]);
+    if !(w.is_finite() && h.is_finite()) || w.max(h) <= 0.0 {
+        return None;
+    }
+    // About four points per cell, as if they were spread evenly.
+    let cells_wanted = (n / 4).max(1) as f64;
+    let mut cell = if w > 0.0 && h > 0.0 {
+        (w * h / cells_wanted).sqrt()
+    } else {
+        w.max(h) / cells_wanted
+    };
+    // Never more cells than 4n (a thin, long extent).
+    cell = cell.max(w.max(h) / (4 * n) as f64);
+    if !(cell.is_finite() && cell > 0.0) {
+        return None;
+    }
+    let span = |e: f64| ((e / cell) as usize).saturating_add(1);
+    let (nx, ny) = (span(w), span(h));
+    if nx.saturating_mul(ny) > 16 * n {
+        return None;
+    }
+    let cell_of = |p: &[f64; 2]| {
+        let cx = (((p[0] - lo[0]) / cell) as usize).min(nx - 1);
+        let cy = (((p[1] - lo[1]) / cell) as usize).min(ny - 1);
+        (cx, cy)
+    };
+    // Counting sort of the points by cell.
+    let mut start = vec![0usize; nx * ny + 1];
+    let cells: Vec<(usize, usize)> = xy.iter().map(cell_of).collect();
+    for &(cx, cy) in &cells {
+        start[cy * nx + cx + 1] += 1;
+    }
+    for c in 0..nx * ny {
+        start[c + 1] += start[c];
+    }
+    let mut fill = start.clone();
+    let mut members = vec![0usize; n];
+    for (i, &(cx, cy)) in cells.iter().enumerate() {
+        let c = cy * nx + cx;
+        members[fill[c]] = i;
+        fill[c] += 1;
+    }
+    let mut heap: BinaryHeap<u64> = BinaryHeap::with_capacity(k + 1);
+    let mut out = vec![0.0; n];
+    let rings = nx.max(ny);
+    for (i, &(cx, cy)) in cells.iter().enumerate() {
+        heap.clear();
+        for r in 0..=rings {
+            if r >= 2 && heap.len() == k {
+                // Every point of ring r or beyond is at least (r - 1) cells away
+                // (less a hair, for rounding at the cell edges).
+                let gap = (r - 1) as f64 * cell * (1.0 - 1e-9);
+                if heap
+                    .peek()
+                    .is_some_and(|&worst| gap * gap >= f64::from_bits(worst))
+                {
+                    break;
+                }
+            }
+            let (x0, x1) = (cx.saturating_sub(r), (cx + r).min(nx - 1));
+            let (y0, y1) = (cy.saturating_sub(r), (cy + r).min(ny - 1));
+            let mut visit = |c: usize| {
+                for &j in &members[start[c]..start[c + 1]] {
+                    if j == i {
+                        continue;
+                    }
+                    let d = dist2(xy[i], xy[j]).to_bits();
+                    if heap.len() < k {
+                        heap.push(d);
+                    } else if heap.peek().is_some_and(|&worst| d < worst) {
+                        heap.pop();
+                        heap.push(d);
+                    }
+                }
+            };
+            for gy in y0..=y1 {
+                if gy + r == cy || gy == cy + r {
+                    // The ring's top or bottom row: all of it.
+                    (x0..=x1).for_each(|gx| visit(gy * nx + gx));
+                } else {
+                    // A row in between: only the ring's two side cells.
+                    if cx >= r {
+                        visit(gy * nx + cx - r);
+                    }
+                    if cx + r < nx {
+                        visit(gy * nx + cx + r);
+                    }
+                }
+            }
+        }
+        out[i] = heap.peek().map_or(0.0, |&b| f64::from_bits(b));
+    }
+    Some(out)
+}
+
 /// Squared distance from every point to its `k`-th nearest other point (or
 /// its farthest, when there are fewer than `k` others). Sweeps outward in
 /// x (or y) order with a bounded max-heap, so spread-out trajectories cost
@@ -433,7 +545,8 @@ fn scales_of(xy: &[[f64; 2]], n_s: usize, min_sigma_s: f64) -> Vec<f64> {
     } else {
         f64::MIN_POSITIVE
     };
-    kth_neighbour_dist2(xy, n_s)
+    kth_neighbour_dist2_grid(xy, n_s)
+        .unwrap_or_else(|| kth_neighbour_dist2(xy, n_s))
         .into_iter()
         .map(|d2| d2.sqrt().max(floor))
         .collect()
@@ -480,27 +593,23 @@ impl Prepared {
 
     /// `out[i - lo] = kernel(i, j)` for `i` in `lo..n`, in a loop the compiler
     /// vectorises.
+    #[inline(always)]
     fn kernel_column(&self, j: usize, lo: usize, out: &mut Vec<f64>) {
         let [xj, yj] = self.xy[j];
         let (tj, sj) = (self.tau[j], self.sigma[j]);
         let c = self.inv_two_sigma_t2;
         out.clear();
-        out.extend(
-            self.xy[lo..]
-                .iter()
-                .zip(&self.tau[lo..])
-                .zip(&self.sigma[lo..])
-                .map(|((&[x, y], &t), &s)| {
-                    let (dx, dy, dt) = (x - xj, y - yj, t - tj);
-                    let e = (dx * dx + dy * dy) / (s * sj) + dt * dt * c;
-                    let w = exp_neg(e);
-                    if w.is_finite() {
-                        w
-                    } else {
-                        0.0
-                    }
-                }),
-        );
+        out.resize(self.xy.len().saturating_sub(lo), 0.0);
+        // A plain loop over slices (no iterator adapters), so that it inlines into
+        // a caller compiled for wider vectors and vectorises there.
+        let (xy, tau, sigma) = (&self.xy[lo..], &self.tau[lo..], &self.sigma[lo..]);
+        for k in 0..out.len() {
+            let [x, y] = xy[k];
+            let (dx, dy, dt) = (x - xj, y - yj, tau[k] - tj);
+            let e = (dx * dx + dy * dy) / (sigma[k] * sj) + dt * dt * c;
+            let w = exp_neg(e);
+            out[k] = if w.is_finite() { w } else { 0.0 };
+        }
     }
 }
 
@@ -510,7 +619,7 @@ impl Prepared {
 /// 1e-17) and `2^{-k}` is built from its exponent bits. Results below `e^{-708}` (the
 /// smallest normal number's order) flush to 0: affinities that small are far below
 /// any edge the clustering can see.
-#[inline]
+#[inline(always)]
 pub(crate) fn exp_neg(x: f64) -> f64 {
     const LOG2E: f64 = std::f64::consts::LOG2_E;
     // ln 2 split so that k · LN2_HI is exact for |k| < 2^20.
@@ -621,6 +730,32 @@ fn event_pairs(samples: &[Sample], events: &[EventLink]) -> Vec<(usize, usize, f
         .collect()
 }
 
+/// Fills the kernel part of a dense affinity, compiled for the widest vector unit
+/// the CPU has (pulp picks at run time). Every path does the same operations in the
+/// same order, with no fused multiply-add, so the values do not depend on the machine.
+struct KernelFill<'a> {
+    prep: &'a Prepared,
+    w: &'a mut Mat<f64>,
+}
+
+impl pulp::WithSimd for KernelFill<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _simd: S) {
+        let n = self.w.nrows();
+        let mut col = Vec::with_capacity(n);
+        for j in 0..n {
+            self.prep.kernel_column(j, j + 1, &mut col);
+            for (k, &v) in col.iter().enumerate() {
+                let i = j + 1 + k;
+                self.w[(i, j)] = v;
+                self.w[(j, i)] = v;
+            }
+        }
+    }
+}
+
 /// Dense affinity of `samples` (see the module doc), whatever their number.
 #[must_use]
 pub fn dense_affinity(
@@ -632,15 +767,10 @@ pub fn dense_affinity(
     let n = samples.len();
     let prep = Prepared::new(samples, &p);
     let mut w = Mat::zeros(n, n);
-    let mut col = Vec::with_capacity(n);
-    for j in 0..n {
-        prep.kernel_column(j, j + 1, &mut col);
-        for (k, &v) in col.iter().enumerate() {
-            let i = j + 1 + k;
-            w[(i, j)] = v;
-            w[(j, i)] = v;
-        }
-    }
+    pulp::Arch::new().dispatch(KernelFill {
+        prep: &prep,
+        w: &mut w,
+    });
     for (a, b, imp) in event_pairs(samples, events) {
         w[(a, b)] += imp;
         w[(b, a)] += imp;
@@ -788,6 +918,52 @@ mod tests {
         assert_eq!(
             local_scales(&[s(0, 1.0, 1.0, 0.0); 4], 8, 0.25),
             vec![0.25; 4]
+        );
+    }
+
+    #[test]
+    fn grid_neighbours_equal_the_sweep_bit_for_bit() {
+        let mut rng = crate::spectral::rng::SplitMix64::new(11);
+        let mut sets: Vec<Vec<[f64; 2]>> = Vec::new();
+        // Uniform, clustered (trajectories crossing), a horizontal line,
+        // a vertical line, duplicates, and a long thin strip.
+        sets.push(
+            (0..400)
+                .map(|_| [rng.next_f64() * 7.0, rng.next_f64() * 3.0])
+                .collect(),
+        );
+        sets.push(
+            (0..300)
+                .map(|i| {
+                    let t = f64::from(i) * 0.05;
+                    let c = if i % 3 == 0 { 5.0 } else { 0.0 };
+                    [c + t.cos() * 2.0 + 0.01 * rng.next_f64(), t.sin() * 2.0]
+                })
+                .collect(),
+        );
+        sets.push((0..120).map(|i| [f64::from(i) * 0.1, 1.0]).collect());
+        sets.push((0..120).map(|i| [2.0, f64::from(i % 40)]).collect());
+        sets.push((0..90).map(|i| [f64::from(i % 3), 0.0]).collect());
+        sets.push(
+            (0..200)
+                .map(|_| [rng.next_f64() * 1e4, rng.next_f64() * 1e-3])
+                .collect(),
+        );
+        for (s, xy) in sets.iter().enumerate() {
+            for k in [1, 2, 8, 30] {
+                let grid = kth_neighbour_dist2_grid(xy, k).expect("grid applies");
+                let sweep = kth_neighbour_dist2(xy, k);
+                assert_eq!(grid.len(), sweep.len());
+                for (i, (g, w)) in grid.iter().zip(&sweep).enumerate() {
+                    assert_eq!(g.to_bits(), w.to_bits(), "set {s} k={k} i={i}");
+                }
+            }
+        }
+        // Degenerate extents and too few points go to the sweep.
+        assert!(kth_neighbour_dist2_grid(&[[1.0, 1.0]; 20], 8).is_none());
+        assert!(kth_neighbour_dist2_grid(&sets[0][..5], 8).is_none());
+        assert!(
+            kth_neighbour_dist2_grid(&[[0.0, 0.0], [f64::MAX, 0.0], [-f64::MAX, 1.0]], 1).is_none()
         );
     }
 

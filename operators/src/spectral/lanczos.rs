@@ -222,6 +222,11 @@ fn tridiagonal_eigenvector(alpha: &[f64], beta: &[f64], theta: f64) -> Vec<f64> 
     x
 }
 
+/// Columns `from..from + k` of the column-major `n`-row matrix `basis`.
+fn cols(basis: &[f64], n: usize, from: usize, k: usize) -> MatRef<'_, f64> {
+    MatRef::from_column_major_slice(&basis[from * n..(from + k) * n], n, k)
+}
+
 /// The largest eigenpair of the symmetric operator `apply` restricted to the
 /// complement of the unit vector `v1`, by Lanczos with full re-orthogonalisation.
 /// Stops when the Ritz residual is below `tolerance × |θ|`, or after `max_steps`.
@@ -238,13 +243,14 @@ fn lanczos_top(
     if steps == 0 {
         return None;
     }
-    // Column 0: v1; columns 1..: the Lanczos vectors.
-    let mut basis = Mat::<f64>::zeros(n, steps + 1);
-    basis.col_as_slice_mut(0).copy_from_slice(v1);
+    // Column 0: v1; columns 1..: the Lanczos vectors, column-major, grown one
+    // column per step (most runs stop after a few dozen of the `steps + 1`).
+    let mut basis: Vec<f64> = Vec::with_capacity(n * 32.min(steps + 1));
+    basis.extend_from_slice(v1);
     let mut coef = Mat::<f64>::zeros(steps + 1, 1);
     let mut rng = SplitMix64::new(seed);
     let mut w = Mat::<f64>::from_fn(n, 1, |_, _| rng.next_f64() - 0.5);
-    orthogonalise(basis.as_ref().subcols(0, 1), &mut w, &mut coef);
+    orthogonalise(cols(&basis, n, 0, 1), &mut w, &mut coef);
     let qn = w.norm_l2();
     if !(qn.is_finite() && qn > 0.0) {
         return None;
@@ -254,9 +260,7 @@ fn lanczos_top(
     let mut beta: Vec<f64> = Vec::with_capacity(steps);
     let mut ritz: Option<(f64, Vec<f64>)> = None;
     for step in 0..steps {
-        basis
-            .col_as_slice_mut(step + 1)
-            .copy_from_slice(q.col_as_slice(0));
+        basis.extend_from_slice(q.col_as_slice(0));
         apply(q.as_ref(), &mut w);
         let a = dot(q.col_as_slice(0), w.col_as_slice(0));
         if !a.is_finite() {
@@ -264,7 +268,7 @@ fn lanczos_top(
         }
         alpha.push(a);
         // Full re-orthogonalisation removes the three-term recurrence's components too.
-        orthogonalise(basis.as_ref().subcols(0, step + 2), &mut w, &mut coef);
+        orthogonalise(cols(&basis, n, 0, step + 2), &mut w, &mut coef);
         let b = w.norm_l2();
         let m = alpha.len();
         let scale = alpha
@@ -293,12 +297,12 @@ fn lanczos_top(
     matmul(
         y.as_mut(),
         Accum::Replace,
-        basis.as_ref().subcols(1, m),
+        cols(&basis, n, 1, m),
         sm.as_ref(),
         1.0,
         Par::Seq,
     );
-    orthogonalise(basis.as_ref().subcols(0, 1), &mut y, &mut coef);
+    orthogonalise(cols(&basis, n, 0, 1), &mut y, &mut coef);
     let yn = y.norm_l2();
     if !(yn.is_finite() && yn > 0.0) {
         return None;

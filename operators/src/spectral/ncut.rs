@@ -134,6 +134,36 @@ pub fn connected_components(aff: &Affinity, min_weight: f64) -> (Vec<usize>, usi
     let mut comp = vec![usize::MAX; n];
     let mut count = 0;
     let mut stack = Vec::new();
+    if let Affinity::Dense(m) = aff {
+        // Each visited node scans only the nodes not reached yet: in the usual,
+        // well connected graph the first few columns reach almost every node,
+        // so this costs far less than reading all `n²` weights.
+        let mut unvisited: Vec<usize> = (0..n).collect();
+        let mut keep = Vec::with_capacity(n);
+        let mut next = 0;
+        while next < unvisited.len() {
+            let root = unvisited[next];
+            next += 1;
+            comp[root] = count;
+            stack.push(root);
+            while let Some(i) = stack.pop() {
+                let col = m.col_as_slice(i);
+                keep.clear();
+                for &j in &unvisited[next..] {
+                    if col[j] > min_weight {
+                        comp[j] = count;
+                        stack.push(j);
+                    } else {
+                        keep.push(j);
+                    }
+                }
+                unvisited.truncate(next);
+                unvisited.extend_from_slice(&keep);
+            }
+            count += 1;
+        }
+        return (comp, count);
+    }
     for root in 0..n {
         if comp[root] != usize::MAX {
             continue;

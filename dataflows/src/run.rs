@@ -110,7 +110,51 @@ struct WorkerResult {
 /// times.
 const STEP_EVERY_ADVANCES: u64 = 64;
 
-type SharedSource = Arc<Mutex<Option<Box<dyn Iterator<Item = SourceItem> + Send>>>>;
+type BoxedSource = Box<dyn Iterator<Item = SourceItem> + Send>;
+type SharedSource = Arc<Mutex<Option<BoxedSource>>>;
+
+/// Items per chunk that the reader thread hands to worker 0.
+const PREFETCH_CHUNK: usize = 256;
+
+/// Chunks the reader thread may read ahead of the dataflow.
+const PREFETCH_DEPTH: usize = 16;
+
+/// `source`, read on a thread of its own (`jointplan:read`) a few chunks ahead of
+/// its consumer, so that decoding overlaps the dataflow's work. The items and their
+/// order are those of `source`. If the thread cannot be started, `source` itself.
+fn prefetched(source: BoxedSource) -> Box<dyn Iterator<Item = SourceItem>> {
+    let (tx, rx) = std::sync::mpsc::sync_channel::<Vec<SourceItem>>(PREFETCH_DEPTH);
+    // The source moves to the thread only if it starts; otherwise it comes back.
+    let slot = Arc::new(Mutex::new(Some(source)));
+    let theirs = Arc::clone(&slot);
+    let spawned = std::thread::Builder::new()
+        .name("jointplan:read".into())
+        .spawn(move || {
+            let Some(source) = theirs.lock().ok().and_then(|mut s| s.take()) else {
+                return;
+            };
+            let mut chunk = Vec::with_capacity(PREFETCH_CHUNK);
+            for item in source {
+                chunk.push(item);
+                if chunk.len() == PREFETCH_CHUNK {
+                    let full = std::mem::replace(&mut chunk, Vec::with_capacity(PREFETCH_CHUNK));
+                    if tx.send(full).is_err() {
+                        return;
+                    }
+                }
+            }
+            if !chunk.is_empty() {
+                let _ = tx.send(chunk);
+            }
+        });
+    match spawned {
+        Ok(_) => Box::new(rx.into_iter().flatten()),
+        Err(_) => match slot.lock().ok().and_then(|mut s| s.take()) {
+            Some(source) => source,
+            None => Box::new(std::iter::empty()),
+        },
+    }
+}
 
 /// Runs the pipeline over `source`.
 pub fn run<I>(source: I, options: RunOptions) -> Result<RunOutput, Error>
@@ -184,6 +228,11 @@ where
 
         if worker.index() == 0 {
             let source = shared.lock().ok().and_then(|mut s| s.take());
+            // Paced replay waits on the clock anyway; otherwise read ahead on a thread.
+            let source: Option<Box<dyn Iterator<Item = SourceItem>>> = match options.speed {
+                Some(s) if s > 0.0 => source.map(|s| s as Box<dyn Iterator<Item = SourceItem>>),
+                _ => source.map(prefetched),
+            };
             let lateness = options.config.allowed_lateness_ms;
             let mut reader_counts = RejectCounts::default();
             let mut max_ms: u64 = 0;

@@ -124,23 +124,34 @@ impl PlanState {
             }
             steps.extend(robot_steps);
         }
-        // Joint actions: same cluster, other robot, overlapping in time.
-        let spans: Vec<(String, i64, i64, u32)> = steps
-            .iter()
-            .map(|s| (s.robot.clone(), s.start_ns, s.end_ns, s.cluster))
-            .collect();
-        for s in &mut steps {
-            let mut with: BTreeSet<String> = BTreeSet::new();
-            for (robot, start, end, cluster) in &spans {
-                if *robot != s.robot
-                    && *cluster == s.cluster
-                    && *start < s.end_ns
-                    && s.start_ns < *end
-                {
-                    with.insert(robot.clone());
+        // Joint actions: same cluster, other robot, overlapping in time. Within a
+        // cluster, in order of start: a later step overlaps only while it starts
+        // before this one ends.
+        let mut by_cluster: BTreeMap<u32, Vec<usize>> = BTreeMap::new();
+        for (i, s) in steps.iter().enumerate() {
+            by_cluster.entry(s.cluster).or_default().push(i);
+        }
+        let mut with: Vec<BTreeSet<&str>> = vec![BTreeSet::new(); steps.len()];
+        for group in by_cluster.values_mut() {
+            group.sort_by_key(|&i| (steps[i].start_ns, i));
+            for (p, &a) in group.iter().enumerate() {
+                for &b in &group[p + 1..] {
+                    if steps[b].start_ns >= steps[a].end_ns {
+                        break;
+                    }
+                    if steps[a].start_ns < steps[b].end_ns && steps[a].robot != steps[b].robot {
+                        with[a].insert(steps[b].robot.as_str());
+                        with[b].insert(steps[a].robot.as_str());
+                    }
                 }
             }
-            s.joint_with = with.into_iter().collect();
+        }
+        let joint: Vec<Vec<String>> = with
+            .into_iter()
+            .map(|w| w.into_iter().map(str::to_string).collect())
+            .collect();
+        for (s, j) in steps.iter_mut().zip(joint) {
+            s.joint_with = j;
         }
         let mut plan = Plan::empty();
         plan.steps = steps;
@@ -287,6 +298,41 @@ mod tests {
         assert_eq!(p.steps.len(), 2);
         assert_eq!(p.steps[0].joint_with, vec!["b".to_string()]);
         assert_eq!(p.clusters, 1);
+    }
+
+    #[test]
+    fn joint_partners_match_all_pairs() {
+        let mut rng = crate::spectral::rng::SplitMix64::new(5);
+        for _ in 0..20 {
+            let mut s = PlanState::default();
+            for r in 0..4 {
+                let robot = format!("r{r}");
+                let mut start = 0;
+                for t in 0..60 {
+                    if rng.next_f64() < 0.15 {
+                        start = t * 10;
+                    }
+                    let cluster = (start / 10 % 3) as u32;
+                    s.assign((robot.clone(), t * 10), seg(&robot, start, cluster), 1);
+                }
+            }
+            let p = s.plan();
+            for a in &p.steps {
+                let want: BTreeSet<&str> = p
+                    .steps
+                    .iter()
+                    .filter(|b| {
+                        b.robot != a.robot
+                            && b.cluster == a.cluster
+                            && b.start_ns < a.end_ns
+                            && a.start_ns < b.end_ns
+                    })
+                    .map(|b| b.robot.as_str())
+                    .collect();
+                let got: BTreeSet<&str> = a.joint_with.iter().map(String::as_str).collect();
+                assert_eq!(got, want, "{a:?}");
+            }
+        }
     }
 
     #[test]

@@ -30,6 +30,7 @@
 //!   varying speeds, and the models are about where the robot goes.
 
 use std::collections::HashSet;
+use std::hash::{BuildHasherDefault, Hasher};
 
 use jointplan_schemas::{Command, Hypothesis, ObjectKind, Percept, Pose2, TaskMap};
 use serde::{Deserialize, Serialize};
@@ -115,11 +116,57 @@ impl Default for HammerParams {
     }
 }
 
+/// A multiply-rotate hasher for grid cells (two small integers): the default
+/// SipHash costs more than everything else the Search model does per cell.
+#[derive(Clone, Copy, Debug, Default)]
+struct CellHasher(u64);
+
+impl Hasher for CellHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.write_u64(u64::from(b));
+        }
+    }
+
+    fn write_i32(&mut self, v: i32) {
+        // Sign-extend: keeps negative cells apart from positive ones.
+        self.write_u64(i64::from(v) as u64);
+    }
+
+    fn write_u64(&mut self, v: u64) {
+        self.0 = (self.0.rotate_left(5) ^ v).wrapping_mul(0x51_7c_c1_b7_27_22_0a_95);
+    }
+}
+
+/// Whether the direction `(dx, dy)`, at distance `d > 0`, lies within `cone` of
+/// the heading `theta` (`heading = (cos θ, sin θ)`): exactly
+/// `|wrap(atan2(dy, dx) - θ)| ≤ cone`. The cosine of the angle decides the clear
+/// cases without `atan2`; only directions within a hair of the cone's edge take
+/// the exact test, so the answer is always the exact test's.
+fn within_cone(dx: f64, dy: f64, d: f64, theta: f64, heading: (f64, f64), cone: f64) -> bool {
+    const MARGIN: f64 = 1e-9;
+    if (0.0..=std::f64::consts::PI).contains(&cone) && d > 0.0 {
+        let cos_angle = (dx * heading.0 + dy * heading.1) / d;
+        let cos_cone = cone.cos();
+        if cos_angle > cos_cone + MARGIN {
+            return true;
+        }
+        if cos_angle < cos_cone - MARGIN {
+            return false;
+        }
+    }
+    wrap_angle(dy.atan2(dx) - theta).abs() <= cone
+}
+
 /// Cells a robot has had in view.
 #[derive(Clone, Debug, Default)]
 pub struct ExploredGrid {
     cell_m: f64,
-    cells: HashSet<(i32, i32)>,
+    cells: HashSet<(i32, i32), BuildHasherDefault<CellHasher>>,
 }
 
 impl ExploredGrid {
@@ -127,7 +174,7 @@ impl ExploredGrid {
     pub fn new(cell_m: f64) -> Self {
         Self {
             cell_m: cell_m.max(0.05),
-            cells: HashSet::new(),
+            cells: HashSet::default(),
         }
     }
 
@@ -155,16 +202,17 @@ impl ExploredGrid {
         let r = (range_m / self.cell_m).ceil() as i32 + 1;
         let here = self.cell_of(pose.x, pose.y);
         self.cells.insert(here);
+        let heading = (pose.theta.cos(), pose.theta.sin());
         for dx in -r..=r {
             for dy in -r..=r {
                 let c = (here.0 + dx, here.1 + dy);
                 let (cx, cy) = self.centre(c);
-                let d = (cx - pose.x).hypot(cy - pose.y);
+                let (ex, ey) = (cx - pose.x, cy - pose.y);
+                let d = ex.hypot(ey);
                 if d > range_m {
                     continue;
                 }
-                let bearing = wrap_angle((cy - pose.y).atan2(cx - pose.x) - pose.theta);
-                if bearing.abs() <= fov_rad || d < self.cell_m {
+                if d < self.cell_m || within_cone(ex, ey, d, pose.theta, heading, fov_rad) {
                     self.cells.insert(c);
                 }
             }
@@ -258,18 +306,37 @@ impl HammerParams {
         let (c0, c1) = (g.cell_of(x0, y0), g.cell_of(x1, y1));
         let (mut sx, mut sy, mut n) = (0.0, 0.0, 0u32);
         let mut closest: Option<((f64, f64), f64)> = None;
+        // Only a task's search area falls back to the closest unexplored cell.
+        let want_closest = state.task.is_some();
+        let horizon = self.search_horizon_m;
+        // Squared bounds a little wider than the exact ones: cells outside them
+        // fail the exact test too, so they skip `hypot`.
+        let (near2, far2) = (
+            (cell * (1.0 - 1e-9)).powi(2),
+            (horizon * (1.0 + 1e-9)).powi(2),
+        );
+        let heading = (pose.theta.cos(), pose.theta.sin());
         for i in c0.0..=c1.0 {
             for j in c0.1..=c1.1 {
                 if g.cells.contains(&(i, j)) {
                     continue;
                 }
                 let (cx, cy) = g.centre((i, j));
-                let d = (cx - pose.x).hypot(cy - pose.y);
-                if closest.is_none_or(|(_, best)| d < best) {
+                let (ex, ey) = (cx - pose.x, cy - pose.y);
+                let d2 = ex * ex + ey * ey;
+                let in_ring = d2 <= far2 && d2 >= near2;
+                if !(want_closest || in_ring) {
+                    continue;
+                }
+                let d = ex.hypot(ey);
+                if want_closest && closest.is_none_or(|(_, best)| d < best) {
                     closest = Some(((cx, cy), d));
                 }
-                let bearing = wrap_angle((cy - pose.y).atan2(cx - pose.x) - pose.theta);
-                if d <= self.search_horizon_m && bearing.abs() <= self.search_cone_rad && d > cell {
+                if in_ring
+                    && d <= horizon
+                    && d > cell
+                    && within_cone(ex, ey, d, pose.theta, heading, self.search_cone_rad)
+                {
                     sx += cx;
                     sy += cy;
                     n += 1;
@@ -401,6 +468,38 @@ impl HammerParams {
 mod tests {
     use super::*;
     use jointplan_schemas::Area;
+
+    #[test]
+    fn cone_test_agrees_with_atan2_everywhere() {
+        let mut rng = crate::spectral::rng::SplitMix64::new(9);
+        let mut checked = 0;
+        for _ in 0..200_000 {
+            let theta = (rng.next_f64() - 0.5) * 20.0;
+            let cone = match checked % 4 {
+                0 => rng.next_f64() * 4.0 - 0.5,
+                1 => 0.0,
+                2 => std::f64::consts::PI,
+                _ => 1.05,
+            };
+            // Directions near the cone's edges as well as anywhere.
+            let phi = if checked % 2 == 0 {
+                theta + cone + (rng.next_f64() - 0.5) * 1e-6
+            } else {
+                rng.next_f64() * 7.0
+            };
+            let r = 0.1 + rng.next_f64() * 10.0;
+            let (dx, dy) = (r * phi.cos(), r * phi.sin());
+            let d = dx.hypot(dy);
+            let exact = wrap_angle(dy.atan2(dx) - theta).abs() <= cone;
+            let heading = (theta.cos(), theta.sin());
+            assert_eq!(
+                within_cone(dx, dy, d, theta, heading, cone),
+                exact,
+                "{dx} {dy} {theta} {cone}"
+            );
+            checked += 1;
+        }
+    }
 
     fn area(name: &str, x0: f64, y0: f64, x1: f64, y1: f64) -> Area {
         Area {

@@ -103,6 +103,8 @@ struct WorkerResult {
     counts: RejectCounts,
     stats: Option<SegmentStats>,
     exports: Exports,
+    /// Net multiplicity of each `(entity, t_ns, cluster)` assignment, when exporting.
+    assigned: BTreeMap<(String, i64, u32), isize>,
     ticks: Vec<TickTiming>,
 }
 
@@ -211,16 +213,14 @@ where
                 out.assignments
                     .inner
                     .inspect(move |((tick, seg), _t, diff)| {
-                        let a = &mut r.borrow_mut().exports.assignments;
-                        let rec = Assignment {
-                            entity: tick.0.clone(),
-                            t_ns: tick.1,
-                            cluster: seg.2,
-                        };
-                        if *diff > 0 {
-                            a.push(rec);
-                        } else if let Some(i) = a.iter().position(|x| *x == rec) {
-                            a.swap_remove(i);
+                        // A map, not a list: a re-clustering retracts thousands of
+                        // assignments, and each must find its match at once.
+                        let a = &mut r.borrow_mut().assigned;
+                        let key = (tick.0.clone(), tick.1, seg.2);
+                        let m = a.entry(key.clone()).or_default();
+                        *m += diff;
+                        if *m == 0 {
+                            a.remove(&key);
                         }
                     });
             }
@@ -350,6 +350,15 @@ where
             worker.step_or_park(None);
         }
         let mut r = std::mem::take(&mut *result.borrow_mut());
+        for ((entity, t_ns, cluster), m) in std::mem::take(&mut r.assigned) {
+            for _ in 0..m.max(0) {
+                r.exports.assignments.push(Assignment {
+                    entity: entity.clone(),
+                    t_ns,
+                    cluster,
+                });
+            }
+        }
         if worker.index() == 0 {
             r.plan = Some(handles.snapshot.borrow().clone());
             r.stats = Some(handles.stats.borrow().clone());

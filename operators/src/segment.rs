@@ -128,6 +128,17 @@ struct RobotTrack {
     assigned: Vec<(i64, u32)>,
 }
 
+/// The event links of earlier re-clusterings. Events only ever arrive, so while the
+/// entities (and their order) and the time origin stay the same, the links of the
+/// events seen before are unchanged and only the new events need linking.
+#[derive(Debug, Default)]
+struct LinkCache {
+    entities: Vec<String>,
+    t0: i64,
+    events_linked: usize,
+    links: Vec<EventLink>,
+}
+
 /// The segmentation state: everything seen so far, and the assignment last emitted.
 #[derive(Debug)]
 pub struct Segmenter {
@@ -135,6 +146,7 @@ pub struct Segmenter {
     robots: BTreeMap<String, RobotTrack>,
     objects: BTreeMap<String, Vec<(i64, f64, f64)>>,
     events: Vec<Event>,
+    link_cache: LinkCache,
     last_segment: HashMap<String, SegKey>,
     next_cluster: u32,
     stats: SegmentStats,
@@ -148,6 +160,7 @@ impl Segmenter {
             robots: BTreeMap::new(),
             objects: BTreeMap::new(),
             events: Vec::new(),
+            link_cache: LinkCache::default(),
             last_segment: HashMap::new(),
             next_cluster: 0,
             stats: SegmentStats::default(),
@@ -224,6 +237,7 @@ impl Segmenter {
 
         // Entities: robots first, then tracked objects.
         let mut entity_index: HashMap<&str, u32> = HashMap::new();
+        let mut entity_names: Vec<&str> = Vec::new();
         let mut samples = Vec::new();
         let mut sample_times: Vec<Vec<i64>> = Vec::new();
         let mut sample_offset = Vec::new();
@@ -248,6 +262,7 @@ impl Segmenter {
             }
             let e = sample_times.len() as u32;
             entity_index.insert(name.as_str(), e);
+            entity_names.push(name.as_str());
             sample_offset.push(samples.len());
             sample_times.push(rs.iter().map(|s| s.0).collect());
             samples.extend(rs.iter().map(|&(t, x, y)| Sample {
@@ -257,21 +272,37 @@ impl Segmenter {
                 t: secs(t),
             }));
         }
-        let links: Vec<EventLink> = self
-            .events
-            .iter()
-            .filter_map(|ev| {
-                let a = *entity_index.get(ev.observer.as_str())?;
-                let b = *entity_index.get(ev.subject.as_str())?;
-                Some(EventLink {
-                    a,
-                    b,
-                    t: secs(ev.t_ns),
-                    importance: ev.importance,
-                })
-            })
-            .collect();
-        let clustering = spectral::cluster(&samples, &links, &self.params.spectral);
+        let cache = &mut self.link_cache;
+        if cache.t0 != t0
+            || cache.entities.len() != entity_names.len()
+            || cache
+                .entities
+                .iter()
+                .zip(&entity_names)
+                .any(|(a, b)| a != b)
+        {
+            cache.entities = entity_names.iter().map(|n| (*n).to_string()).collect();
+            cache.t0 = t0;
+            cache.events_linked = 0;
+            cache.links.clear();
+        }
+        cache.links.extend(
+            self.events[cache.events_linked.min(self.events.len())..]
+                .iter()
+                .filter_map(|ev| {
+                    let a = *entity_index.get(ev.observer.as_str())?;
+                    let b = *entity_index.get(ev.subject.as_str())?;
+                    Some(EventLink {
+                        a,
+                        b,
+                        t: secs(ev.t_ns),
+                        importance: ev.importance,
+                    })
+                }),
+        );
+        cache.events_linked = self.events.len();
+        let links = &self.link_cache.links;
+        let clustering = spectral::cluster(&samples, links, &self.params.spectral);
         self.stats.last_k = clustering.k;
         self.stats.last_samples = samples.len();
 

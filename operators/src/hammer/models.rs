@@ -472,8 +472,7 @@ mod tests {
     #[test]
     fn cone_test_agrees_with_atan2_everywhere() {
         let mut rng = crate::spectral::rng::SplitMix64::new(9);
-        let mut checked = 0;
-        for _ in 0..200_000 {
+        for checked in 0..200_000 {
             let theta = (rng.next_f64() - 0.5) * 20.0;
             let cone = match checked % 4 {
                 0 => rng.next_f64() * 4.0 - 0.5,
@@ -497,7 +496,6 @@ mod tests {
                 exact,
                 "{dx} {dy} {theta} {cone}"
             );
-            checked += 1;
         }
     }
 

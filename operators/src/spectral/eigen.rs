@@ -369,6 +369,13 @@ pub fn smallest_eigenpairs(
     let n = aff.n();
     let k = k.min(n);
     if method == EigenMethod::Partial && k >= 1 && n > PARTIAL_MIN_SUBSPACE {
+        if let (2, Affinity::Sparse(sparse)) = (k, aff) {
+            // The Fiedler pair by shift-invert on a sparse factorisation is far
+            // cheaper; Krylov–Schur remains the fallback.
+            if let Ok(found) = super::lanczos::fiedler_pair_sparse(sparse, norm, seed) {
+                return Ok(found);
+            }
+        }
         return partial_smallest(aff, norm, k, seed);
     }
     if method == EigenMethod::Lanczos && k == 2 && matches!(aff, Affinity::Dense(_)) {

@@ -26,7 +26,9 @@ use faer::linalg::solvers::Solve;
 use faer::reborrow::{Reborrow, ReborrowMut};
 use faer::{Accum, Mat, MatRef, Par, Side};
 
-use super::affinity::Affinity;
+use faer::sparse::{SparseColMat, Triplet};
+
+use super::affinity::{Affinity, SparseAffinity};
 use super::eigen::EigenPairs;
 use super::error::{Result, SpectralError};
 use super::laplacian::{normalized_affinity, DegreeNormalization};
@@ -380,10 +382,76 @@ pub fn fiedler_pair(aff: &Affinity, norm_: &DegreeNormalization, seed: u64) -> R
             (1.0 - found.0, found.1)
         }
     };
-    Ok(EigenPairs {
+    Ok(pairs(&v1, lambda2, &y))
+}
+
+fn pairs(v1: &[f64], lambda2: f64, y: &[f64]) -> EigenPairs {
+    EigenPairs {
         values: vec![0.0, lambda2.clamp(0.0, 2.0)],
-        vectors: Mat::from_fn(n, 2, |i, j| if j == 0 { v1[i] } else { y[i] }),
-    })
+        vectors: Mat::from_fn(v1.len(), 2, |i, j| if j == 0 { v1[i] } else { y[i] }),
+    }
+}
+
+/// [`fiedler_pair`] of a sparse affinity: Lanczos on `(L_sym + εI)^{-1}` through a
+/// sparse Cholesky factorisation (faer's, with its fill-reducing ordering), so each
+/// step costs two sparse triangular solves. A kNN graph banded in time factorises
+/// with little fill, and the shift-invert converges in a few dozen steps where
+/// Krylov–Schur on `N` needs hundreds of products.
+///
+/// # Errors
+/// As [`fiedler_pair`]; also [`SpectralError::SparseCreation`] if faer rejects the
+/// matrix, and [`SpectralError::EigenNoConvergence`] if the factorisation fails (the
+/// caller then uses another solver).
+pub fn fiedler_pair_sparse(
+    aff: &SparseAffinity,
+    norm_: &DegreeNormalization,
+    seed: u64,
+) -> Result<EigenPairs> {
+    let n = aff.n();
+    if n < 2 {
+        return Err(SpectralError::EigenNoConvergence { n });
+    }
+    let v1 = norm_.trivial_eigenvector();
+    if v1.iter().all(|&v| v == 0.0) {
+        return Err(SpectralError::EigenNoConvergence { n });
+    }
+    let s = &norm_.inv_sqrt_degrees;
+    // L + εI = (1 + ε) I - N, with N_ii = 1 for isolated nodes (as the dense path).
+    let mut entries: Vec<Triplet<usize, usize, f64>> = Vec::with_capacity(aff.nnz() + n);
+    for i in 0..n {
+        if norm_.is_isolated(i) {
+            entries.push(Triplet::new(i, i, SHIFT));
+            continue;
+        }
+        entries.push(Triplet::new(i, i, 1.0 + SHIFT));
+        let (cols, vals) = aff.row(i);
+        for (&j, &w) in cols.iter().zip(vals) {
+            if j != i && s[j] != 0.0 {
+                let v = -(s[i] * w * s[j]);
+                if !v.is_finite() {
+                    return Err(SpectralError::NonFinite);
+                }
+                entries.push(Triplet::new(i, j, v));
+            }
+        }
+    }
+    let shifted = SparseColMat::<usize, f64>::try_new_from_triplets(n, n, &entries)
+        .map_err(|_| SpectralError::SparseCreation)?;
+    let llt = shifted
+        .sp_cholesky(Side::Lower)
+        .map_err(|_| SpectralError::EigenNoConvergence { n })?;
+    let (theta, y) = lanczos_top(
+        &v1,
+        |q, w| {
+            w.copy_from(q);
+            llt.solve_in_place(w.as_mut());
+        },
+        seed,
+        FIEDLER_TOLERANCE,
+        MAX_STEPS,
+    )
+    .ok_or(SpectralError::EigenNoConvergence { n })?;
+    Ok(pairs(&v1, 1.0 / theta - SHIFT, &y))
 }
 
 #[cfg(test)]
@@ -475,6 +543,49 @@ mod tests {
                 .fold(0.0, f64::max);
             assert!(err < 1e-4, "max entry error {err}");
         }
+    }
+
+    #[test]
+    fn sparse_fiedler_pair_matches_the_dense_decomposition() {
+        use crate::spectral::affinity::{sparse_affinity, Sample};
+        use crate::spectral::params::SpectralParams;
+        for (seed, n) in [(5u64, 240usize), (6, 420)] {
+            // Three entities wandering in overlapping areas, as in a trial.
+            let mut rng = SplitMix64::new(seed);
+            let samples: Vec<Sample> = (0..n)
+                .map(|i| {
+                    let e = (i % 3) as u32;
+                    Sample {
+                        entity: e,
+                        x: f64::from(e) * 2.0 + rng.next_f64() * 3.0,
+                        y: rng.next_f64() * 3.0,
+                        t: (i / 3) as f64,
+                    }
+                })
+                .collect();
+            let sparse = sparse_affinity(&samples, &[], &SpectralParams::default());
+            let aff = Affinity::Sparse(sparse.clone());
+            let norm = DegreeNormalization::new(&aff);
+            let dense = smallest_eigenpairs(&aff, &norm, 3, EigenMethod::Full, 0).unwrap();
+            assert!(dense.values[2] - dense.values[1] > 1e-4, "test needs a gap");
+            let ours = fiedler_pair_sparse(&sparse, &norm, 9).unwrap();
+            assert!(
+                (ours.values[1] - dense.values[1]).abs() < 1e-9,
+                "λ2 {} vs {}",
+                ours.values[1],
+                dense.values[1]
+            );
+            let err = (0..n)
+                .map(|i| (ours.vectors[(i, 1)] - dense.vectors[(i, 1)]).abs())
+                .fold(0.0, f64::max);
+            assert!(err < 1e-4, "max entry error {err}");
+            // Deterministic.
+            let again = fiedler_pair_sparse(&sparse, &norm, 9).unwrap();
+            assert!(again.vectors == ours.vectors);
+        }
+        let empty = SparseAffinity::from_triplets(4, Vec::new());
+        let norm = DegreeNormalization::new(&Affinity::Sparse(empty.clone()));
+        assert!(fiedler_pair_sparse(&empty, &norm, 1).is_err());
     }
 
     #[test]

@@ -348,6 +348,16 @@ fn dist2(a: [f64; 2], b: [f64; 2]) -> f64 {
     }
 }
 
+/// Keeps the `k` smallest keys pushed into the max-heap `heap`.
+fn push_bounded(heap: &mut BinaryHeap<u64>, k: usize, d: u64) {
+    if heap.len() < k {
+        heap.push(d);
+    } else if heap.peek().is_some_and(|&worst| d < worst) {
+        heap.pop();
+        heap.push(d);
+    }
+}
+
 /// [`kth_neighbour_dist2`] on a uniform grid: each point visits the rings of
 /// cells around its own until the nearest unvisited ring is farther than its
 /// `k`-th best, so it reads a few dozen points whatever `n`. The same squared
@@ -431,13 +441,7 @@ fn kth_neighbour_dist2_grid(xy: &[[f64; 2]], k: usize) -> Option<Vec<f64>> {
                     if j == i {
                         continue;
                     }
-                    let d = dist2(xy[i], xy[j]).to_bits();
-                    if heap.len() < k {
-                        heap.push(d);
-                    } else if heap.peek().is_some_and(|&worst| d < worst) {
-                        heap.pop();
-                        heap.push(d);
-                    }
+                    push_bounded(&mut heap, k, dist2(xy[i], xy[j]).to_bits());
                 }
             };
             for gy in y0..=y1 {
@@ -513,13 +517,7 @@ fn kth_neighbour_dist2(xy: &[[f64; 2]], k: usize) -> Vec<f64> {
                 right += 1;
                 order[right - 1]
             };
-            let d = dist2(xy[i], xy[j]).to_bits();
-            if heap.len() < k {
-                heap.push(d);
-            } else if heap.peek().is_some_and(|&w| d < w) {
-                heap.pop();
-                heap.push(d);
-            }
+            push_bounded(&mut heap, k, dist2(xy[i], xy[j]).to_bits());
         }
         out[i] = heap.peek().map_or(0.0, |&b| f64::from_bits(b));
     }
@@ -837,6 +835,24 @@ pub fn sparse_affinity(
         entries.push((b, a, w));
     }
     SparseAffinity::from_triplets(n, entries)
+}
+
+/// Test samples: three entities wandering in overlapping areas, one sample each per
+/// unit of time — a connected graph with a non-trivial spectrum.
+#[cfg(test)]
+pub(crate) fn wandering_samples(seed: u64, n: usize) -> Vec<Sample> {
+    let mut rng = super::rng::SplitMix64::new(seed);
+    (0..n)
+        .map(|i| {
+            let e = (i % 3) as u32;
+            Sample {
+                entity: e,
+                x: f64::from(e) * 2.0 + rng.next_f64() * 3.0,
+                y: rng.next_f64() * 3.0,
+                t: (i / 3) as f64,
+            }
+        })
+        .collect()
 }
 
 /// Dense affinity up to `params.dense_limit` samples, sparse above.

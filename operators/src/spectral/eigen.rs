@@ -392,7 +392,7 @@ pub fn smallest_eigenpairs(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::spectral::affinity::{sparse_affinity, Sample};
+    use crate::spectral::affinity::sparse_affinity;
     use crate::spectral::params::SpectralParams;
 
     fn random_symmetric(n: usize, rng: &mut SplitMix64) -> Mat<f64> {
@@ -459,20 +459,7 @@ mod tests {
 
     #[test]
     fn partial_sparse_matches_dense_on_300_nodes() {
-        // Three entities wandering in overlapping areas: a connected graph
-        // with a non-trivial spectrum.
-        let mut rng = SplitMix64::new(9);
-        let samples: Vec<Sample> = (0..300)
-            .map(|i| {
-                let e = (i % 3) as u32;
-                Sample {
-                    entity: e,
-                    x: f64::from(e) * 2.0 + rng.next_f64() * 3.0,
-                    y: rng.next_f64() * 3.0,
-                    t: (i / 3) as f64,
-                }
-            })
-            .collect();
+        let samples = crate::spectral::affinity::wandering_samples(9, 300);
         let aff = Affinity::Sparse(sparse_affinity(&samples, &[], &SpectralParams::default()));
         let norm = DegreeNormalization::new(&aff);
         let k = 6;

@@ -321,6 +321,16 @@ fn lanczos_top(
     Some((theta, y))
 }
 
+/// `D^{1/2} 1` normalised, the eigenvector that Lanczos deflates; an error for
+/// fewer than 2 nodes or a graph without edges.
+fn deflated_vector(n: usize, norm_: &DegreeNormalization) -> Result<Vec<f64>> {
+    let v1 = norm_.trivial_eigenvector();
+    if n < 2 || v1.iter().all(|&v| v == 0.0) {
+        return Err(SpectralError::EigenNoConvergence { n });
+    }
+    Ok(v1)
+}
+
 /// The two smallest eigenpairs of `L_sym` of the dense affinity `aff`: eigenvalue 0
 /// with `D^{1/2} 1`, and the Fiedler pair. Vectors are unit length; the Fiedler
 /// vector is sign-normalised (its entry of largest magnitude is positive).
@@ -335,13 +345,7 @@ fn lanczos_top(
 /// if the graph has no edges or fewer than 2 nodes, or Lanczos breaks down.
 pub fn fiedler_pair(aff: &Affinity, norm_: &DegreeNormalization, seed: u64) -> Result<EigenPairs> {
     let n = aff.n();
-    if n < 2 {
-        return Err(SpectralError::EigenNoConvergence { n });
-    }
-    let v1 = norm_.trivial_eigenvector();
-    if v1.iter().all(|&v| v == 0.0) {
-        return Err(SpectralError::EigenNoConvergence { n });
-    }
+    let v1 = deflated_vector(n, norm_)?;
     // L + εI = (1 + ε) I - N.
     let mut shifted = normalized_affinity(aff, norm_);
     if !shifted.is_all_finite() {
@@ -354,17 +358,7 @@ pub fn fiedler_pair(aff: &Affinity, norm_: &DegreeNormalization, seed: u64) -> R
         shifted[(j, j)] += 1.0 + SHIFT;
     }
     let lambda2 = match shifted.llt(Side::Lower) {
-        Ok(llt) => lanczos_top(
-            &v1,
-            |q, w| {
-                w.copy_from(q);
-                llt.solve_in_place(w.as_mut());
-            },
-            seed,
-            FIEDLER_TOLERANCE,
-            MAX_STEPS,
-        )
-        .map(|(theta, y)| ((1.0 / theta - SHIFT), y)),
+        Ok(llt) => shift_invert(&v1, |w| llt.solve_in_place(w.as_mut()), seed),
         Err(_) => None,
     };
     let (lambda2, y) = match lambda2 {
@@ -383,6 +377,22 @@ pub fn fiedler_pair(aff: &Affinity, norm_: &DegreeNormalization, seed: u64) -> R
         }
     };
     Ok(pairs(&v1, lambda2, &y))
+}
+
+/// `λ₂` of `L_sym` and its vector by Lanczos on `(L_sym + εI)^{-1}`, where `solve`
+/// overwrites its argument `w` with `(L_sym + εI)^{-1} w` (a Cholesky solve).
+fn shift_invert(v1: &[f64], solve: impl Fn(&mut Mat<f64>), seed: u64) -> Option<(f64, Vec<f64>)> {
+    lanczos_top(
+        v1,
+        |q, w| {
+            w.copy_from(q);
+            solve(w);
+        },
+        seed,
+        FIEDLER_TOLERANCE,
+        MAX_STEPS,
+    )
+    .map(|(theta, y)| (1.0 / theta - SHIFT, y))
 }
 
 fn pairs(v1: &[f64], lambda2: f64, y: &[f64]) -> EigenPairs {
@@ -408,13 +418,7 @@ pub fn fiedler_pair_sparse(
     seed: u64,
 ) -> Result<EigenPairs> {
     let n = aff.n();
-    if n < 2 {
-        return Err(SpectralError::EigenNoConvergence { n });
-    }
-    let v1 = norm_.trivial_eigenvector();
-    if v1.iter().all(|&v| v == 0.0) {
-        return Err(SpectralError::EigenNoConvergence { n });
-    }
+    let v1 = deflated_vector(n, norm_)?;
     let s = &norm_.inv_sqrt_degrees;
     // L + εI = (1 + ε) I - N, with N_ii = 1 for isolated nodes (as the dense path).
     let mut entries: Vec<Triplet<usize, usize, f64>> = Vec::with_capacity(aff.nnz() + n);
@@ -440,18 +444,9 @@ pub fn fiedler_pair_sparse(
     let llt = shifted
         .sp_cholesky(Side::Lower)
         .map_err(|_| SpectralError::EigenNoConvergence { n })?;
-    let (theta, y) = lanczos_top(
-        &v1,
-        |q, w| {
-            w.copy_from(q);
-            llt.solve_in_place(w.as_mut());
-        },
-        seed,
-        FIEDLER_TOLERANCE,
-        MAX_STEPS,
-    )
-    .ok_or(SpectralError::EigenNoConvergence { n })?;
-    Ok(pairs(&v1, 1.0 / theta - SHIFT, &y))
+    let (lambda2, y) = shift_invert(&v1, |w| llt.solve_in_place(w.as_mut()), seed)
+        .ok_or(SpectralError::EigenNoConvergence { n })?;
+    Ok(pairs(&v1, lambda2, &y))
 }
 
 #[cfg(test)]
@@ -525,60 +520,43 @@ mod tests {
             let norm = DegreeNormalization::new(&aff);
             let dense = smallest_eigenpairs(&aff, &norm, 3, EigenMethod::Full, 0).unwrap();
             assert!(dense.values[2] - dense.values[1] > 1e-3, "test needs a gap");
-            let ours = fiedler_pair(&aff, &norm, 9).unwrap();
-            assert!(
-                (ours.values[1] - dense.values[1]).abs() < 1e-9,
-                "λ2 {} vs {}",
-                ours.values[1],
-                dense.values[1]
-            );
-            let n = aff.n();
-            let d: f64 = (0..n)
-                .map(|i| ours.vectors[(i, 1)] * dense.vectors[(i, 1)])
-                .sum();
-            assert!(d.abs() > 1.0 - 1e-8, "vectors differ: |dot| = {}", d.abs());
-            // Same sign convention as the dense path.
-            let err = (0..n)
-                .map(|i| (ours.vectors[(i, 1)] - dense.vectors[(i, 1)]).abs())
-                .fold(0.0, f64::max);
-            assert!(err < 1e-4, "max entry error {err}");
+            assert_same_fiedler_pair(&fiedler_pair(&aff, &norm, 9).unwrap(), &dense);
         }
+    }
+
+    /// `ours` has the dense decomposition's λ₂ (to 1e-9) and Fiedler vector, with
+    /// the same sign convention (to 1e-4 per entry).
+    fn assert_same_fiedler_pair(ours: &EigenPairs, dense: &EigenPairs) {
+        assert!(
+            (ours.values[1] - dense.values[1]).abs() < 1e-9,
+            "λ2 {} vs {}",
+            ours.values[1],
+            dense.values[1]
+        );
+        let n = dense.vectors.nrows();
+        let d: f64 = (0..n)
+            .map(|i| ours.vectors[(i, 1)] * dense.vectors[(i, 1)])
+            .sum();
+        assert!(d.abs() > 1.0 - 1e-8, "vectors differ: |dot| = {}", d.abs());
+        let err = (0..n)
+            .map(|i| (ours.vectors[(i, 1)] - dense.vectors[(i, 1)]).abs())
+            .fold(0.0, f64::max);
+        assert!(err < 1e-4, "max entry error {err}");
     }
 
     #[test]
     fn sparse_fiedler_pair_matches_the_dense_decomposition() {
-        use crate::spectral::affinity::{sparse_affinity, Sample};
+        use crate::spectral::affinity::sparse_affinity;
         use crate::spectral::params::SpectralParams;
         for (seed, n) in [(5u64, 240usize), (6, 420)] {
-            // Three entities wandering in overlapping areas, as in a trial.
-            let mut rng = SplitMix64::new(seed);
-            let samples: Vec<Sample> = (0..n)
-                .map(|i| {
-                    let e = (i % 3) as u32;
-                    Sample {
-                        entity: e,
-                        x: f64::from(e) * 2.0 + rng.next_f64() * 3.0,
-                        y: rng.next_f64() * 3.0,
-                        t: (i / 3) as f64,
-                    }
-                })
-                .collect();
+            let samples = crate::spectral::affinity::wandering_samples(seed, n);
             let sparse = sparse_affinity(&samples, &[], &SpectralParams::default());
             let aff = Affinity::Sparse(sparse.clone());
             let norm = DegreeNormalization::new(&aff);
             let dense = smallest_eigenpairs(&aff, &norm, 3, EigenMethod::Full, 0).unwrap();
             assert!(dense.values[2] - dense.values[1] > 1e-4, "test needs a gap");
             let ours = fiedler_pair_sparse(&sparse, &norm, 9).unwrap();
-            assert!(
-                (ours.values[1] - dense.values[1]).abs() < 1e-9,
-                "λ2 {} vs {}",
-                ours.values[1],
-                dense.values[1]
-            );
-            let err = (0..n)
-                .map(|i| (ours.vectors[(i, 1)] - dense.vectors[(i, 1)]).abs())
-                .fold(0.0, f64::max);
-            assert!(err < 1e-4, "max entry error {err}");
+            assert_same_fiedler_pair(&ours, &dense);
             // Deterministic.
             let again = fiedler_pair_sparse(&sparse, &norm, 9).unwrap();
             assert!(again.vectors == ours.vectors);

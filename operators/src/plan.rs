@@ -48,16 +48,26 @@ use crate::segment::{AssignmentTriple, SegKey};
 /// A confidence update as a differential `(data, time, diff)` triple.
 pub type CountTriple = (((SegKey, Hypothesis), isize), u64, isize);
 
-/// The plan's state: segment members and confidence counts.
+/// The plan's state: segment members and confidence counts, and each robot's steps
+/// as last built (rebuilt only for robots whose segments or counts changed since).
 #[derive(Debug, Default)]
 pub struct PlanState {
     members: BTreeMap<SegKey, BTreeMap<i64, isize>>,
     counts: BTreeMap<SegKey, [i64; 5]>,
+    steps: BTreeMap<String, Vec<PlanStep>>,
+    dirty: BTreeSet<String>,
 }
 
 impl PlanState {
+    fn touch(&mut self, robot: &str) {
+        if !self.dirty.contains(robot) {
+            self.dirty.insert(robot.to_string());
+        }
+    }
+
     /// Applies an assignment update.
     pub fn assign(&mut self, tick: (String, i64), seg: SegKey, diff: isize) {
+        self.touch(&seg.0);
         let m = self.members.entry(seg.clone()).or_default();
         let e = m.entry(tick.1).or_default();
         *e += diff;
@@ -71,6 +81,7 @@ impl PlanState {
 
     /// Applies a confidence update: `count` of `(seg, h)` with difference `diff`.
     pub fn count(&mut self, key: (SegKey, Hypothesis), count: isize, diff: isize) {
+        self.touch(&key.0 .0);
         let c = self.counts.entry(key.0.clone()).or_default();
         c[key.1.index()] += (count * diff) as i64;
         if c.iter().all(|&v| v == 0) {
@@ -78,52 +89,61 @@ impl PlanState {
         }
     }
 
-    /// The plan as of the updates applied so far.
-    pub fn plan(&self) -> Plan {
-        let mut by_robot: BTreeMap<&str, Vec<(i64, i64, &SegKey)>> = BTreeMap::new();
-        for (seg, members) in &self.members {
-            let (Some((&first, _)), Some((&last, _))) =
-                (members.first_key_value(), members.last_key_value())
-            else {
-                continue;
-            };
-            by_robot
-                .entry(seg.0.as_str())
-                .or_default()
-                .push((first, last, seg));
-        }
-        let mut steps: Vec<PlanStep> = Vec::new();
-        for (robot, mut segs) in by_robot {
-            segs.sort();
-            let mut robot_steps: Vec<PlanStep> = Vec::new();
-            for i in 0..segs.len() {
-                let (start, last, seg) = segs[i];
-                let end = segs.get(i + 1).map_or(last, |next| next.0);
-                let counts = self.counts.get(seg).copied().unwrap_or_default();
-                let conf = Confidence::from_counts(counts.map(|c| c.max(0) as u64));
-                let action = conf.argmax();
-                match robot_steps.last_mut() {
-                    Some(prev) if prev.action == action && prev.cluster == seg.2 => {
-                        prev.end_ns = end;
-                        let mut c = prev.confidence.counts();
-                        for (k, v) in conf.counts().iter().enumerate() {
-                            c[k] += v;
-                        }
-                        prev.confidence = Confidence::from_counts(c);
+    /// One robot's steps from its segments (joint partners not yet set).
+    fn robot_steps(&self, robot: &str) -> Vec<PlanStep> {
+        let lo = (robot.to_string(), i64::MIN, 0u32);
+        let hi = (robot.to_string(), i64::MAX, u32::MAX);
+        let mut segs: Vec<(i64, i64, &SegKey)> = self
+            .members
+            .range(lo..=hi)
+            .filter_map(|(seg, members)| {
+                let (&first, _) = members.first_key_value()?;
+                let (&last, _) = members.last_key_value()?;
+                Some((first, last, seg))
+            })
+            .collect();
+        segs.sort();
+        let mut robot_steps: Vec<PlanStep> = Vec::new();
+        for i in 0..segs.len() {
+            let (start, last, seg) = segs[i];
+            let end = segs.get(i + 1).map_or(last, |next| next.0);
+            let counts = self.counts.get(seg).copied().unwrap_or_default();
+            let conf = Confidence::from_counts(counts.map(|c| c.max(0) as u64));
+            let action = conf.argmax();
+            match robot_steps.last_mut() {
+                Some(prev) if prev.action == action && prev.cluster == seg.2 => {
+                    prev.end_ns = end;
+                    let mut c = prev.confidence.counts();
+                    for (k, v) in conf.counts().iter().enumerate() {
+                        c[k] += v;
                     }
-                    _ => robot_steps.push(PlanStep {
-                        robot: robot.to_string(),
-                        start_ns: start,
-                        end_ns: end,
-                        action,
-                        cluster: seg.2,
-                        joint_with: Vec::new(),
-                        confidence: conf,
-                    }),
+                    prev.confidence = Confidence::from_counts(c);
                 }
+                _ => robot_steps.push(PlanStep {
+                    robot: robot.to_string(),
+                    start_ns: start,
+                    end_ns: end,
+                    action,
+                    cluster: seg.2,
+                    joint_with: Vec::new(),
+                    confidence: conf,
+                }),
             }
-            steps.extend(robot_steps);
         }
+        robot_steps
+    }
+
+    /// The plan as of the updates applied so far.
+    pub fn plan(&mut self) -> Plan {
+        for robot in std::mem::take(&mut self.dirty) {
+            let built = self.robot_steps(&robot);
+            if built.is_empty() {
+                self.steps.remove(&robot);
+            } else {
+                self.steps.insert(robot, built);
+            }
+        }
+        let mut steps: Vec<PlanStep> = self.steps.values().flatten().cloned().collect();
         // Joint actions: same cluster, other robot, overlapping in time. Within a
         // cluster, in order of start: a later step overlaps only while it starts
         // before this one ends.
@@ -332,6 +352,48 @@ mod tests {
                 let got: BTreeSet<&str> = a.joint_with.iter().map(String::as_str).collect();
                 assert_eq!(got, want, "{a:?}");
             }
+        }
+    }
+
+    #[test]
+    fn cached_steps_equal_a_fresh_build_after_every_update() {
+        let mut rng = crate::spectral::rng::SplitMix64::new(21);
+        let mut live = PlanState::default();
+        let mut log: Vec<(bool, SegKey, i64, isize)> = Vec::new();
+        let mut current: BTreeMap<(usize, i64), SegKey> = BTreeMap::new();
+        for step in 0..400 {
+            let r = (rng.next_f64() * 3.0) as usize;
+            let robot = format!("r{r}");
+            let t = (step / 3) as i64 * 10;
+            if rng.next_f64() < 0.1 {
+                // A re-clustering moves one earlier tick to another segment.
+                if let Some((&(rr, tt), old)) = current.iter().find(|((rr, _), _)| *rr == r) {
+                    let old = old.clone();
+                    let new = seg(&robot, tt, (rng.next_f64() * 4.0) as u32);
+                    live.assign((robot.clone(), tt), old.clone(), -1);
+                    log.push((true, old, tt, -1));
+                    live.assign((robot.clone(), tt), new.clone(), 1);
+                    log.push((true, new.clone(), tt, 1));
+                    current.insert((rr, tt), new);
+                }
+            } else if let std::collections::btree_map::Entry::Vacant(slot) = current.entry((r, t)) {
+                let sg = seg(&robot, t - t % 50, (t / 50 % 3) as u32);
+                live.assign((robot.clone(), t), sg.clone(), 1);
+                log.push((true, sg.clone(), t, 1));
+                let h = (rng.next_f64() * 5.0) as usize;
+                live.count((sg.clone(), Hypothesis::ALL[h]), 1, 1);
+                log.push((false, sg.clone(), h as i64, 1));
+                slot.insert(sg);
+            }
+            let mut fresh = PlanState::default();
+            for (is_assign, sg, x, d) in &log {
+                if *is_assign {
+                    fresh.assign((sg.0.clone(), *x), sg.clone(), *d);
+                } else {
+                    fresh.count((sg.clone(), Hypothesis::ALL[*x as usize]), 1, *d);
+                }
+            }
+            assert_eq!(live.plan(), fresh.plan(), "after update {step}");
         }
     }
 

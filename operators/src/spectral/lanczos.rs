@@ -21,10 +21,12 @@
 //! their common eigenspace — as does any vector a dense solver would return for them,
 //! and a cut swept over it separates the clusters just as well.
 
+use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::linalg::cholesky::llt;
 use faer::linalg::matmul::matmul;
 use faer::linalg::solvers::Solve;
 use faer::reborrow::{Reborrow, ReborrowMut};
-use faer::{Accum, Mat, MatRef, Par, Side};
+use faer::{Accum, Conj, Mat, MatRef, Par, Side};
 
 use faer::sparse::{SparseColMat, Triplet};
 
@@ -357,8 +359,37 @@ pub fn fiedler_pair(aff: &Affinity, norm_: &DegreeNormalization, seed: u64) -> R
         }
         shifted[(j, j)] += 1.0 + SHIFT;
     }
-    let lambda2 = match shifted.llt(Side::Lower) {
-        Ok(llt) => shift_invert(&v1, |w| llt.solve_in_place(w.as_mut()), seed),
+    // Factorised in place (only the lower triangle is read and overwritten): the
+    // same kernel as `Mat::llt`, without its copy of the matrix.
+    let mut scratch = MemBuffer::new(llt::factor::cholesky_in_place_scratch::<f64>(
+        n,
+        Par::Seq,
+        Default::default(),
+    ));
+    let factored = llt::factor::cholesky_in_place(
+        shifted.as_mut(),
+        Default::default(),
+        Par::Seq,
+        MemStack::new(&mut scratch),
+        Default::default(),
+    );
+    let lambda2 = match factored {
+        Ok(_) => {
+            let l = shifted.as_ref();
+            shift_invert(
+                &v1,
+                |w| {
+                    llt::solve::solve_in_place_with_conj(
+                        l,
+                        Conj::No,
+                        w.as_mut(),
+                        Par::Seq,
+                        MemStack::new(&mut []),
+                    );
+                },
+                seed,
+            )
+        }
         Err(_) => None,
     };
     let (lambda2, y) = match lambda2 {

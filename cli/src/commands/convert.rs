@@ -10,6 +10,10 @@ use jointplan_io::{open_observations_with, Item, ReadOptions};
 use super::topics::TopicArgs;
 
 /// Convert between formats, chosen by extension.
+///
+/// With `--format mrclam --initial-pose groundtruth`, the first Vicon pose is stored as
+/// the pose of each robot's first observation, so that a replay of the output starts
+/// there as `replay --format mrclam --initial-pose groundtruth` does.
 #[derive(Debug, ClapArgs)]
 pub struct Args {
     /// Input file (`.mcap`, ROS 2 bags included, `.arrow`, `.parquet`), or with
@@ -17,17 +21,8 @@ pub struct Args {
     pub input: PathBuf,
     /// Output file (`.mcap`, `.arrow`, `.parquet`).
     pub output: PathBuf,
-    /// Input format: `auto` (by file extension) or `mrclam`.
-    #[arg(long, default_value = "auto", value_parser = ["auto", "mrclam"])]
-    pub format: String,
-    /// MRCLAM: where robots start, `origin` or `groundtruth` (first Vicon pose, stored as
-    /// the pose of each robot's first observation, so that a replay of the output starts
-    /// there as `replay --format mrclam --initial-pose groundtruth` does).
-    #[arg(long, default_value = "origin", value_parser = ["origin", "groundtruth"])]
-    pub initial_pose: String,
-    /// MRCLAM: the observation tick the ~67 Hz command stream is aggregated into.
-    #[arg(long, value_name = "SECONDS", default_value_t = 0.5)]
-    pub tick: f64,
+    #[command(flatten)]
+    pub read: super::input_args::InputArgs,
     #[command(flatten)]
     pub topics: TopicArgs,
     /// Quiet: no progress bar.
@@ -37,7 +32,7 @@ pub struct Args {
 
 /// Runs `jointplan convert`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    if args.format == "mrclam" {
+    if args.read.is_mrclam() {
         return convert_mrclam(&args);
     }
     let patterns = args.topics.patterns(None)?;
@@ -92,12 +87,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 fn convert_mrclam(args: &Args) -> anyhow::Result<()> {
     use jointplan_datasets::mrclam::{load, MrclamOptions};
     anyhow::ensure!(
-        args.tick.is_finite() && args.tick > 0.0,
+        args.read.tick.is_finite() && args.read.tick > 0.0,
         "--tick must be > 0"
     );
     let options = MrclamOptions {
-        tick_ns: (args.tick * 1e9).round() as i64,
-        initial_pose_from_groundtruth: args.initial_pose == "groundtruth",
+        tick_ns: (args.read.tick * 1e9).round() as i64,
+        initial_pose_from_groundtruth: args.read.start_at_groundtruth(),
         ..MrclamOptions::default()
     };
     let mut data = load(&args.input, &options)

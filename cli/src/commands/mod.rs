@@ -4,6 +4,7 @@ pub mod bench;
 pub mod convert;
 pub mod demo;
 pub mod eval;
+pub mod input_args;
 pub mod inspect;
 pub mod pipeline_args;
 pub mod replay;

@@ -19,16 +19,8 @@ pub struct Args {
     /// Input: a `.mcap`, `.arrow`/`.ipc`/`.feather` or `.parquet` file, or with
     /// `--format mrclam` a folder in the UTIAS MRCLAM layout.
     pub file: PathBuf,
-    /// Input format: `auto` (by file extension) or `mrclam`.
-    #[arg(long, default_value = "auto", value_parser = ["auto", "mrclam"])]
-    pub format: String,
-    /// MRCLAM: where robots start. `origin`, or `groundtruth` to take the first Vicon
-    /// pose (ground truth then informs the start pose only, and the summary says so).
-    #[arg(long, default_value = "origin", value_parser = ["origin", "groundtruth"])]
-    pub initial_pose: String,
-    /// MRCLAM: the observation tick the ~67 Hz command stream is aggregated into.
-    #[arg(long, value_name = "SECONDS", default_value_t = 0.5)]
-    pub tick: f64,
+    #[command(flatten)]
+    pub read: super::input_args::InputArgs,
     /// Output folder for plan.txt, plan.json and revisions.ndjson.
     #[arg(long, default_value = "out")]
     pub out: PathBuf,
@@ -182,19 +174,19 @@ pub fn replay_mrclam(
 
 /// Runs `jointplan replay`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let is_mcap = args.format != "mrclam" && args.file.extension().is_some_and(|e| e == "mcap");
+    let is_mcap = !args.read.is_mrclam() && args.file.extension().is_some_and(|e| e == "mcap");
     let extras = super::report::Extras {
         figures: args.figures.as_deref(),
         truth: args.truth.as_deref(),
         mcap_out: args.mcap_out.as_deref(),
         input_mcap: is_mcap.then_some(args.file.as_path()),
     };
-    if args.format == "mrclam" {
+    if args.read.is_mrclam() {
         let (out, config, lines) = replay_mrclam(
             &args.file,
             &args.pipeline,
-            args.initial_pose == "groundtruth",
-            args.tick,
+            args.read.start_at_groundtruth(),
+            args.read.tick,
             args.export.is_some() || extras.needs_exports(),
         )?;
         write_plan_files(&args.out, &out, args.revisions)?;

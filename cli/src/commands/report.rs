@@ -29,15 +29,8 @@ pub struct Args {
     /// Input: a `.mcap`, `.arrow`/`.ipc`/`.feather` or `.parquet` file, or with
     /// `--format mrclam` a folder in the UTIAS MRCLAM layout.
     pub file: PathBuf,
-    /// Input format: `auto` (by file extension) or `mrclam`.
-    #[arg(long, default_value = "auto", value_parser = ["auto", "mrclam"])]
-    pub format: String,
-    /// MRCLAM: where robots start, `origin` or `groundtruth` (see `replay --help`).
-    #[arg(long, default_value = "origin", value_parser = ["origin", "groundtruth"])]
-    pub initial_pose: String,
-    /// MRCLAM: the observation tick, seconds.
-    #[arg(long, value_name = "SECONDS", default_value_t = 0.5)]
-    pub tick: f64,
+    #[command(flatten)]
+    pub read: super::input_args::InputArgs,
     /// The HTML file to write.
     #[arg(long, default_value = "report.html")]
     pub out: PathBuf,
@@ -313,12 +306,12 @@ pub fn report_html(r: &ReportInput<'_>) -> anyhow::Result<String> {
 /// Runs `jointplan report`.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let truth = args.truth.as_deref().map(read_truth).transpose()?;
-    let (out, reader, config, notes) = if args.format == "mrclam" {
+    let (out, reader, config, notes) = if args.read.is_mrclam() {
         let (out, config, lines) = replay_mrclam(
             &args.file,
             &args.pipeline,
-            args.initial_pose == "groundtruth",
-            args.tick,
+            args.read.start_at_groundtruth(),
+            args.read.tick,
             true,
         )?;
         (out, None, config, lines)

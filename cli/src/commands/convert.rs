@@ -85,18 +85,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 /// `--format mrclam`: loads the folder (ticks as `replay --format mrclam` makes them) and
 /// writes its observations; prints the rows of each file, read = accepted + rejected.
 fn convert_mrclam(args: &Args) -> anyhow::Result<()> {
-    use jointplan_datasets::mrclam::{load, MrclamOptions};
-    anyhow::ensure!(
-        args.read.tick.is_finite() && args.read.tick > 0.0,
-        "--tick must be > 0"
-    );
-    let options = MrclamOptions {
-        tick_ns: (args.read.tick * 1e9).round() as i64,
-        initial_pose_from_groundtruth: args.read.start_at_groundtruth(),
-        ..MrclamOptions::default()
-    };
-    let mut data = load(&args.input, &options)
-        .with_context(|| format!("cannot load MRCLAM folder {}", args.input.display()))?;
+    let mut data = args.read.load_mrclam(&args.input)?;
     with_initial_poses(&mut data.observations, &data.initial_poses);
     jointplan_io::write_observations(&args.output, &data.observations, None)
         .with_context(|| format!("cannot write {}", args.output.display()))?;

@@ -1,7 +1,11 @@
 //! The input flags that `replay`, `report` and `convert` share: the format, and how an
 //! MRCLAM folder becomes observations.
 
+use std::path::Path;
+
+use anyhow::Context;
 use clap::Args as ClapArgs;
+use jointplan_datasets::mrclam::{load, MrclamDataset, MrclamOptions};
 
 /// How to read the input.
 #[derive(Debug, Clone, ClapArgs)]
@@ -27,5 +31,19 @@ impl InputArgs {
     /// Whether MRCLAM robots start at their first Vicon pose.
     pub fn start_at_groundtruth(&self) -> bool {
         self.initial_pose == "groundtruth"
+    }
+
+    /// Loads the MRCLAM folder `dir` with these flags' tick and initial pose.
+    pub fn load_mrclam(&self, dir: &Path) -> anyhow::Result<MrclamDataset> {
+        anyhow::ensure!(
+            self.tick.is_finite() && self.tick > 0.0,
+            "--tick must be > 0"
+        );
+        let options = MrclamOptions {
+            tick_ns: (self.tick * 1e9).round() as i64,
+            initial_pose_from_groundtruth: self.start_at_groundtruth(),
+            ..MrclamOptions::default()
+        };
+        load(dir, &options).with_context(|| format!("cannot load MRCLAM folder {}", dir.display()))
     }
 }

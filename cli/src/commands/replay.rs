@@ -7,6 +7,7 @@ use clap::Args as ClapArgs;
 use jointplan_dataflows::run::{run as run_pipeline, RunOptions, RunOutput};
 use jointplan_io::ReadOptions;
 
+use super::input_args::InputArgs;
 use super::pipeline_args::PipelineArgs;
 use crate::output::{summary, write_plan_files};
 use crate::progress;
@@ -20,7 +21,7 @@ pub struct Args {
     /// `--format mrclam` a folder in the UTIAS MRCLAM layout.
     pub file: PathBuf,
     #[command(flatten)]
-    pub read: super::input_args::InputArgs,
+    pub read: InputArgs,
     /// Output folder for plan.txt, plan.json and revisions.ndjson.
     #[arg(long, default_value = "out")]
     pub out: PathBuf,
@@ -126,23 +127,14 @@ pub fn mrclam_file_lines(data: &jointplan_datasets::mrclam::MrclamDataset) -> Ve
 /// configuration, and the per-file summary lines.
 pub fn replay_mrclam(
     dir: &std::path::Path,
+    read: &InputArgs,
     pipeline: &PipelineArgs,
-    initial_pose_from_groundtruth: bool,
-    tick_s: f64,
     export: bool,
 ) -> anyhow::Result<(RunOutput, jointplan_dataflows::Config, Vec<String>)> {
-    use jointplan_datasets::mrclam::{load, MrclamOptions};
     use jointplan_schemas::ObjectKind;
-    anyhow::ensure!(tick_s.is_finite() && tick_s > 0.0, "--tick must be > 0");
-    let options = MrclamOptions {
-        tick_ns: (tick_s * 1e9).round() as i64,
-        initial_pose_from_groundtruth,
-        ..MrclamOptions::default()
-    };
-    let data = load(dir, &options)
-        .with_context(|| format!("cannot load MRCLAM folder {}", dir.display()))?;
+    let data = read.load_mrclam(dir)?;
     let mut lines = mrclam_file_lines(&data);
-    if initial_pose_from_groundtruth {
+    if read.start_at_groundtruth() {
         lines.push("initial poses: first ground-truth pose of each robot (asked for with --initial-pose groundtruth)".into());
     }
     let mut config = pipeline.config()?;
@@ -172,6 +164,51 @@ pub fn replay_mrclam(
     Ok((out, config, lines))
 }
 
+/// What one replay of the input produced.
+pub struct Replayed {
+    /// The run's output.
+    pub out: RunOutput,
+    /// The file reader's report (`None` for an MRCLAM folder, which is loaded whole).
+    pub reader: Option<ReaderReport>,
+    /// The configuration the run used.
+    pub config: jointplan_dataflows::Config,
+    /// For an MRCLAM folder: its rows per file, read = accepted + rejected.
+    pub notes: Vec<String>,
+}
+
+/// Replays `file` (a file, or with `--format mrclam` a folder), as `replay` and
+/// `report` both do.
+#[allow(clippy::too_many_arguments, reason = "the flags of one command line")]
+pub fn replay_input(
+    file: &std::path::Path,
+    read: &InputArgs,
+    range: &ReadOptions,
+    topics: &super::topics::TopicArgs,
+    pipeline: &PipelineArgs,
+    speed: Option<f64>,
+    export: bool,
+    quiet: bool,
+) -> anyhow::Result<Replayed> {
+    if read.is_mrclam() {
+        let (out, config, notes) = replay_mrclam(file, read, pipeline, export)?;
+        return Ok(Replayed {
+            out,
+            reader: None,
+            config,
+            notes,
+        });
+    }
+    let patterns = topics.patterns(pipeline.config.as_deref())?;
+    let (out, reader, config) =
+        replay_file(file, range, &patterns, pipeline, speed, export, quiet)?;
+    Ok(Replayed {
+        out,
+        reader: Some(reader),
+        config,
+        notes: Vec::new(),
+    })
+}
+
 /// Runs `jointplan replay`.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let is_mcap = !args.read.is_mrclam() && args.file.extension().is_some_and(|e| e == "mcap");
@@ -181,57 +218,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         mcap_out: args.mcap_out.as_deref(),
         input_mcap: is_mcap.then_some(args.file.as_path()),
     };
-    if args.read.is_mrclam() {
-        let (out, config, lines) = replay_mrclam(
-            &args.file,
-            &args.pipeline,
-            args.read.start_at_groundtruth(),
-            args.read.tick,
-            args.export.is_some() || extras.needs_exports(),
-        )?;
-        write_plan_files(&args.out, &out, args.revisions)?;
-        for line in super::report::write_replay_extras(&extras, &out, &config)? {
-            eprintln!("  wrote:       {line}");
-        }
-        if !args.quiet {
-            print!("{}", crate::output::plan_text(&out.plan));
-            println!();
-        }
-        eprintln!("MRCLAM rows per file (read = accepted + rejected):");
-        for l in lines {
-            eprintln!("  {l}");
-        }
-        let events: std::collections::BTreeMap<String, usize> = out
-            .exports
-            .iter()
-            .flat_map(|e| e.events.iter())
-            .fold(Default::default(), |mut m, e| {
-                *m.entry(e.kind.clone()).or_default() += 1;
-                m
-            });
-        for (kind, n) in &events {
-            eprintln!("  events {kind}: {n}");
-        }
-        eprint!(
-            "{}",
-            summary(&out, None, &config, &args.pipeline.describe())
-        );
-        if let Some(dir) = &args.export {
-            for line in write_exports(dir, &out)? {
-                eprintln!("  exported:    {line}");
-            }
-        }
-        return Ok(());
-    }
-    let read = ReadOptions {
+    let range = ReadOptions {
         start_ns: args.start,
         end_ns: args.end,
     };
-    let patterns = args.topics.patterns(args.pipeline.config.as_deref())?;
-    let (out, mut report, config) = replay_file(
+    let Replayed {
+        out,
+        reader,
+        config,
+        notes,
+    } = replay_input(
         &args.file,
-        &read,
-        &patterns,
+        &args.read,
+        &range,
+        &args.topics,
         &args.pipeline,
         args.speed,
         args.export.is_some() || extras.needs_exports(),
@@ -247,20 +247,31 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         print!("{}", crate::output::plan_text(&out.plan));
         println!();
     }
+    if args.read.is_mrclam() {
+        eprintln!("MRCLAM rows per file (read = accepted + rejected):");
+        for l in &notes {
+            eprintln!("  {l}");
+        }
+        let mut events: std::collections::BTreeMap<&str, usize> = Default::default();
+        for e in out.exports.iter().flat_map(|e| e.events.iter()) {
+            *events.entry(e.kind.as_str()).or_default() += 1;
+        }
+        for (kind, n) in &events {
+            eprintln!("  events {kind}: {n}");
+        }
+    }
     eprint!(
         "{}",
-        summary(&out, Some(&report), &config, &args.pipeline.describe())
+        summary(&out, reader.as_ref(), &config, &args.pipeline.describe())
     );
     eprintln!("  wrote:       {}", args.out.join("plan.json").display());
     for line in extra_lines {
         eprintln!("  wrote:       {line}");
     }
-    if let Some(lines) = exported {
-        for line in lines {
-            eprintln!("  exported:    {line}");
-        }
+    for line in exported.into_iter().flatten() {
+        eprintln!("  exported:    {line}");
     }
-    match report.error.take() {
+    match reader.and_then(|r| r.error) {
         Some(e) => Err(anyhow::Error::new(e).context(format!(
             "reading {} stopped early; the plan covers what was read before the fault",
             args.file.display()

@@ -18,7 +18,7 @@ use jointplan_datasets::sim::{read_truth_csv, TruthRow};
 use jointplan_io::ReadOptions;
 
 use super::pipeline_args::PipelineArgs;
-use super::replay::{replay_file, replay_mrclam};
+use super::replay::{replay_input, Replayed};
 use crate::figures::{plan_svg, spacetime_svg, write_figures, FigureInput, Palette};
 use crate::source::ReaderReport;
 
@@ -306,28 +306,21 @@ pub fn report_html(r: &ReportInput<'_>) -> anyhow::Result<String> {
 /// Runs `jointplan report`.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let truth = args.truth.as_deref().map(read_truth).transpose()?;
-    let (out, reader, config, notes) = if args.read.is_mrclam() {
-        let (out, config, lines) = replay_mrclam(
-            &args.file,
-            &args.pipeline,
-            args.read.start_at_groundtruth(),
-            args.read.tick,
-            true,
-        )?;
-        (out, None, config, lines)
-    } else {
-        let patterns = args.topics.patterns(args.pipeline.config.as_deref())?;
-        let (out, report, config) = replay_file(
-            &args.file,
-            &ReadOptions::all(),
-            &patterns,
-            &args.pipeline,
-            None,
-            true,
-            args.quiet,
-        )?;
-        (out, Some(report), config, Vec::new())
-    };
+    let Replayed {
+        out,
+        reader,
+        config,
+        notes,
+    } = replay_input(
+        &args.file,
+        &args.read,
+        &ReadOptions::all(),
+        &args.topics,
+        &args.pipeline,
+        None,
+        true,
+        args.quiet,
+    )?;
     let title = args.file.file_name().map_or_else(
         || args.file.display().to_string(),
         |n| n.to_string_lossy().into_owned(),

@@ -26,6 +26,7 @@ use anyhow::Context;
 use jointplan_dataflows::run::RunOutput;
 use jointplan_datasets::sim::TruthRow;
 use jointplan_schemas::{Assignment, Hypothesis, ObjectKind, Percept, Plan, PoseRecord, TaskMap};
+use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
@@ -125,6 +126,19 @@ pub struct FigureInput<'a> {
 }
 
 impl<'a> FigureInput<'a> {
+    /// Only `plan`: no poses, clusters, objects, task or truth.
+    #[cfg(test)]
+    pub fn of_plan(plan: &'a Plan) -> Self {
+        Self {
+            plan,
+            poses: &[],
+            assignments: &[],
+            percepts: &[],
+            task: None,
+            truth: None,
+        }
+    }
+
     /// The figure input of a run made with `export: true` (without exports only the
     /// plan can be drawn; the space–time figure is then empty).
     pub fn from_run(
@@ -283,6 +297,43 @@ fn plan_rows(input: &FigureInput<'_>) -> Vec<(String, String, bool)> {
     rows
 }
 
+/// One bar of the plan chart: `x` (s) by `y` (rows), filled and outlined, with a dark
+/// strip of height `joint_strip` along its bottom for a joint action, and its action's
+/// letter at height `text_y`.
+struct Bar<'a> {
+    x: (f64, f64),
+    y: (f64, f64),
+    fill: RGBColor,
+    edge: RGBColor,
+    joint_strip: Option<f64>,
+    letter: char,
+    text: TextStyle<'a>,
+    text_y: f64,
+}
+
+fn draw_bar<DB: DrawingBackend>(
+    chart: &mut ChartContext<'_, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+    bar: &Bar<'_>,
+) -> DrawResult<DB> {
+    let ((x0, x1), (b0, b1)) = (bar.x, bar.y);
+    chart.draw_series([
+        Rectangle::new([(x0, b0), (x1, b1)], bar.fill.filled()),
+        Rectangle::new([(x0, b0), (x1, b1)], bar.edge.stroke_width(1)),
+    ])?;
+    if let Some(h) = bar.joint_strip {
+        chart.draw_series(std::iter::once(Rectangle::new(
+            [(x0, b0), (x1, b0 + h)],
+            JOINT.filled(),
+        )))?;
+    }
+    chart.plotting_area().draw(&Text::new(
+        bar.letter.to_string(),
+        (0.5 * (x0 + x1), bar.text_y),
+        bar.text.clone(),
+    ))?;
+    Ok(())
+}
+
 fn draw_plan<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
     input: &FigureInput<'_>,
@@ -335,28 +386,20 @@ fn draw_plan<DB: DrawingBackend>(
         };
         let (x0, x1) = (input.secs(step.start_ns), input.secs(step.end_ns));
         let fill = palette.colour(step.cluster);
-        let (b0, b1) = (y0 + 0.14, y0 + 0.86);
-        chart.draw_series(std::iter::once(Rectangle::new(
-            [(x0, b0), (x1, b1)],
-            fill.filled(),
-        )))?;
-        chart.draw_series(std::iter::once(Rectangle::new(
-            [(x0, b0), (x1, b1)],
-            STEP_EDGE.stroke_width(1),
-        )))?;
-        if !step.joint_with.is_empty() {
-            chart.draw_series(std::iter::once(Rectangle::new(
-                [(x0, b0), (x1, b0 + 0.12)],
-                JOINT.filled(),
-            )))?;
-        }
         let ink = text_on(fill);
-        let style = centred(letter_size(x1 - x0)).color(&ink);
-        chart.plotting_area().draw(&Text::new(
-            step.action.letter().to_string(),
-            (0.5 * (x0 + x1), y0 + 0.53),
-            style,
-        ))?;
+        draw_bar(
+            &mut chart,
+            &Bar {
+                x: (x0, x1),
+                y: (y0 + 0.14, y0 + 0.86),
+                fill,
+                edge: STEP_EDGE,
+                joint_strip: (!step.joint_with.is_empty()).then_some(0.12),
+                letter: step.action.letter(),
+                text: centred(letter_size(x1 - x0)).color(&ink),
+                text_y: y0 + 0.53,
+            },
+        )?;
     }
     // Connectors from each joint step to its partner in the nearest row below, where
     // the overlap is wide enough to see (the dark strip marks every joint step).
@@ -397,26 +440,19 @@ fn draw_plan<DB: DrawingBackend>(
                 continue;
             };
             let (x0, x1) = (input.secs(seg.start_ns), input.secs(seg.end_ns));
-            let (b0, b1) = (y0 + 0.22, y0 + 0.78);
-            chart.draw_series(std::iter::once(Rectangle::new(
-                [(x0, b0), (x1, b1)],
-                TRUTH_FILL.filled(),
-            )))?;
-            chart.draw_series(std::iter::once(Rectangle::new(
-                [(x0, b0), (x1, b1)],
-                TRUTH_EDGE.stroke_width(1),
-            )))?;
-            if seg.joint {
-                chart.draw_series(std::iter::once(Rectangle::new(
-                    [(x0, b0), (x1, b0 + 0.1)],
-                    JOINT.filled(),
-                )))?;
-            }
-            chart.plotting_area().draw(&Text::new(
-                seg.action.letter().to_string(),
-                (0.5 * (x0 + x1), y0 + 0.52),
-                centred(letter_size(x1 - x0).min(16)),
-            ))?;
+            draw_bar(
+                &mut chart,
+                &Bar {
+                    x: (x0, x1),
+                    y: (y0 + 0.22, y0 + 0.78),
+                    fill: TRUTH_FILL,
+                    edge: TRUTH_EDGE,
+                    joint_strip: seg.joint.then_some(0.1),
+                    letter: seg.action.letter(),
+                    text: centred(letter_size(x1 - x0).min(16)),
+                    text_y: y0 + 0.52,
+                },
+            )?;
         }
     }
     if input.plan.steps.is_empty() {
@@ -828,12 +864,8 @@ mod tests {
         let plan = plan();
         let poses = poses();
         let input = FigureInput {
-            plan: &plan,
             poses: &poses,
-            assignments: &[],
-            percepts: &[],
-            task: None,
-            truth: None,
+            ..FigureInput::of_plan(&plan)
         };
         let svg = plan_svg(&input).unwrap();
         let mut got = letters(&svg);
@@ -877,12 +909,8 @@ mod tests {
         assert_eq!(segs[0].end_ns, segs[1].start_ns);
         assert!(segs[1].joint && !segs[0].joint);
         let input = FigureInput {
-            plan: &plan,
-            poses: &[],
-            assignments: &[],
-            percepts: &[],
-            task: None,
             truth: Some(&truth),
+            ..FigureInput::of_plan(&plan)
         };
         let svg = plan_svg(&input).unwrap();
         assert_eq!(letters(&svg).len(), plan.steps.len() + 2);
@@ -906,12 +934,8 @@ mod tests {
         let poses = poses();
         let dir = tempfile::tempdir().unwrap();
         let input = FigureInput {
-            plan: &plan,
             poses: &poses,
-            assignments: &[],
-            percepts: &[],
-            task: None,
-            truth: None,
+            ..FigureInput::of_plan(&plan)
         };
         let written = write_figures(dir.path(), &input).unwrap();
         assert_eq!(written.len(), 4);
@@ -976,12 +1000,11 @@ mod tests {
             bounds: area("bounds", 0.0, 6.0),
         };
         let input = FigureInput {
-            plan: &plan,
             poses: &poses,
             assignments: &assignments,
             percepts: &percepts,
             task: Some(&task),
-            truth: None,
+            ..FigureInput::of_plan(&plan)
         };
         let svg = spacetime_svg(&input).unwrap();
         let t = texts(&svg);
@@ -1001,14 +1024,7 @@ mod tests {
     #[test]
     fn spacetime_draws_without_task_or_poses() {
         let plan = Plan::empty();
-        let input = FigureInput {
-            plan: &plan,
-            poses: &[],
-            assignments: &[],
-            percepts: &[],
-            task: None,
-            truth: None,
-        };
+        let input = FigureInput::of_plan(&plan);
         let svg = spacetime_svg(&input).unwrap();
         assert!(svg.contains("no poses"));
         let svg = plan_svg(&input).unwrap();

@@ -500,12 +500,9 @@ mod tests {
             },
         };
         let input = FigureInput {
-            plan: &plan,
             poses: &poses,
-            assignments: &[],
-            percepts: &[],
             task: Some(&task),
-            truth: None,
+            ..FigureInput::of_plan(&plan)
         };
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("out.mcap");
@@ -570,14 +567,7 @@ mod tests {
         }
         w.finish().unwrap();
         let plan = Plan::empty();
-        let figure = FigureInput {
-            plan: &plan,
-            poses: &[],
-            assignments: &[],
-            percepts: &[],
-            task: None,
-            truth: None,
-        };
+        let figure = FigureInput::of_plan(&plan);
         let out = dir.path().join("out.mcap");
         let counts = write_mcap(&out, Some(&input), &figure).unwrap();
         assert_eq!(counts["/robots/r1/observation"], 3);

@@ -578,15 +578,12 @@ impl Prepared {
     }
 
     fn kernel(&self, i: usize, j: usize) -> f64 {
-        let dt = self.tau[i] - self.tau[j];
-        let e = dist2(self.xy[i], self.xy[j]) / (self.sigma[i] * self.sigma[j])
-            + dt * dt * self.inv_two_sigma_t2;
-        let w = exp_neg(e);
-        if w.is_finite() {
-            w
-        } else {
-            0.0
-        }
+        weight(
+            dist2(self.xy[i], self.xy[j]),
+            self.sigma[i] * self.sigma[j],
+            self.tau[i] - self.tau[j],
+            self.inv_two_sigma_t2,
+        )
     }
 
     /// `out[i - lo] = kernel(i, j)` for `i` in `lo..n`, in a loop the compiler
@@ -603,11 +600,21 @@ impl Prepared {
         let (xy, tau, sigma) = (&self.xy[lo..], &self.tau[lo..], &self.sigma[lo..]);
         for k in 0..out.len() {
             let [x, y] = xy[k];
-            let (dx, dy, dt) = (x - xj, y - yj, tau[k] - tj);
-            let e = (dx * dx + dy * dy) / (sigma[k] * sj) + dt * dt * c;
-            let w = exp_neg(e);
-            out[k] = if w.is_finite() { w } else { 0.0 };
+            let (dx, dy) = (x - xj, y - yj);
+            out[k] = weight(dx * dx + dy * dy, sigma[k] * sj, tau[k] - tj, c);
         }
+    }
+}
+
+/// The kernel `exp(-d² / (σ_i σ_j) - Δτ² / (2 σ_T²))` from its parts
+/// (`c = 1 / (2 σ_T²)`), 0 where it is not finite.
+#[inline(always)]
+fn weight(d2: f64, sigma_ij: f64, dt: f64, c: f64) -> f64 {
+    let w = exp_neg(d2 / sigma_ij + dt * dt * c);
+    if w.is_finite() {
+        w
+    } else {
+        0.0
     }
 }
 

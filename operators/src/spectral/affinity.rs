@@ -606,12 +606,18 @@ impl Prepared {
     }
 }
 
+/// Kernel values below this are 0. They are far below every edge the clustering
+/// sees ([`EDGE_EPS`](super::ncut::EDGE_EPS)), and kept they would fill a Cholesky
+/// factor with products of products of them: subnormal numbers, which x86 CPUs
+/// compute some hundred times slower than normal ones.
+pub const KERNEL_FLOOR: f64 = 1e-12;
+
 /// The kernel `exp(-d² / (σ_i σ_j) - Δτ² / (2 σ_T²))` from its parts
-/// (`c = 1 / (2 σ_T²)`), 0 where it is not finite.
+/// (`c = 1 / (2 σ_T²)`), 0 where it is not finite or below [`KERNEL_FLOOR`].
 #[inline(always)]
 fn weight(d2: f64, sigma_ij: f64, dt: f64, c: f64) -> f64 {
     let w = exp_neg(d2 / sigma_ij + dt * dt * c);
-    if w.is_finite() {
+    if w.is_finite() && w >= KERNEL_FLOOR {
         w
     } else {
         0.0
@@ -898,6 +904,35 @@ mod tests {
 
     fn s(entity: u32, x: f64, y: f64, t: f64) -> Sample {
         Sample { entity, x, y, t }
+    }
+
+    #[test]
+    fn kernel_values_below_the_floor_are_zero() {
+        // Two entities drifting apart: their kernel values sweep from 1 down through
+        // every order of magnitude, so both sides of the floor occur.
+        let samples: Vec<Sample> = (0..120)
+            .flat_map(|i| {
+                let t = f64::from(i);
+                [s(0, 0.0, 0.0, t), s(1, t * t * 0.01, 0.0, t)]
+            })
+            .collect();
+        let w = dense_affinity(&samples, &[], &SpectralParams::default());
+        let (mut zero, mut kept) = (0, 0);
+        for j in 0..w.ncols() {
+            for i in 0..w.nrows() {
+                let v = w[(i, j)];
+                if i == j || v == 0.0 {
+                    zero += 1;
+                } else {
+                    assert!(v >= KERNEL_FLOOR, "w[{i},{j}] = {v:e} below the floor");
+                    kept += 1;
+                }
+            }
+        }
+        assert!(
+            zero > w.nrows() && kept > w.nrows(),
+            "{zero} zeros, {kept} kept"
+        );
     }
 
     #[test]

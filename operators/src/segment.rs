@@ -1,7 +1,6 @@
 //! Segments every robot's observations into plan steps: spatio-temporal affinity over
-//! the resampled trajectories of everything seen so far (one window: the whole
-//! history), spectral clustering, and a split where the recognised behaviour changes.
-//! The "detailed" refresh of the plan.
+//! the resampled trajectories in each window of event time, spectral clustering, and a
+//! split where the recognised behaviour changes. The "detailed" refresh of the plan.
 //!
 //! Input is one stream of [`SegmentInput`]: robot poses, sightings of tracked objects
 //! (boxes), events and coherences, all exchanged to worker 0 (one interacting group;
@@ -15,16 +14,37 @@
 //!   `B`, everything seen so far is re-clustered and the assignments that changed are
 //!   retracted and re-added at time `B`. The input's end is a boundary too.
 //!
-//! Cluster ids stay stable across re-clusterings: new clusters are matched to old ids
+//! # Windows
+//!
+//! Clustering runs per window of `window_ms` of event time (default 300 s), counted
+//! from the first robot tick; `None` makes the whole history one window. In a window
+//! each trajectory is resampled to `N_T` samples, and in the window still filling, to
+//! `N_T` times the part of the window that has passed, so the samples come at one rate
+//! and the cost of a re-clustering is bounded by one window's, however long the run.
+//! A window whose every clustered input has arrived (the frontier passed its end) is
+//! clustered for the last time and kept: later re-clusterings cluster only the windows
+//! after it. Its result is the same as clustering it afresh, so the final revision
+//! still equals one batch over the whole log, and the plan at a boundary equals a fresh
+//! run over the observations up to it (tests hold both). An input that arrives for a
+//! kept window after all reopens it and every window after it.
+//!
+//! Windows are joined by their robots: a window's cluster continues the class of the
+//! previous window that most robots move from straight into it at the edge (one to
+//! one); other clusters start new classes. Steps are then cut where a robot's class or
+//! behaviour changes, over the whole history.
+//!
+//! Cluster ids stay stable across re-clusterings: new classes are matched to old ids
 //! by the number of observations they share (greedy, largest overlap first), and a new
-//! cluster with no match gets a fresh id. Ties are broken by label and id, so the result
+//! class with no match gets a fresh id. Ties are broken by label and id, so the result
 //! depends only on the data, never on arrival order or worker count.
 //!
-//! Reconstructed choices (each a [`SegmentParams`] field): observations take the label
-//! of the nearest sample (in time) of their own entity; cluster runs and behaviour runs
-//! shorter than `min_step_ticks` are merged into the preceding run; the behaviour of a
-//! tick is the hypothesis most often coherent within `behaviour_window_ticks` of it.
+//! Reconstructed choices (each a [`SegmentParams`] field): the window and its length;
+//! observations take the label of the nearest sample (in time) of their own entity;
+//! cluster runs and behaviour runs shorter than `min_step_ticks` are merged into the
+//! preceding run; the behaviour of a tick is the hypothesis most often coherent within
+//! `behaviour_window_ticks` of it.
 
+use std::borrow::Cow;
 use std::cell::RefCell;
 use std::collections::{BTreeMap, HashMap};
 use std::rc::Rc;
@@ -72,7 +92,14 @@ pub enum SegmentInput {
 pub struct SegmentParams {
     /// Re-cluster every this many ms of event time; `None` re-clusters only at the end.
     pub recluster_every_ms: Option<u64>,
-    /// `N_T`: samples per trajectory (confirmed: 100).
+    /// Cluster per window of this many ms of event time, counted from the first robot
+    /// tick; `None` clusters the whole history as one window. Reconstructed: 300 000,
+    /// longer than a typical demonstration (which then is one window, as in the
+    /// original method), short enough to bound the cost of live re-clustering of long
+    /// runs. See the module docs.
+    pub window_ms: Option<u64>,
+    /// `N_T`: samples per trajectory (confirmed: 100); with windows, per trajectory
+    /// through a whole window.
     pub n_t: usize,
     /// Spectral clustering parameters.
     pub spectral: SpectralParams,
@@ -91,6 +118,7 @@ impl Default for SegmentParams {
     fn default() -> Self {
         Self {
             recluster_every_ms: Some(5_000),
+            window_ms: Some(300_000),
             n_t: 100,
             spectral: SpectralParams::default(),
             refine_by_behaviour: true,
@@ -114,6 +142,10 @@ pub struct SegmentStats {
     pub last_samples: usize,
     /// Assignment updates emitted.
     pub updates: u64,
+    /// Windows whose clustering is kept because no input can change them any more.
+    pub windows_kept: u64,
+    /// Kept windows reopened because an input arrived for them after all.
+    pub windows_reopened: u64,
 }
 
 #[derive(Debug, Default)]
@@ -126,7 +158,85 @@ struct RobotTrack {
     early: BTreeMap<i64, [bool; 5]>,
     /// The segment each tick is assigned to, `(start_ns, cluster)`, aligned with `ticks`.
     assigned: Vec<(i64, u32)>,
+    /// The class of each tick of a kept window: a prefix of `ticks`.
+    classes: Vec<u32>,
 }
+
+/// A window of event time: the ticks, sightings and events it holds.
+#[derive(Clone, Copy, Debug)]
+struct Window {
+    index: i64,
+    /// Origin of the samples' time.
+    origin_ns: i64,
+    /// Inputs at or after this time belong to the window...
+    start_ns: i64,
+    /// ...and before this one.
+    end_ns: i64,
+    /// The last event-time ms the window holds; `None` for the whole history.
+    end_ms: Option<i64>,
+    /// Its length, to scale the samples of trajectories that cover part of it.
+    len_ns: Option<i64>,
+}
+
+impl Window {
+    fn whole(origin_ns: i64) -> Self {
+        Self {
+            index: 0,
+            origin_ns,
+            start_ns: i64::MIN,
+            end_ns: i64::MAX,
+            end_ms: None,
+            len_ns: None,
+        }
+    }
+
+    /// Window `i` of `w` ms from `t0` ms holds event-time ms `[t0 + i w, t0 + (i + 1) w)`.
+    fn of(i: i64, w: i64, t0: i64) -> Self {
+        let ns = |m: i64| m.saturating_mul(1_000_000);
+        let start = t0.saturating_add(i.saturating_mul(w));
+        Self {
+            index: i,
+            origin_ns: ns(start),
+            start_ns: ns(start),
+            end_ns: ns(start.saturating_add(w)),
+            end_ms: Some(start.saturating_add(w) - 1),
+            len_ns: Some(ns(w)),
+        }
+    }
+
+    /// The part of a time-sorted slice inside the window.
+    fn slice<'a, T>(&self, items: &'a [T], t: impl Fn(&T) -> i64) -> (usize, &'a [T]) {
+        let lo = items.partition_point(|x| t(x) < self.start_ns);
+        let hi = items.partition_point(|x| t(x) < self.end_ns);
+        (lo, &items[lo..hi.max(lo)])
+    }
+}
+
+/// Event-time ms of a time stamp, as timely times are.
+fn ms_of(t_ns: i64) -> i64 {
+    t_ns.div_euclid(1_000_000)
+}
+
+/// The window (of `w` ms from `t0` ms) holding time `t_ns`.
+fn window_of(t_ns: i64, w: i64, t0: i64) -> i64 {
+    (ms_of(t_ns) - t0).div_euclid(w)
+}
+
+/// A point of a trajectory: `(t_ns, x, y)`.
+type Point = (i64, f64, f64);
+
+/// A window whose clustering is kept.
+#[derive(Clone, Copy, Debug)]
+struct Frozen {
+    index: i64,
+    start_ns: i64,
+    /// The first class the window's clustering allocated.
+    class_start: u32,
+}
+
+/// One window's clustering: per robot, the index of its first tick in the window and
+/// the labels of its ticks there.
+type WindowLabels = Vec<(String, usize, Vec<u32>)>;
 
 /// The event links of earlier re-clusterings. Events only ever arrive, so while the
 /// entities (and their order) and the time origin stay the same, the links of the
@@ -149,6 +259,10 @@ pub struct Segmenter {
     link_cache: LinkCache,
     last_segment: HashMap<String, SegKey>,
     next_cluster: u32,
+    /// Windows whose clustering is kept, in time order.
+    frozen: Vec<Frozen>,
+    /// The next class a window's clustering allocates after the kept windows.
+    next_class: u32,
     stats: SegmentStats,
 }
 
@@ -163,6 +277,8 @@ impl Segmenter {
             link_cache: LinkCache::default(),
             last_segment: HashMap::new(),
             next_cluster: 0,
+            frozen: Vec::new(),
+            next_class: 0,
             stats: SegmentStats::default(),
         }
     }
@@ -179,6 +295,12 @@ impl Segmenter {
 
     /// Consumes one input (in time order), pushing the per-tick assignment updates.
     pub fn push(&mut self, input: SegmentInput, out: &mut Vec<AssignmentUpdate>) {
+        match &input {
+            SegmentInput::Pose(p) => self.reopen(p.t_ns),
+            SegmentInput::Object(o) => self.reopen(o.t_ns),
+            SegmentInput::Event(e) => self.reopen(e.t_ns),
+            SegmentInput::Coherence(_) => {}
+        }
         match input {
             SegmentInput::Pose(p) => {
                 let track = self.robots.entry(p.robot.clone()).or_default();
@@ -210,7 +332,16 @@ impl Segmenter {
                         .push((o.t_ns, o.x, o.y));
                 }
             }
-            SegmentInput::Event(e) => self.events.push(e),
+            SegmentInput::Event(e) => {
+                if self.events.last().is_none_or(|last| last.t_ns <= e.t_ns) {
+                    self.events.push(e);
+                } else {
+                    // Out of time order: keep the list sorted, and link afresh.
+                    let at = self.events.partition_point(|x| x.t_ns <= e.t_ns);
+                    self.events.insert(at, e);
+                    self.link_cache = LinkCache::default();
+                }
+            }
             SegmentInput::Coherence(c) => {
                 let track = self.robots.entry(c.robot).or_default();
                 let row = match track.ticks.binary_search_by_key(&c.t_ns, |t| t.0) {
@@ -222,18 +353,62 @@ impl Segmenter {
         }
     }
 
-    /// Re-clusters everything seen so far and pushes the assignment changes.
-    pub fn recluster(&mut self, out: &mut Vec<AssignmentUpdate>) {
-        let started = Instant::now();
-        let Some(t0) = self
-            .robots
+    /// Windows are counted from the first robot tick's ms.
+    fn origin_ms(&self) -> Option<i64> {
+        self.robots
             .values()
-            .filter_map(|r| r.ticks.first().map(|t| t.0))
+            .filter_map(|r| r.ticks.first().map(|t| ms_of(t.0)))
             .min()
+    }
+
+    /// Reopens the kept windows from the one holding `t_ns` on. Clustered inputs come
+    /// in time order and windows are kept only once later inputs are promised, so this
+    /// is a guard: it keeps the result that of the data, whatever the order.
+    fn reopen(&mut self, t_ns: i64) {
+        let (Some(w), Some(last)) = (self.params.window_ms.filter(|&w| w > 0), self.frozen.last())
         else {
             return;
         };
-        let secs = |t: i64| (t - t0) as f64 * 1e-9;
+        let Some(t0) = self.origin_ms() else {
+            return;
+        };
+        let i = window_of(t_ns, w as i64, t0);
+        if i > last.index {
+            return;
+        }
+        let k = self.frozen.partition_point(|f| f.index < i);
+        let first = self.frozen[k];
+        self.frozen.truncate(k);
+        self.next_class = first.class_start;
+        for track in self.robots.values_mut() {
+            let keep = track.ticks.partition_point(|t| t.0 < first.start_ns);
+            track.classes.truncate(keep);
+        }
+        self.stats.windows_reopened += 1;
+    }
+
+    /// Clusters one window: resamples every entity's part of it, links its events,
+    /// and labels each robot tick in it with the label of its entity's nearest sample.
+    fn cluster_window(&mut self, window: &Window) -> WindowLabels {
+        let secs = |t: i64| (t - window.origin_ns) as f64 * 1e-9;
+        let n_t = self.params.n_t;
+        // Samples per trajectory: N_T in a window that is over; in the window still
+        // filling, N_T times the part of it that has passed (the newest robot tick),
+        // so its clustering grows with it instead of costing a whole window's at once.
+        let n = match window.len_ns {
+            Some(len) if len > 0 => {
+                let newest = self
+                    .robots
+                    .values()
+                    .filter_map(|r| window.slice(&r.ticks, |t| t.0).1.last().map(|t| t.0))
+                    .max()
+                    .unwrap_or(window.start_ns);
+                let passed = (newest - window.start_ns) as f64 / len as f64;
+                ((n_t as f64 * passed).ceil() as usize).clamp(2.min(n_t), n_t)
+            }
+            _ => n_t,
+        };
+        let samples_for = |_: &[(i64, f64, f64)]| n;
 
         // Entities: robots first, then tracked objects.
         let mut entity_index: HashMap<&str, u32> = HashMap::new();
@@ -241,24 +416,34 @@ impl Segmenter {
         let mut samples = Vec::new();
         let mut sample_times: Vec<Vec<i64>> = Vec::new();
         let mut sample_offset = Vec::new();
-        let robot_names: Vec<&String> = self.robots.keys().collect();
-        for (name, track) in self
+        let mut robot_ticks: Vec<(&str, usize, &[Point])> = Vec::new();
+        // Robot ticks are in time order (`push` keeps them so); sightings may not be.
+        let objects: Vec<(&String, Cow<'_, [Point]>)> = self
+            .objects
+            .iter()
+            .map(|(n, o)| {
+                if o.windows(2).all(|w| w[0].0 <= w[1].0) {
+                    (n, Cow::Borrowed(o.as_slice()))
+                } else {
+                    let mut sorted = o.clone();
+                    sorted.sort_by_key(|s| s.0);
+                    (n, Cow::Owned(sorted))
+                }
+            })
+            .collect();
+        for (name, track, is_robot) in self
             .robots
             .iter()
-            .map(|(n, r)| (n, r.ticks.as_slice()))
-            .chain(self.objects.iter().map(|(n, o)| (n, o.as_slice())))
+            .map(|(n, r)| (n, r.ticks.as_slice(), true))
+            .chain(objects.iter().map(|(n, o)| (*n, o.as_ref(), false)))
         {
-            let mut sorted;
-            let track = if track.windows(2).all(|w| w[0].0 <= w[1].0) {
-                track
-            } else {
-                sorted = track.to_vec();
-                sorted.sort_by_key(|s| s.0);
-                sorted.as_slice()
-            };
-            let rs = resample(track, self.params.n_t);
+            let (first, part) = window.slice(track, |s| s.0);
+            let rs = resample(part, samples_for(part));
             if rs.is_empty() {
                 continue;
+            }
+            if is_robot {
+                robot_ticks.push((name.as_str(), first, part));
             }
             let e = sample_times.len() as u32;
             entity_index.insert(name.as_str(), e);
@@ -272,8 +457,15 @@ impl Segmenter {
                 t: secs(t),
             }));
         }
+        // Events only ever arrive, in time order: while the window's entities and
+        // origin stay the same, the links made before are kept and only new events
+        // are linked.
+        let (events_from, events) = window.slice(&self.events, |e| e.t_ns);
+        let events_to = events_from + events.len();
         let cache = &mut self.link_cache;
-        if cache.t0 != t0
+        if cache.t0 != window.origin_ns
+            || cache.events_linked < events_from
+            || cache.events_linked > events_to
             || cache.entities.len() != entity_names.len()
             || cache
                 .entities
@@ -282,12 +474,12 @@ impl Segmenter {
                 .any(|(a, b)| a != b)
         {
             cache.entities = entity_names.iter().map(|n| (*n).to_string()).collect();
-            cache.t0 = t0;
-            cache.events_linked = 0;
+            cache.t0 = window.origin_ns;
+            cache.events_linked = events_from;
             cache.links.clear();
         }
         cache.links.extend(
-            self.events[cache.events_linked.min(self.events.len())..]
+            self.events[cache.events_linked..events_to]
                 .iter()
                 .filter_map(|ev| {
                     let a = *entity_index.get(ev.observer.as_str())?;
@@ -300,30 +492,166 @@ impl Segmenter {
                     })
                 }),
         );
-        cache.events_linked = self.events.len();
-        let links = &self.link_cache.links;
-        let clustering = spectral::cluster(&samples, links, &self.params.spectral);
+        cache.events_linked = events_to;
+        let clustering = spectral::cluster(&samples, &cache.links, &self.params.spectral);
         self.stats.last_k = clustering.k;
         self.stats.last_samples = samples.len();
 
-        // Raw labels per robot tick: the nearest sample of the same entity.
-        let mut raw: Vec<(String, Vec<u32>)> = Vec::new();
-        for name in &robot_names {
-            let track = &self.robots[*name];
-            let Some(&e) = entity_index.get(name.as_str()) else {
+        // Each robot tick takes the label of its entity's nearest sample.
+        robot_ticks
+            .into_iter()
+            .map(|(name, first, ticks)| {
+                let e = entity_index[name] as usize;
+                let times = &sample_times[e];
+                let off = sample_offset[e];
+                let labels = ticks
+                    .iter()
+                    .map(|&(t, _, _)| {
+                        let i = nearest_index(times, t);
+                        clustering.labels.get(off + i).copied().unwrap_or(0)
+                    })
+                    .collect();
+                (name.to_string(), first, labels)
+            })
+            .collect()
+    }
+
+    /// Turns one window's labels into classes, appended to `open`. A label continues
+    /// the class of the previous window that most robots move from, at the window's
+    /// edge, straight into it (one to one, most robots first, then the lower class and
+    /// label); other labels get new classes from `next_class`, in label order. Returns
+    /// the next free class. The whole history's labels are its classes.
+    fn stitch(
+        &self,
+        window: &Window,
+        labels: WindowLabels,
+        mut next_class: u32,
+        open: &mut BTreeMap<String, Vec<u32>>,
+    ) -> u32 {
+        if window.len_ns.is_none() {
+            for (robot, _, l) in labels {
+                open.entry(robot).or_default().extend(l);
+            }
+            return next_class;
+        }
+        let previous_start = window.start_ns.saturating_sub(window.len_ns.unwrap_or(0));
+        let mut moves: BTreeMap<(u32, u32), u64> = BTreeMap::new();
+        for (robot, first, l) in &labels {
+            let (Some(track), Some(&label), Some(before)) =
+                (self.robots.get(robot), l.first(), first.checked_sub(1))
+            else {
                 continue;
             };
-            let times = &sample_times[e as usize];
-            let off = sample_offset[e as usize];
-            let labels = track
-                .ticks
-                .iter()
-                .map(|&(t, _, _)| {
-                    let i = nearest_index(times, t);
-                    clustering.labels.get(off + i).copied().unwrap_or(0)
-                })
-                .collect();
-            raw.push(((*name).clone(), labels));
+            if track.ticks[before].0 < previous_start {
+                continue;
+            }
+            let class = match before.checked_sub(track.classes.len()) {
+                None => track.classes.get(before).copied(),
+                Some(i) => open.get(robot).and_then(|o| o.get(i).copied()),
+            };
+            if let Some(class) = class {
+                *moves.entry((class, label)).or_default() += 1;
+            }
+        }
+        let mut moves: Vec<((u32, u32), u64)> = moves.into_iter().collect();
+        moves.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
+        let mut class_of: BTreeMap<u32, u32> = BTreeMap::new();
+        let mut continued: std::collections::HashSet<u32> = Default::default();
+        for ((class, label), _) in moves {
+            if !class_of.contains_key(&label) && continued.insert(class) {
+                class_of.insert(label, class);
+            }
+        }
+        let mut fresh: Vec<u32> = labels
+            .iter()
+            .flat_map(|(_, _, l)| l.iter().copied())
+            .filter(|l| !class_of.contains_key(l))
+            .collect();
+        fresh.sort_unstable();
+        fresh.dedup();
+        for label in fresh {
+            class_of.insert(label, next_class);
+            next_class += 1;
+        }
+        for (robot, _, l) in labels {
+            open.entry(robot)
+                .or_default()
+                .extend(l.iter().map(|l| class_of[l]));
+        }
+        next_class
+    }
+
+    /// Re-clusters everything seen so far and pushes the assignment changes.
+    ///
+    /// `horizon_ms`: every clustered input (pose, tracked object, event) still to come
+    /// has an event time after this many ms, so windows that end before it are
+    /// complete and their clustering is kept. `None` keeps nothing (the input's end).
+    pub fn recluster(&mut self, horizon_ms: Option<i64>, out: &mut Vec<AssignmentUpdate>) {
+        let started = Instant::now();
+        let Some(first_ns) = self
+            .robots
+            .values()
+            .filter_map(|r| r.ticks.first().map(|t| t.0))
+            .min()
+        else {
+            return;
+        };
+        let last_ns = self
+            .robots
+            .values()
+            .filter_map(|r| r.ticks.last().map(|t| t.0))
+            .max()
+            .unwrap_or(first_ns);
+
+        // The windows to cluster: those not kept from earlier re-clusterings.
+        let windows: Vec<Window> = match self.params.window_ms.filter(|&w| w > 0) {
+            None => vec![Window::whole(first_ns)],
+            Some(w) => {
+                let w = w as i64;
+                let from = self.frozen.last().map_or(0, |f| f.index + 1);
+                let t0 = ms_of(first_ns);
+                (from..=window_of(last_ns, w, t0))
+                    .map(|i| Window::of(i, w, t0))
+                    .collect()
+            }
+        };
+        // Classes of the ticks of windows not kept, per robot.
+        let mut open: BTreeMap<String, Vec<u32>> = BTreeMap::new();
+        let mut next_class = self.next_class;
+        for window in windows {
+            let labels = self.cluster_window(&window);
+            next_class = self.stitch(&window, labels, next_class, &mut open);
+            let complete = match (horizon_ms, window.end_ms) {
+                (Some(h), Some(end)) => end <= h,
+                _ => false,
+            };
+            if complete {
+                for (robot, classes) in std::mem::take(&mut open) {
+                    if let Some(track) = self.robots.get_mut(&robot) {
+                        track.classes.extend(classes);
+                    }
+                }
+                self.frozen.push(Frozen {
+                    index: window.index,
+                    start_ns: window.start_ns,
+                    class_start: self.next_class,
+                });
+                self.next_class = next_class;
+                self.stats.windows_kept += 1;
+            }
+        }
+
+        // Raw labels per robot tick: the class of its window's clustering.
+        let robot_names: Vec<String> = self.robots.keys().cloned().collect();
+        let mut raw: Vec<(String, Vec<u32>)> = Vec::new();
+        for name in robot_names {
+            let track = &self.robots[&name];
+            let mut labels = track.classes.clone();
+            if let Some(rest) = open.remove(&name) {
+                labels.extend(rest);
+            }
+            labels.resize(track.ticks.len(), u32::MAX);
+            raw.push((name, labels));
         }
 
         // Stable ids: match labels to the ids they overlap most.
@@ -566,7 +894,7 @@ pub fn segment<'scope>(
                                 break;
                             };
                             if dirty {
-                                seg.recluster(&mut out);
+                                seg.recluster(i64::try_from(b).ok(), &mut out);
                                 dirty = false;
                                 *stats.borrow_mut() = seg.stats().clone();
                             }
@@ -582,7 +910,7 @@ pub fn segment<'scope>(
                 if frontier.is_empty() {
                     if let Some(cap) = final_cap.take() {
                         if dirty {
-                            seg.recluster(&mut out);
+                            seg.recluster(None, &mut out);
                             dirty = false;
                             *stats.borrow_mut() = seg.stats().clone();
                         }
@@ -619,6 +947,188 @@ fn input_time(i: &SegmentInput) -> (i64, u8, String, String, usize) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Two robots that meet, part and meet again over `secs` seconds at 2 Hz, seeing
+    /// each other while together, with a coherence per tick.
+    fn meetings(secs: i64) -> Vec<SegmentInput> {
+        let mut out = Vec::new();
+        for k in 0..secs * 2 {
+            let t_ns = 1_000_000_000_000 + k * 500_000_000;
+            let phase = (k as f64 * 0.05).sin();
+            for (i, robot) in ["a", "b"].into_iter().enumerate() {
+                let side = if i == 0 { 1.0 } else { -1.0 };
+                let x = side * 4.0 * phase.abs() + (k as f64 * 0.3).cos() * 0.2;
+                let y = (k as f64 * 0.01).sin() * 3.0 + side * 0.1;
+                out.push(SegmentInput::Pose(PoseRecord {
+                    robot: robot.into(),
+                    t_ns,
+                    x,
+                    y,
+                    theta: 0.0,
+                    v: 0.1,
+                    omega: 0.0,
+                }));
+                out.push(SegmentInput::Coherence(Coherence {
+                    robot: robot.into(),
+                    t_ns,
+                    hypothesis: if phase.abs() < 0.3 {
+                        Hypothesis::Approach
+                    } else {
+                        Hypothesis::Search
+                    },
+                    coherent: true,
+                }));
+                if phase.abs() < 0.3 {
+                    out.push(SegmentInput::Event(Event {
+                        t_ns,
+                        kind: "SEESROBOT".into(),
+                        observer: robot.into(),
+                        subject: if i == 0 { "b".into() } else { "a".into() },
+                        importance: 1.0,
+                    }));
+                }
+            }
+        }
+        out.sort_by_cached_key(input_time);
+        out
+    }
+
+    fn params(window_ms: Option<u64>) -> SegmentParams {
+        SegmentParams {
+            window_ms,
+            ..SegmentParams::default()
+        }
+    }
+
+    /// Each robot tick's step as `(start_ns, cluster)`, cluster ids renamed in order of
+    /// first appearance (ids depend on the order of re-clusterings, steps do not).
+    fn steps_of(seg: &Segmenter) -> Vec<(String, Vec<(i64, u32)>)> {
+        let mut names: HashMap<u32, u32> = HashMap::new();
+        seg.robots
+            .iter()
+            .map(|(r, track)| {
+                let steps = track
+                    .assigned
+                    .iter()
+                    .map(|&(start, c)| {
+                        let n = names.len() as u32;
+                        (start, *names.entry(c).or_insert(n))
+                    })
+                    .collect();
+                (r.clone(), steps)
+            })
+            .collect()
+    }
+
+    /// Feeds `inputs` re-clustering every `every_ms` of event time, as the operator
+    /// does: a boundary's inputs first, then the re-clustering with that horizon.
+    fn live(inputs: &[SegmentInput], params: SegmentParams, every_ms: i64) -> Segmenter {
+        let mut seg = Segmenter::new(params);
+        let mut out = Vec::new();
+        let mut boundary = None;
+        for input in inputs {
+            let ms = input_time(input).0.div_euclid(1_000_000);
+            let b = (ms + every_ms - 1).div_euclid(every_ms) * every_ms;
+            if let Some(prev) = boundary.filter(|&p| p < b) {
+                seg.recluster(Some(prev), &mut out);
+            }
+            boundary = Some(b);
+            seg.push(input.clone(), &mut out);
+        }
+        seg.recluster(None, &mut out);
+        seg
+    }
+
+    fn batch(inputs: &[SegmentInput], params: SegmentParams) -> Segmenter {
+        let mut seg = Segmenter::new(params);
+        let mut out = Vec::new();
+        for input in inputs {
+            seg.push(input.clone(), &mut out);
+        }
+        seg.recluster(None, &mut out);
+        seg
+    }
+
+    #[test]
+    fn kept_windows_give_the_batch_result() {
+        let inputs = meetings(150);
+        let p = params(Some(40_000));
+        let live = live(&inputs, p.clone(), 5_000);
+        let once = batch(&inputs, p);
+        assert!(live.stats.reclusterings > 25, "{:?}", live.stats);
+        assert_eq!(live.stats.windows_kept, 3, "windows of 40 s in 150 s");
+        assert_eq!(once.stats.windows_kept, 0, "the end keeps nothing");
+        assert_eq!(steps_of(&live), steps_of(&once));
+        // Windows that are over are not clustered again: the last re-clustering
+        // clustered the open window only (its newest tick 29.5 s into 40: 74 samples
+        // per robot).
+        assert_eq!(live.stats.last_samples, 2 * 74);
+    }
+
+    #[test]
+    fn the_whole_history_is_one_window() {
+        let inputs = meetings(150);
+        let live = live(&inputs, params(None), 5_000);
+        let once = batch(&inputs, params(None));
+        assert_eq!(live.stats.windows_kept, 0);
+        assert_eq!(live.stats.last_samples, 2 * 100);
+        assert_eq!(steps_of(&live), steps_of(&once));
+    }
+
+    #[test]
+    fn steps_cross_window_edges_only_by_carried_clusters() {
+        // At each window's edge a robot's step either goes on (its cluster carried
+        // over into the next window) or a new step starts exactly there.
+        let inputs = meetings(150);
+        let w = batch(&inputs, params(Some(40_000)));
+        for (_, steps) in steps_of(&w) {
+            assert!(
+                steps.windows(2).all(|p| p[0].0 <= p[1].0),
+                "starts in order"
+            );
+        }
+        let edges: Vec<i64> = (1..4)
+            .map(|i| 1_000_000_000_000 + i * 40_000_000_000)
+            .collect();
+        let track = &w.robots["a"];
+        for edge in edges {
+            let i = track.ticks.partition_point(|t| t.0 < edge);
+            let (before, after) = (track.assigned[i - 1], track.assigned[i]);
+            // Either a new step starts at the edge, or the step goes on.
+            assert!(
+                after.0 == edge || after == before,
+                "at {edge}: {before:?} then {after:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn an_input_for_a_kept_window_reopens_it() {
+        let inputs = meetings(120);
+        let p = params(Some(40_000));
+        let mut seg = live(&inputs, p.clone(), 5_000);
+        assert!(seg.stats.windows_kept >= 2);
+        // An event inside the first window, after it was kept.
+        let late = SegmentInput::Event(Event {
+            t_ns: 1_000_000_000_000 + 10_000_000_000,
+            kind: "SEESROBOT".into(),
+            observer: "a".into(),
+            subject: "b".into(),
+            importance: 1.0,
+        });
+        let mut out = Vec::new();
+        seg.push(late.clone(), &mut out);
+        assert_eq!(seg.stats.windows_reopened, 1);
+        assert!(
+            seg.frozen.is_empty(),
+            "the first window and all after it reopen"
+        );
+        seg.recluster(None, &mut out);
+        let mut all = inputs.clone();
+        all.push(late);
+        all.sort_by_cached_key(input_time);
+        assert_eq!(steps_of(&seg), steps_of(&batch(&all, p)));
+    }
 
     #[test]
     fn short_runs_are_absorbed() {

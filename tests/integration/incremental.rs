@@ -1,5 +1,5 @@
 //! Incremental semantics: the final revision equals a batch computation over the
-//! whole log, with 1 and 2 workers; 2 workers give exactly the plan of 1; applying the
+//! whole log, with 1 and 2 workers, also when clustering windows are kept; 2 workers give exactly the plan of 1; applying the
 //! revisions in order rebuilds the plan at every re-clustering boundary, which equals
 //! a fresh run over the observations up to that boundary. Leaves out multi-process
 //! runs (same code path as threads, through timely's cluster mode).
@@ -56,6 +56,21 @@ workers_test!(final_revision_equals_batch, |workers| {
     assert_eq!(rebuilt, incremental.plan);
 });
 
+workers_test!(kept_windows_give_the_batch_plan, |workers| {
+    // Windows of 30 s: several are over, and kept, long before the end.
+    let (obs, mut config) = trial(4, 5);
+    config.segment.window_ms = Some(30_000);
+    let incremental = run_with(&obs, &config, workers);
+    let one_shot = run_with(&obs, &batch(&config), workers);
+    assert!(
+        incremental.stats.windows_kept >= 4,
+        "{:?}",
+        incremental.stats
+    );
+    assert_eq!(one_shot.stats.windows_kept, 0);
+    assert_eq!(canonical(&incremental.plan), canonical(&one_shot.plan));
+});
+
 #[test]
 fn two_workers_give_the_plan_of_one() {
     let (obs, config) = trial(1, 2);
@@ -100,9 +115,12 @@ proptest! {
     #![proptest_config(ProptestConfig { cases: 6, ..ProptestConfig::default() })]
 
     #[test]
-    fn revisions_rebuild_every_snapshot(obs in random_stream()) {
+    fn revisions_rebuild_every_snapshot(obs in random_stream(), window_s in prop::sample::select(vec![0u64, 10, 300])) {
+        // Windows of 10 s are kept while the stream (10 to 45 s) goes on; 300 s is
+        // the default (one window here); 0 is the whole history.
         let mut config = Config::default();
         config.segment.recluster_every_ms = Some(5_000);
+        config.segment.window_ms = (window_s > 0).then_some(window_s * 1_000);
         let full = run_with(&obs, &config, 1);
         let mut rebuilt = Plan::empty();
         let mut revisions = full.revisions.iter().peekable();

@@ -16,7 +16,11 @@ pub struct PipelineArgs {
     /// Re-cluster every this many seconds of event time (0: only at the end, i.e. batch).
     #[arg(long, value_name = "SECONDS")]
     pub recluster_every: Option<f64>,
-    /// N_T, samples per resampled trajectory.
+    /// Cluster per window of this many seconds of event time, keeping the clustering
+    /// of windows that are over (0: the whole history is one window).
+    #[arg(long, value_name = "SECONDS")]
+    pub window: Option<f64>,
+    /// N_T, samples per resampled trajectory (per window).
     #[arg(long, value_name = "N")]
     pub n_t: Option<usize>,
     /// N_S, the neighbour whose distance sets each sample's local spatial scale.
@@ -71,6 +75,10 @@ impl PipelineArgs {
         if let Some(s) = self.recluster_every {
             anyhow::ensure!(s.is_finite() && s >= 0.0, "--recluster-every must be >= 0");
             config.segment.recluster_every_ms = (s > 0.0).then(|| (s * 1000.0).round() as u64);
+        }
+        if let Some(s) = self.window {
+            anyhow::ensure!(s.is_finite() && s >= 0.0, "--window must be >= 0");
+            config.segment.window_ms = (s > 0.0).then(|| (s * 1000.0).round() as u64);
         }
         if let Some(n) = self.n_t {
             anyhow::ensure!(n >= 2, "--n-t must be at least 2");

@@ -48,14 +48,38 @@ use crate::segment::{AssignmentTriple, SegKey};
 /// A confidence update as a differential `(data, time, diff)` triple.
 pub type CountTriple = (((SegKey, Hypothesis), isize), u64, isize);
 
-/// The plan's state: segment members and confidence counts, and each robot's steps
-/// as last built (rebuilt only for robots whose segments or counts changed since).
+/// The plan's state: segment members and confidence counts, and each robot's steps.
+///
+/// A revision rebuilds, for each robot whose segments or counts changed, only the
+/// steps from the first changed segment on (the steps before it, their ends included,
+/// depend on earlier segments alone), and finds joint partners again only for steps
+/// that overlap a changed step in its cluster: the partners of a step depend on the
+/// steps of its own cluster that overlap it alone.
 #[derive(Debug, Default)]
 pub struct PlanState {
     members: BTreeMap<SegKey, BTreeMap<i64, isize>>,
     counts: BTreeMap<SegKey, [i64; 5]>,
-    steps: BTreeMap<String, Vec<PlanStep>>,
+    robots: BTreeMap<String, RobotPlan>,
     dirty: BTreeSet<String>,
+}
+
+/// One segment of a robot as the steps are built from it, in the order of building.
+#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord)]
+struct SegSummary {
+    first: i64,
+    last: i64,
+    start: i64,
+    cluster: u32,
+    counts: [i64; 5],
+}
+
+/// One robot's segments and steps (joint partners set), and the index of each step's
+/// first segment.
+#[derive(Debug, Default)]
+struct RobotPlan {
+    segs: Vec<SegSummary>,
+    steps: Vec<PlanStep>,
+    first_seg: Vec<usize>,
 }
 
 impl PlanState {
@@ -89,105 +113,220 @@ impl PlanState {
         }
     }
 
-    /// One robot's steps from its segments (joint partners not yet set).
-    fn robot_steps(&self, robot: &str) -> Vec<PlanStep> {
+    /// One robot's segments in the order steps are built from them.
+    fn robot_segs(&self, robot: &str) -> Vec<SegSummary> {
         let lo = (robot.to_string(), i64::MIN, 0u32);
         let hi = (robot.to_string(), i64::MAX, u32::MAX);
-        let mut segs: Vec<(i64, i64, &SegKey)> = self
+        let mut segs: Vec<SegSummary> = self
             .members
             .range(lo..=hi)
             .filter_map(|(seg, members)| {
                 let (&first, _) = members.first_key_value()?;
                 let (&last, _) = members.last_key_value()?;
-                Some((first, last, seg))
+                Some(SegSummary {
+                    first,
+                    last,
+                    start: seg.1,
+                    cluster: seg.2,
+                    counts: self.counts.get(seg).copied().unwrap_or_default(),
+                })
             })
             .collect();
-        segs.sort();
-        let mut robot_steps: Vec<PlanStep> = Vec::new();
-        for i in 0..segs.len() {
-            let (start, last, seg) = segs[i];
-            let end = segs.get(i + 1).map_or(last, |next| next.0);
-            let counts = self.counts.get(seg).copied().unwrap_or_default();
-            let conf = Confidence::from_counts(counts.map(|c| c.max(0) as u64));
-            let action = conf.argmax();
-            match robot_steps.last_mut() {
-                Some(prev) if prev.action == action && prev.cluster == seg.2 => {
-                    prev.end_ns = end;
-                    let mut c = prev.confidence.counts();
-                    for (k, v) in conf.counts().iter().enumerate() {
-                        c[k] += v;
+        segs.sort_unstable();
+        segs
+    }
+
+    /// The changes to the plan since the last call: `(retracted, added)` steps.
+    pub fn revise(&mut self) -> (Vec<PlanStep>, Vec<PlanStep>) {
+        // Per robot, the steps from the first changed segment on: old and new.
+        let mut tails: Vec<(String, usize, Vec<PlanStep>)> = Vec::new();
+        for robot in std::mem::take(&mut self.dirty) {
+            let segs = self.robot_segs(&robot);
+            let rp = self.robots.entry(robot.clone()).or_default();
+            let Some(d) = first_difference(&rp.segs, &segs) else {
+                continue;
+            };
+            // The step holding segment d - 1 ends where segment d starts.
+            let s = rp.first_seg.partition_point(|&f| f < d).saturating_sub(1);
+            let i0 = rp.first_seg.get(s).copied().unwrap_or(0);
+            let old_tail = rp.steps.split_off(s);
+            rp.first_seg.truncate(s);
+            build_steps(&robot, &segs, i0, &mut rp.steps, &mut rp.first_seg);
+            rp.segs = segs;
+            tails.push((robot, s, old_tail));
+        }
+        if tails.is_empty() {
+            return (Vec::new(), Vec::new());
+        }
+
+        // Steps whose partners may have changed: every new step, and every step that
+        // overlaps a changed step, old or new, in its cluster.
+        let mut affected: BTreeSet<(&str, usize)> = BTreeSet::new();
+        for (robot, s, old_tail) in &tails {
+            let new_tail = &self.robots[robot].steps[*s..];
+            for i in 0..new_tail.len() {
+                affected.insert((robot.as_str(), s + i));
+            }
+            for step in old_tail.iter().chain(new_tail) {
+                for (other, rp) in &self.robots {
+                    for i in overlapping(&rp.steps, step) {
+                        affected.insert((other.as_str(), i));
                     }
-                    prev.confidence = Confidence::from_counts(c);
                 }
-                _ => robot_steps.push(PlanStep {
-                    robot: robot.to_string(),
-                    start_ns: start,
-                    end_ns: end,
-                    action,
-                    cluster: seg.2,
-                    joint_with: Vec::new(),
-                    confidence: conf,
-                }),
             }
         }
-        robot_steps
+        let partners: Vec<(String, usize, Vec<String>)> = affected
+            .into_iter()
+            .map(|(robot, i)| {
+                let step = &self.robots[robot].steps[i];
+                let with = self
+                    .robots
+                    .iter()
+                    .filter(|(other, rp)| {
+                        other.as_str() != robot && overlapping(&rp.steps, step).next().is_some()
+                    })
+                    .map(|(other, _)| other.clone())
+                    .collect();
+                (robot.to_string(), i, with)
+            })
+            .collect();
+
+        // A new step takes its partners; a step before its robot's tail is retracted
+        // and added again when its partners changed.
+        let tail_from: BTreeMap<String, usize> =
+            tails.iter().map(|(r, s, _)| (r.clone(), *s)).collect();
+        let (mut retracted, mut added) = (Vec::new(), Vec::new());
+        for (robot, i, with) in partners {
+            let Some(rp) = self.robots.get_mut(&robot) else {
+                continue;
+            };
+            let step = &mut rp.steps[i];
+            if tail_from.get(&robot).is_some_and(|&s| i >= s) {
+                step.joint_with = with;
+            } else if step.joint_with != with {
+                retracted.push(step.clone());
+                step.joint_with = with;
+                added.push(step.clone());
+            }
+        }
+        for (robot, s, old_tail) in &tails {
+            diff_by_start(old_tail, &self.robots[robot].steps[*s..], |was, step| {
+                if was {
+                    retracted.push(step.clone());
+                } else {
+                    added.push(step.clone());
+                }
+            });
+        }
+        self.robots.retain(|_, rp| !rp.segs.is_empty());
+        (retracted, added)
     }
 
     /// The plan as of the updates applied so far.
     pub fn plan(&mut self) -> Plan {
-        for robot in std::mem::take(&mut self.dirty) {
-            let built = self.robot_steps(&robot);
-            if built.is_empty() {
-                self.steps.remove(&robot);
-            } else {
-                self.steps.insert(robot, built);
-            }
-        }
-        let mut steps: Vec<PlanStep> = self.steps.values().flatten().cloned().collect();
-        // Joint actions: same cluster, other robot, overlapping in time. Within a
-        // cluster, in order of start: a later step overlaps only while it starts
-        // before this one ends.
-        let mut by_cluster: BTreeMap<u32, Vec<usize>> = BTreeMap::new();
-        for (i, s) in steps.iter().enumerate() {
-            by_cluster.entry(s.cluster).or_default().push(i);
-        }
-        let mut with: Vec<BTreeSet<&str>> = vec![BTreeSet::new(); steps.len()];
-        for group in by_cluster.values_mut() {
-            group.sort_by_key(|&i| (steps[i].start_ns, i));
-            for (p, &a) in group.iter().enumerate() {
-                for &b in &group[p + 1..] {
-                    if steps[b].start_ns >= steps[a].end_ns {
-                        break;
-                    }
-                    if steps[a].start_ns < steps[b].end_ns && steps[a].robot != steps[b].robot {
-                        with[a].insert(steps[b].robot.as_str());
-                        with[b].insert(steps[a].robot.as_str());
-                    }
-                }
-            }
-        }
-        let joint: Vec<Vec<String>> = with
-            .into_iter()
-            .map(|w| w.into_iter().map(str::to_string).collect())
-            .collect();
-        for (s, j) in steps.iter_mut().zip(joint) {
-            s.joint_with = j;
-        }
+        self.revise();
         let mut plan = Plan::empty();
-        plan.steps = steps;
+        plan.steps = self
+            .robots
+            .values()
+            .flat_map(|rp| rp.steps.iter().cloned())
+            .collect();
         plan.refresh_summary();
         plan
     }
 }
 
-/// The difference between two plans' steps: `(retracted, added)`.
-pub fn diff_steps(old: &[PlanStep], new: &[PlanStep]) -> (Vec<PlanStep>, Vec<PlanStep>) {
-    let old_set: BTreeSet<&PlanStep> = old.iter().collect();
-    let new_set: BTreeSet<&PlanStep> = new.iter().collect();
-    (
-        old_set.difference(&new_set).map(|s| (*s).clone()).collect(),
-        new_set.difference(&old_set).map(|s| (*s).clone()).collect(),
-    )
+/// The index of the first segment that differs between `old` and `new` (the shorter
+/// length when one is a prefix of the other), or `None` when they are equal.
+fn first_difference(old: &[SegSummary], new: &[SegSummary]) -> Option<usize> {
+    match old.iter().zip(new).position(|(a, b)| a != b) {
+        Some(d) => Some(d),
+        None if old.len() == new.len() => None,
+        None => Some(old.len().min(new.len())),
+    }
+}
+
+/// Appends to `steps` the steps built from `segs[i0..]` (joint partners empty), and to
+/// `first_seg` the index of each one's first segment. A step ends where the next
+/// begins, the last at its last observation; consecutive segments with the same
+/// action and cluster are one step.
+fn build_steps(
+    robot: &str,
+    segs: &[SegSummary],
+    i0: usize,
+    steps: &mut Vec<PlanStep>,
+    first_seg: &mut Vec<usize>,
+) {
+    let built_from = steps.len();
+    for i in i0..segs.len() {
+        let seg = &segs[i];
+        let end = segs.get(i + 1).map_or(seg.last, |next| next.first);
+        let conf = Confidence::from_counts(seg.counts.map(|c| c.max(0) as u64));
+        let action = conf.argmax();
+        let own = steps.len() > built_from;
+        match steps.last_mut() {
+            Some(prev) if own && prev.action == action && prev.cluster == seg.cluster => {
+                prev.end_ns = end;
+                let mut c = prev.confidence.counts();
+                for (k, v) in conf.counts().iter().enumerate() {
+                    c[k] += v;
+                }
+                prev.confidence = Confidence::from_counts(c);
+            }
+            _ => {
+                steps.push(PlanStep {
+                    robot: robot.to_string(),
+                    start_ns: seg.first,
+                    end_ns: end,
+                    action,
+                    cluster: seg.cluster,
+                    joint_with: Vec::new(),
+                    confidence: conf,
+                });
+                first_seg.push(i);
+            }
+        }
+    }
+}
+
+/// The indices of the steps among `steps` (one robot's, in time order) in the cluster
+/// of `step` that overlap it in time.
+fn overlapping<'a>(steps: &'a [PlanStep], step: &'a PlanStep) -> impl Iterator<Item = usize> + 'a {
+    // Steps of one robot do not overlap, so their ends are in order too.
+    let lo = steps.partition_point(|s| s.end_ns <= step.start_ns);
+    let hi = steps.partition_point(|s| s.start_ns < step.end_ns);
+    (lo..hi.max(lo)).filter(move |&i| {
+        let s = &steps[i];
+        s.cluster == step.cluster && s.start_ns < step.end_ns && step.start_ns < s.end_ns
+    })
+}
+
+/// Calls `f(true, step)` for every step of one robot's `old` steps not in `new`, and
+/// `f(false, step)` for every step of `new` not in `old`; both are in order of
+/// (distinct) start times.
+fn diff_by_start(old: &[PlanStep], new: &[PlanStep], mut f: impl FnMut(bool, &PlanStep)) {
+    let (mut i, mut j) = (0, 0);
+    while i < old.len() || j < new.len() {
+        match (old.get(i), new.get(j)) {
+            (Some(a), Some(b)) if a.start_ns == b.start_ns => {
+                if a != b {
+                    f(true, a);
+                    f(false, b);
+                }
+                i += 1;
+                j += 1;
+            }
+            (Some(a), b) if b.is_none_or(|b| a.start_ns < b.start_ns) => {
+                f(true, a);
+                i += 1;
+            }
+            (_, Some(b)) => {
+                f(false, b);
+                j += 1;
+            }
+            (_, None) => break,
+        }
+    }
 }
 
 type AssignmentBatch = Vec<AssignmentTriple>;
@@ -279,18 +418,18 @@ pub fn build_plan<'scope>(
                     for ((key, count), _, diff) in c {
                         state.count(key, count, diff);
                     }
-                    let plan = state.plan();
-                    let (retracted, added) = diff_steps(&snapshot.borrow().steps, &plan.steps);
+                    let (retracted, added) = state.revise();
                     if retracted.is_empty() && added.is_empty() {
                         continue;
                     }
-                    *snapshot.borrow_mut() = plan;
-                    output.session(&cap).give(Revision {
+                    let revision = Revision {
                         t_ns: (t as i64).saturating_mul(1_000_000),
                         wall_ns: started.elapsed().as_nanos() as u64,
                         retracted,
                         added,
-                    });
+                    };
+                    snapshot.borrow_mut().apply(&revision);
+                    output.session(&cap).give(revision);
                 }
             }
         },
@@ -356,9 +495,10 @@ mod tests {
     }
 
     #[test]
-    fn cached_steps_equal_a_fresh_build_after_every_update() {
+    fn revisions_equal_a_fresh_build_after_every_update() {
         let mut rng = crate::spectral::rng::SplitMix64::new(21);
         let mut live = PlanState::default();
+        let mut applied = Plan::empty();
         let mut log: Vec<(bool, SegKey, i64, isize)> = Vec::new();
         let mut current: BTreeMap<(usize, i64), SegKey> = BTreeMap::new();
         for step in 0..400 {
@@ -393,7 +533,17 @@ mod tests {
                     fresh.count((sg.clone(), Hypothesis::ALL[*x as usize]), 1, *d);
                 }
             }
-            assert_eq!(live.plan(), fresh.plan(), "after update {step}");
+            // Each revision, applied to the plan before it, gives the fresh plan.
+            let (retracted, added) = live.revise();
+            applied.apply(&Revision {
+                t_ns: 0,
+                wall_ns: 0,
+                retracted,
+                added,
+            });
+            let want = fresh.plan();
+            assert_eq!(applied, want, "after update {step}");
+            assert_eq!(live.plan(), want, "after update {step}");
         }
     }
 
@@ -422,7 +572,5 @@ mod tests {
             acts,
             vec![(0, 2, Hypothesis::Search), (2, 3, Hypothesis::Dock)]
         );
-        let (r, a) = diff_steps(&p.steps, &p.steps);
-        assert!(r.is_empty() && a.is_empty());
     }
 }

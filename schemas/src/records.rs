@@ -587,22 +587,32 @@ impl Plan {
     /// Applies a revision to this plan's steps (retractions first), keeping steps
     /// sorted by robot, then start time.
     pub fn apply(&mut self, revision: &Revision) {
+        fn key(s: &PlanStep) -> (&str, i64) {
+            (s.robot.as_str(), s.start_ns)
+        }
+        if !self.steps.is_sorted_by(|a, b| key(a) <= key(b)) {
+            self.steps.sort_by(|a, b| key(a).cmp(&key(b)));
+        }
         for r in &revision.retracted {
-            if let Some(i) = self.steps.iter().position(|s| s == r) {
+            let from = self.steps.partition_point(|s| key(s) < key(r));
+            let to = self.steps.partition_point(|s| key(s) <= key(r));
+            if let Some(i) = (from..to).find(|&i| &self.steps[i] == r) {
                 self.steps.remove(i);
             }
         }
-        self.steps.extend(revision.added.iter().cloned());
-        self.steps
-            .sort_by(|a, b| (&a.robot, a.start_ns).cmp(&(&b.robot, b.start_ns)));
+        for a in &revision.added {
+            let at = self.steps.partition_point(|s| key(s) <= key(a));
+            self.steps.insert(at, a.clone());
+        }
         self.refresh_summary();
     }
 
     /// Recomputes robots, cluster count and time span from the steps.
     pub fn refresh_summary(&mut self) {
-        let mut robots: Vec<String> = self.steps.iter().map(|s| s.robot.clone()).collect();
-        robots.sort();
+        let mut robots: Vec<&str> = self.steps.iter().map(|s| s.robot.as_str()).collect();
+        robots.sort_unstable();
         robots.dedup();
+        let robots: Vec<String> = robots.into_iter().map(str::to_string).collect();
         let mut clusters: Vec<u32> = self.steps.iter().map(|s| s.cluster).collect();
         clusters.sort_unstable();
         clusters.dedup();

@@ -57,10 +57,23 @@ pub type CountTriple = (((SegKey, Hypothesis), isize), u64, isize);
 /// steps of its own cluster that overlap it alone.
 #[derive(Debug, Default)]
 pub struct PlanState {
-    members: BTreeMap<SegKey, BTreeMap<i64, isize>>,
-    counts: BTreeMap<SegKey, [i64; 5]>,
+    /// Per robot, its segments by `(start_ns, cluster)`.
+    segments: BTreeMap<String, BTreeMap<(i64, u32), SegState>>,
     robots: BTreeMap<String, RobotPlan>,
     dirty: BTreeSet<String>,
+}
+
+/// One segment's member ticks (with their multiplicities) and confidence counts.
+#[derive(Debug, Default)]
+struct SegState {
+    ticks: BTreeMap<i64, isize>,
+    counts: [i64; 5],
+}
+
+impl SegState {
+    fn is_empty(&self) -> bool {
+        self.ticks.is_empty() && self.counts.iter().all(|&c| c == 0)
+    }
 }
 
 /// One segment of a robot as the steps are built from it, in the order of building.
@@ -89,46 +102,64 @@ impl PlanState {
         }
     }
 
+    /// The state of segment `seg`, created if new.
+    fn seg_mut(&mut self, seg: &SegKey) -> &mut SegState {
+        if !self.segments.contains_key(&seg.0) {
+            self.segments.insert(seg.0.clone(), BTreeMap::new());
+        }
+        let Some(segs) = self.segments.get_mut(&seg.0) else {
+            unreachable!("inserted above")
+        };
+        segs.entry((seg.1, seg.2)).or_default()
+    }
+
+    /// Drops segment `seg` once it has neither members nor counts.
+    fn drop_if_empty(&mut self, seg: &SegKey) {
+        if let Some(segs) = self.segments.get_mut(&seg.0) {
+            if segs.get(&(seg.1, seg.2)).is_some_and(SegState::is_empty) {
+                segs.remove(&(seg.1, seg.2));
+            }
+            if segs.is_empty() {
+                self.segments.remove(&seg.0);
+            }
+        }
+    }
+
     /// Applies an assignment update.
     pub fn assign(&mut self, tick: (String, i64), seg: SegKey, diff: isize) {
         self.touch(&seg.0);
-        let m = self.members.entry(seg.clone()).or_default();
-        let e = m.entry(tick.1).or_default();
+        let ticks = &mut self.seg_mut(&seg).ticks;
+        let e = ticks.entry(tick.1).or_default();
         *e += diff;
         if *e == 0 {
-            m.remove(&tick.1);
+            ticks.remove(&tick.1);
         }
-        if m.is_empty() {
-            self.members.remove(&seg);
-        }
+        self.drop_if_empty(&seg);
     }
 
     /// Applies a confidence update: `count` of `(seg, h)` with difference `diff`.
     pub fn count(&mut self, key: (SegKey, Hypothesis), count: isize, diff: isize) {
         self.touch(&key.0 .0);
-        let c = self.counts.entry(key.0.clone()).or_default();
-        c[key.1.index()] += (count * diff) as i64;
-        if c.iter().all(|&v| v == 0) {
-            self.counts.remove(&key.0);
-        }
+        self.seg_mut(&key.0).counts[key.1.index()] += (count * diff) as i64;
+        self.drop_if_empty(&key.0);
     }
 
     /// One robot's segments in the order steps are built from them.
     fn robot_segs(&self, robot: &str) -> Vec<SegSummary> {
-        let lo = (robot.to_string(), i64::MIN, 0u32);
-        let hi = (robot.to_string(), i64::MAX, u32::MAX);
-        let mut segs: Vec<SegSummary> = self
-            .members
-            .range(lo..=hi)
-            .filter_map(|(seg, members)| {
-                let (&first, _) = members.first_key_value()?;
-                let (&last, _) = members.last_key_value()?;
+        let Some(segs) = self.segments.get(robot) else {
+            return Vec::new();
+        };
+        let mut segs: Vec<SegSummary> = segs
+            .iter()
+            .filter_map(|(&(start, cluster), seg)| {
+                let (&first, _) = seg.ticks.first_key_value()?;
+                let (&last, _) = seg.ticks.last_key_value()?;
                 Some(SegSummary {
                     first,
                     last,
-                    start: seg.1,
-                    cluster: seg.2,
-                    counts: self.counts.get(seg).copied().unwrap_or_default(),
+                    start,
+                    cluster,
+                    counts: seg.counts,
                 })
             })
             .collect();

@@ -238,10 +238,30 @@ pub fn load(dir: &Path, options: &MrclamOptions) -> Result<MrclamDataset, Mrclam
     let robots = discover_robots(dir)?;
     let barcodes = read_barcodes(&dir.join(BARCODES_FILE))?;
 
+    // The robots' command files are independent: read them on threads (most of the
+    // load time is parsing them), then go on in robot order.
+    let read: Vec<_> = std::thread::scope(|scope| {
+        let readers: Vec<_> = robots
+            .iter()
+            .map(|robot| {
+                let file = format!("Robot{robot}_Odometry.dat");
+                let path = dir.join(&file);
+                (file, scope.spawn(move || read_odometry(&path)))
+            })
+            .collect();
+        readers
+            .into_iter()
+            .map(|(file, reader)| {
+                let read = reader
+                    .join()
+                    .unwrap_or_else(|e| std::panic::resume_unwind(e));
+                (file, read)
+            })
+            .collect()
+    });
     let mut odometry = Vec::with_capacity(robots.len());
-    for robot in &robots {
-        let file = format!("Robot{robot}_Odometry.dat");
-        let (rows, counts) = read_odometry(&dir.join(&file))?;
+    for (file, read) in read {
+        let (rows, counts) = read?;
         odometry.push((rows, FileCounts { file, counts }));
     }
 

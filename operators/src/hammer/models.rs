@@ -318,9 +318,6 @@ impl HammerParams {
         let heading = (pose.theta.cos(), pose.theta.sin());
         for i in c0.0..=c1.0 {
             for j in c0.1..=c1.1 {
-                if g.cells.contains(&(i, j)) {
-                    continue;
-                }
                 let (cx, cy) = g.centre((i, j));
                 let (ex, ey) = (cx - pose.x, cy - pose.y);
                 let d2 = ex * ex + ey * ey;
@@ -329,14 +326,19 @@ impl HammerParams {
                     continue;
                 }
                 let d = ex.hypot(ey);
+                let counts = in_ring
+                    && d <= horizon
+                    && d > cell
+                    && within_cone(ex, ey, d, pose.theta, heading, self.search_cone_rad);
+                // The geometry first: most cells fail it, and it is cheaper than the
+                // look-up of the explored set.
+                if !(want_closest || counts) || g.cells.contains(&(i, j)) {
+                    continue;
+                }
                 if want_closest && closest.is_none_or(|(_, best)| d < best) {
                     closest = Some(((cx, cy), d));
                 }
-                if in_ring
-                    && d <= horizon
-                    && d > cell
-                    && within_cone(ex, ey, d, pose.theta, heading, self.search_cone_rad)
-                {
+                if counts {
                     sx += cx;
                     sy += cy;
                     n += 1;

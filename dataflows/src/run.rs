@@ -109,8 +109,15 @@ struct WorkerResult {
 }
 
 /// Without `sync_every_tick`, the driver steps the dataflow once per this many input
-/// times.
+/// times: seldom, so that operators see many times per activation, where timely and
+/// differential are efficient...
 const STEP_EVERY_ADVANCES: u64 = 64;
+
+/// ...but more often with a re-clustering cadence: a boundary's re-clustering is
+/// solved on a thread, and the segmenter takes the next boundary's only when the
+/// dataflow is stepped after it is done (on MRCLAM Dataset 7, with 0.5 s ticks and a
+/// 5 s cadence, 64 lets the boundaries pile up to the end, 4 keeps the thread busy).
+const STEP_EVERY_ADVANCES_WITH_CADENCE: u64 = 4;
 
 type BoxedSource = Box<dyn Iterator<Item = SourceItem> + Send>;
 type SharedSource = Arc<Mutex<Option<BoxedSource>>>;
@@ -278,11 +285,14 @@ where
                             });
                         } else {
                             input.advance_to(t);
-                            // Let the dataflow catch up now and then, not at every tick:
-                            // operators then see many times per activation, which is where
-                            // timely and differential are efficient.
+                            // Let the dataflow catch up now and then, not at every tick.
                             advances += 1;
-                            if advances.is_multiple_of(STEP_EVERY_ADVANCES) {
+                            let every = if cadence {
+                                STEP_EVERY_ADVANCES_WITH_CADENCE
+                            } else {
+                                STEP_EVERY_ADVANCES
+                            };
+                            if advances.is_multiple_of(every) {
                                 worker.step();
                             }
                         }

@@ -59,7 +59,7 @@ use jointplan_schemas::{Coherence, Event, Hypothesis, ObjectKind, Percept, PoseR
 use serde::{Deserialize, Serialize};
 
 use crate::resample::resample;
-use crate::spectral::{self, EventLink, Sample, SpectralParams};
+use crate::spectral::{self, Clustering, EventLink, Sample, SpectralParams};
 
 /// A plan step's identity: robot, start time (ns) and cluster id.
 pub type SegKey = (String, i64, u32);
@@ -238,6 +238,84 @@ struct Frozen {
 /// the labels of its ticks there.
 type WindowLabels = Vec<(String, usize, Vec<u32>)>;
 
+/// One window's clustering problem (made by the segmenter, solved anywhere).
+#[derive(Debug)]
+struct WindowProblem {
+    window: Window,
+    samples: Vec<Sample>,
+    links: Vec<EventLink>,
+    robots: Vec<RobotSamples>,
+}
+
+/// A robot's ticks in a window and its entity's samples there.
+#[derive(Debug)]
+struct RobotSamples {
+    robot: String,
+    /// Index of its first tick in the window.
+    first: usize,
+    /// Times of its ticks in the window.
+    ticks: Vec<i64>,
+    /// Index of its entity's first sample.
+    offset: usize,
+    /// Times of its entity's samples.
+    sample_times: Vec<i64>,
+}
+
+impl WindowProblem {
+    /// Each robot tick takes the label of its entity's nearest sample.
+    fn labels(self, clustering: &Clustering) -> WindowLabels {
+        self.robots
+            .into_iter()
+            .map(|r| {
+                let labels = r
+                    .ticks
+                    .iter()
+                    .map(|&t| {
+                        let i = nearest_index(&r.sample_times, t);
+                        clustering.labels.get(r.offset + i).copied().unwrap_or(0)
+                    })
+                    .collect();
+                (r.robot, r.first, labels)
+            })
+            .collect()
+    }
+}
+
+/// A re-clustering in progress: the problems of the windows not kept, made by
+/// [`Segmenter::begin_recluster`]. [`Reclustering::solve`] is the costly part and
+/// touches no segmenter state, so it may run on another thread while the segmenter
+/// waits; [`Segmenter::finish_recluster`] applies its result.
+#[derive(Debug)]
+pub struct Reclustering {
+    horizon_ms: Option<i64>,
+    windows: Vec<WindowProblem>,
+    spectral: SpectralParams,
+    wall_ns: u64,
+}
+
+/// The clusterings of a [`Reclustering`]'s windows, from [`Reclustering::solve`].
+#[derive(Debug)]
+pub struct Solved {
+    clusterings: Vec<Clustering>,
+    wall_ns: u64,
+}
+
+impl Reclustering {
+    /// Clusters every window.
+    pub fn solve(&self) -> Solved {
+        let started = Instant::now();
+        let clusterings = self
+            .windows
+            .iter()
+            .map(|w| spectral::cluster(&w.samples, &w.links, &self.spectral))
+            .collect();
+        Solved {
+            clusterings,
+            wall_ns: started.elapsed().as_nanos() as u64,
+        }
+    }
+}
+
 /// The event links of earlier re-clusterings. Events only ever arrive, so while the
 /// entities (and their order) and the time origin stay the same, the links of the
 /// events seen before are unchanged and only the new events need linking.
@@ -389,7 +467,9 @@ impl Segmenter {
 
     /// Clusters one window: resamples every entity's part of it, links its events,
     /// and labels each robot tick in it with the label of its entity's nearest sample.
-    fn cluster_window(&mut self, window: &Window) -> WindowLabels {
+    /// The clustering problem of one window: its samples and event links, and what
+    /// maps the labels of the samples back to the robots' ticks.
+    fn prepare_window(&mut self, window: &Window) -> WindowProblem {
         let secs = |t: i64| (t - window.origin_ns) as f64 * 1e-9;
         let n_t = self.params.n_t;
         // Samples per trajectory: N_T in a window that is over; in the window still
@@ -493,27 +573,25 @@ impl Segmenter {
                 }),
         );
         cache.events_linked = events_to;
-        let clustering = spectral::cluster(&samples, &cache.links, &self.params.spectral);
-        self.stats.last_k = clustering.k;
-        self.stats.last_samples = samples.len();
-
-        // Each robot tick takes the label of its entity's nearest sample.
-        robot_ticks
+        let robots = robot_ticks
             .into_iter()
             .map(|(name, first, ticks)| {
                 let e = entity_index[name] as usize;
-                let times = &sample_times[e];
-                let off = sample_offset[e];
-                let labels = ticks
-                    .iter()
-                    .map(|&(t, _, _)| {
-                        let i = nearest_index(times, t);
-                        clustering.labels.get(off + i).copied().unwrap_or(0)
-                    })
-                    .collect();
-                (name.to_string(), first, labels)
+                RobotSamples {
+                    robot: name.to_string(),
+                    first,
+                    ticks: ticks.iter().map(|t| t.0).collect(),
+                    offset: sample_offset[e],
+                    sample_times: std::mem::take(&mut sample_times[e]),
+                }
             })
-            .collect()
+            .collect();
+        WindowProblem {
+            window: *window,
+            samples,
+            links: cache.links.clone(),
+            robots,
+        }
     }
 
     /// Turns one window's labels into classes, appended to `open`. A label continues
@@ -587,15 +665,22 @@ impl Segmenter {
     /// has an event time after this many ms, so windows that end before it are
     /// complete and their clustering is kept. `None` keeps nothing (the input's end).
     pub fn recluster(&mut self, horizon_ms: Option<i64>, out: &mut Vec<AssignmentUpdate>) {
+        if let Some(job) = self.begin_recluster(horizon_ms) {
+            let solved = job.solve();
+            self.finish_recluster(job, solved, out);
+        }
+    }
+
+    /// The first part of [`Segmenter::recluster`]: the clustering problems of the
+    /// windows not kept (`None` before the first robot tick). No input may be pushed
+    /// before [`Segmenter::finish_recluster`].
+    pub fn begin_recluster(&mut self, horizon_ms: Option<i64>) -> Option<Reclustering> {
         let started = Instant::now();
-        let Some(first_ns) = self
+        let first_ns = self
             .robots
             .values()
             .filter_map(|r| r.ticks.first().map(|t| t.0))
-            .min()
-        else {
-            return;
-        };
+            .min()?;
         let last_ns = self
             .robots
             .values()
@@ -615,11 +700,33 @@ impl Segmenter {
                     .collect()
             }
         };
+        let windows = windows.iter().map(|w| self.prepare_window(w)).collect();
+        Some(Reclustering {
+            horizon_ms,
+            windows,
+            spectral: self.params.spectral.clone(),
+            wall_ns: started.elapsed().as_nanos() as u64,
+        })
+    }
+
+    /// The last part of [`Segmenter::recluster`]: applies the clusterings, keeps the
+    /// windows that are complete, and pushes the assignment changes.
+    pub fn finish_recluster(
+        &mut self,
+        job: Reclustering,
+        solved: Solved,
+        out: &mut Vec<AssignmentUpdate>,
+    ) {
+        let started = Instant::now();
+        let horizon_ms = job.horizon_ms;
         // Classes of the ticks of windows not kept, per robot.
         let mut open: BTreeMap<String, Vec<u32>> = BTreeMap::new();
         let mut next_class = self.next_class;
-        for window in windows {
-            let labels = self.cluster_window(&window);
+        for (problem, clustering) in job.windows.into_iter().zip(&solved.clusterings) {
+            self.stats.last_k = clustering.k;
+            self.stats.last_samples = problem.samples.len();
+            let window = problem.window;
+            let labels = problem.labels(clustering);
             next_class = self.stitch(&window, labels, next_class, &mut open);
             let complete = match (horizon_ms, window.end_ms) {
                 (Some(h), Some(end)) => end <= h,
@@ -658,8 +765,20 @@ impl Segmenter {
         let mut overlap: BTreeMap<(u32, u32), u64> = BTreeMap::new();
         for (robot, labels) in &raw {
             let track = &self.robots[robot];
+            // Counted by runs: labels and ids change seldom from one tick to the next.
+            let mut run: Option<((u32, u32), u64)> = None;
             for (&label, old) in labels.iter().zip(&track.assigned) {
-                *overlap.entry((label, old.1)).or_default() += 1;
+                match &mut run {
+                    Some((key, count)) if *key == (label, old.1) => *count += 1,
+                    _ => {
+                        if let Some((key, count)) = run.replace(((label, old.1), 1)) {
+                            *overlap.entry(key).or_default() += count;
+                        }
+                    }
+                }
+            }
+            if let Some((key, count)) = run {
+                *overlap.entry(key).or_default() += count;
             }
         }
         let mut pairs: Vec<((u32, u32), u64)> = overlap.into_iter().collect();
@@ -726,7 +845,8 @@ impl Segmenter {
             }
         }
         self.stats.reclusterings += 1;
-        self.stats.recluster_wall_ns += started.elapsed().as_nanos() as u64;
+        self.stats.recluster_wall_ns +=
+            job.wall_ns + solved.wall_ns + started.elapsed().as_nanos() as u64;
     }
 }
 
@@ -752,35 +872,40 @@ pub fn merge_short_runs(values: &mut [u32], min_run: usize) {
     if values.is_empty() || min_run <= 1 {
         return;
     }
-    loop {
-        let mut runs: Vec<(usize, usize)> = Vec::new();
-        let mut s = 0;
-        for i in 1..=values.len() {
-            if i == values.len() || values[i] != values[s] {
-                runs.push((s, i));
-                s = i;
-            }
+    // On the runs themselves, `(value, length)`: a merged run joins its neighbours of
+    // the same value, so the list is always the runs of the values it stands for.
+    let mut runs: Vec<(u32, usize)> = Vec::new();
+    for &v in values.iter() {
+        match runs.last_mut() {
+            Some((value, len)) if *value == v => *len += 1,
+            _ => runs.push((v, 1)),
         }
-        if runs.len() <= 1 {
-            return;
-        }
+    }
+    while runs.len() > 1 {
         // Merge the shortest short run first, so results do not depend on scan order.
-        let Some((idx, &(a, b))) = runs
+        let Some((idx, _)) = runs
             .iter()
             .enumerate()
-            .filter(|(_, r)| r.1 - r.0 < min_run)
-            .min_by_key(|(i, r)| (r.1 - r.0, *i))
+            .filter(|(_, r)| r.1 < min_run)
+            .min_by_key(|(i, r)| (r.1, *i))
         else {
-            return;
+            break;
         };
-        let fill = if idx == 0 {
-            values[runs[1].0]
-        } else {
-            values[runs[idx - 1].0]
-        };
-        for v in &mut values[a..b] {
-            *v = fill;
+        let fill = if idx == 0 { runs[1].0 } else { runs[idx - 1].0 };
+        runs[idx].0 = fill;
+        if runs.get(idx + 1).is_some_and(|r| r.0 == fill) {
+            runs[idx].1 += runs[idx + 1].1;
+            runs.remove(idx + 1);
         }
+        if idx > 0 && runs[idx - 1].0 == fill {
+            runs[idx - 1].1 += runs[idx].1;
+            runs.remove(idx);
+        }
+    }
+    let mut at = 0;
+    for (value, len) in runs {
+        values[at..at + len].fill(value);
+        at += len;
     }
 }
 
@@ -831,16 +956,22 @@ pub fn segment<'scope>(
     stats: Rc<RefCell<SegmentStats>>,
 ) -> StreamVec<'scope, u64, AssignmentTriple> {
     let cadence = params.recluster_every_ms.filter(|&c| c > 0);
+    let scope = input.scope();
     input.unary_frontier(
         Exchange::new(|_: &SegmentInput| 0u64),
         "Segment",
-        move |_cap, _info| {
+        move |_cap, info| {
             let mut seg = Segmenter::new(params);
             let mut pending: BTreeMap<u64, (Capability<u64>, Vec<SegmentInput>)> = BTreeMap::new();
             let mut boundaries: BTreeMap<u64, Capability<u64>> = BTreeMap::new();
             let mut final_cap: Option<Capability<u64>> = None;
             let mut dirty = false;
             let mut out: Vec<AssignmentUpdate> = Vec::new();
+            // The re-clustering of a boundary, solved on a thread while the rest of
+            // the dataflow goes on; this operator takes no input until it is back.
+            let mut in_flight: Option<InFlight> = None;
+            // Made here, on the worker's thread: it wakes this thread.
+            let activator = scope.worker().sync_activator_for(info.address.to_vec());
             move |(input, frontier), output| {
                 input.for_each_stamp(|cap, data| {
                     let (Some(&t), Some(owned)) =
@@ -865,6 +996,30 @@ pub fn segment<'scope>(
                     }
                 });
                 loop {
+                    if let Some(flight) = in_flight.take() {
+                        let (job, solved) = match flight.result.try_recv() {
+                            Ok(result) => result,
+                            Err(std::sync::mpsc::TryRecvError::Empty) => {
+                                in_flight = Some(flight);
+                                break;
+                            }
+                            // The thread ended without a result: it panicked.
+                            Err(std::sync::mpsc::TryRecvError::Disconnected) => {
+                                match flight.thread.join() {
+                                    Err(e) => std::panic::resume_unwind(e),
+                                    Ok(()) => unreachable!("the thread sends before it ends"),
+                                }
+                            }
+                        };
+                        seg.finish_recluster(job, solved, &mut out);
+                        *stats.borrow_mut() = seg.stats().clone();
+                        let b = *flight.cap.time();
+                        if !out.is_empty() {
+                            output
+                                .session(&flight.cap)
+                                .give_iterator(out.drain(..).map(|(d, r)| (d, b, r)));
+                        }
+                    }
                     let next_data = pending
                         .first_key_value()
                         .map(|(t, _)| *t)
@@ -893,21 +1048,47 @@ pub fn segment<'scope>(
                             let Some(cap) = boundaries.remove(&b) else {
                                 break;
                             };
-                            if dirty {
-                                seg.recluster(i64::try_from(b).ok(), &mut out);
-                                dirty = false;
-                                *stats.borrow_mut() = seg.stats().clone();
+                            if !dirty {
+                                continue;
                             }
-                            if !out.is_empty() {
-                                output
-                                    .session(&cap)
-                                    .give_iterator(out.drain(..).map(|(d, r)| (d, b, r)));
+                            dirty = false;
+                            if let Some(job) = seg.begin_recluster(i64::try_from(b).ok()) {
+                                let activator = activator.clone();
+                                let (send, result) = std::sync::mpsc::sync_channel(1);
+                                let thread = std::thread::Builder::new()
+                                    .name("jointplan-recluster".into())
+                                    .spawn(move || {
+                                        let solved = job.solve();
+                                        // The result first, then wake the worker (it may
+                                        // be parked). Errors mean the dataflow is gone.
+                                        let _ = send.send((job, solved));
+                                        let _ = activator.activate();
+                                    });
+                                match thread {
+                                    Ok(thread) => {
+                                        in_flight = Some(InFlight {
+                                            cap,
+                                            result,
+                                            thread,
+                                        });
+                                    }
+                                    // No thread to be had: solve it here.
+                                    Err(_) => {
+                                        seg.recluster(i64::try_from(b).ok(), &mut out);
+                                        *stats.borrow_mut() = seg.stats().clone();
+                                        if !out.is_empty() {
+                                            output.session(&cap).give_iterator(
+                                                out.drain(..).map(|(d, r)| (d, b, r)),
+                                            );
+                                        }
+                                    }
+                                }
                             }
                         }
                         _ => break,
                     }
                 }
-                if frontier.is_empty() {
+                if frontier.is_empty() && in_flight.is_none() {
                     if let Some(cap) = final_cap.take() {
                         if dirty {
                             seg.recluster(None, &mut out);
@@ -925,6 +1106,13 @@ pub fn segment<'scope>(
             }
         },
     )
+}
+
+/// A boundary's re-clustering being solved on a thread.
+struct InFlight {
+    cap: Capability<u64>,
+    result: std::sync::mpsc::Receiver<(Reclustering, Solved)>,
+    thread: std::thread::JoinHandle<()>,
 }
 
 fn input_time(i: &SegmentInput) -> (i64, u8, String, String, usize) {
@@ -1128,6 +1316,63 @@ mod tests {
         all.push(late);
         all.sort_by_cached_key(input_time);
         assert_eq!(steps_of(&seg), steps_of(&batch(&all, p)));
+    }
+
+    /// The rule of [`merge_short_runs`] as written: find the runs again after every
+    /// merge.
+    fn merge_short_runs_one_at_a_time(values: &mut [u32], min_run: usize) {
+        if values.is_empty() || min_run <= 1 {
+            return;
+        }
+        loop {
+            let mut runs: Vec<(usize, usize)> = Vec::new();
+            let mut s = 0;
+            for i in 1..=values.len() {
+                if i == values.len() || values[i] != values[s] {
+                    runs.push((s, i));
+                    s = i;
+                }
+            }
+            if runs.len() <= 1 {
+                return;
+            }
+            // Merge the shortest short run first, so results do not depend on scan order.
+            let Some((idx, &(a, b))) = runs
+                .iter()
+                .enumerate()
+                .filter(|(_, r)| r.1 - r.0 < min_run)
+                .min_by_key(|(i, r)| (r.1 - r.0, *i))
+            else {
+                return;
+            };
+            let fill = if idx == 0 {
+                values[runs[1].0]
+            } else {
+                values[runs[idx - 1].0]
+            };
+            for v in &mut values[a..b] {
+                *v = fill;
+            }
+        }
+    }
+
+    #[test]
+    fn merging_runs_equals_merging_one_at_a_time() {
+        let mut rng = crate::spectral::rng::SplitMix64::new(3);
+        for _ in 0..500 {
+            let n = (rng.next_f64() * 60.0) as usize;
+            let mut values = Vec::with_capacity(n);
+            while values.len() < n {
+                let v = (rng.next_f64() * 4.0) as u32;
+                let len = 1 + (rng.next_f64() * 8.0) as usize;
+                values.extend(std::iter::repeat_n(v, len.min(n - values.len())));
+            }
+            let min_run = (rng.next_f64() * 7.0) as usize;
+            let (mut fast, mut slow) = (values.clone(), values.clone());
+            merge_short_runs(&mut fast, min_run);
+            merge_short_runs_one_at_a_time(&mut slow, min_run);
+            assert_eq!(fast, slow, "{values:?} min_run {min_run}");
+        }
     }
 
     #[test]

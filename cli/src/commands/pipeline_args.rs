@@ -55,21 +55,31 @@ pub struct PipelineArgs {
 impl PipelineArgs {
     /// The configuration: defaults, then the file, then flags.
     pub fn config(&self) -> anyhow::Result<Config> {
+        self.config_over(Config::default())
+    }
+
+    /// The configuration: `base` (the defaults of an input format), then the fields the
+    /// file sets, then flags. A field the file leaves out keeps its value in `base`.
+    pub fn config_over(&self, base: Config) -> anyhow::Result<Config> {
         let mut config = match &self.config {
-            None => Config::default(),
+            None => base,
             Some(path) => {
                 let text = std::fs::read_to_string(path)
                     .with_context(|| format!("cannot read {}", path.display()))?;
+                let invalid = || format!("{} is not a valid configuration", path.display());
                 let is_json = path.extension().is_some_and(|e| e == "json");
-                if is_json {
-                    serde_json::from_str(&text).with_context(|| {
-                        format!("{} is not a valid configuration", path.display())
-                    })?
+                // Parsed as a configuration first, for errors that say where; then as
+                // a tree, to lay the fields it sets over `base`.
+                let file: serde_json::Value = if is_json {
+                    serde_json::from_str::<Config>(&text).with_context(invalid)?;
+                    serde_json::from_str(&text).with_context(invalid)?
                 } else {
-                    toml::from_str(&text).with_context(|| {
-                        format!("{} is not a valid configuration", path.display())
-                    })?
-                }
+                    toml::from_str::<Config>(&text).with_context(invalid)?;
+                    toml::from_str(&text).with_context(invalid)?
+                };
+                let mut tree = serde_json::to_value(&base).context("configuration")?;
+                overlay(&mut tree, file);
+                serde_json::from_value(tree).with_context(invalid)?
             }
         };
         if let Some(s) = self.recluster_every {
@@ -133,5 +143,64 @@ impl PipelineArgs {
             self.workers.max(1),
             self.processes.max(1)
         )
+    }
+}
+
+/// Lays `top` over `base`: objects field by field, anything else replaced.
+fn overlay(base: &mut serde_json::Value, top: serde_json::Value) {
+    match (base, top) {
+        (serde_json::Value::Object(base), serde_json::Value::Object(top)) => {
+            for (key, value) in top {
+                match base.get_mut(&key) {
+                    Some(slot) => overlay(slot, value),
+                    None => {
+                        base.insert(key, value);
+                    }
+                }
+            }
+        }
+        (base, top) => *base = top,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        pipeline: PipelineArgs,
+    }
+
+    #[test]
+    fn a_file_overrides_only_the_fields_it_sets() {
+        let dir = std::env::temp_dir().join(format!("jp-config-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("c.toml");
+        std::fs::write(&path, "[segment]\nn_t = 40\n").unwrap();
+        let cli = Cli::parse_from(["x", "--config", path.to_str().unwrap()]);
+        let mut base = Config::default();
+        base.hammer.approach_kinds = vec![jointplan_schemas::ObjectKind::Landmark];
+        let config = cli.pipeline.config_over(base).unwrap();
+        assert_eq!(config.segment.n_t, 40);
+        assert_eq!(
+            config.hammer.approach_kinds,
+            vec![jointplan_schemas::ObjectKind::Landmark]
+        );
+        std::fs::write(&path, "[hammer]\napproach_kinds = [\"box\"]\n").unwrap();
+        let config = cli.pipeline.config_over(Config::default()).unwrap();
+        assert_eq!(
+            config.hammer.approach_kinds,
+            vec![jointplan_schemas::ObjectKind::Box]
+        );
+        std::fs::write(&path, "[segment]\nn_t = \"many\"\n").unwrap();
+        let err = cli.pipeline.config_over(Config::default()).unwrap_err();
+        assert!(
+            format!("{err:#}").contains("not a valid configuration"),
+            "{err:#}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -137,16 +137,16 @@ pub fn replay_mrclam(
     if read.start_at_groundtruth() {
         lines.push("initial poses: first ground-truth pose of each robot (asked for with --initial-pose groundtruth)".into());
     }
-    let mut config = pipeline.config()?;
+    // The default action library on MRCLAM: robots wander among landmarks and meet each
+    // other, so Approach may target a landmark or a robot; there is no box to push. A
+    // `--config` that sets `hammer.approach_kinds` replaces it.
+    let mut base = jointplan_dataflows::Config::default();
+    base.hammer.approach_kinds = vec![ObjectKind::Robot, ObjectKind::Landmark];
+    let mut config = pipeline.config_over(base)?;
     config
         .odometry
         .initial_poses
         .extend(data.initial_poses.clone());
-    // The default action library on MRCLAM: robots wander among landmarks and meet each
-    // other, so Approach may target a landmark or a robot; there is no box to push.
-    if pipeline.config.is_none() {
-        config.hammer.approach_kinds = vec![ObjectKind::Robot, ObjectKind::Landmark];
-    }
     let source = data
         .observations
         .into_iter()

@@ -206,26 +206,26 @@ impl PlanState {
                 }
             }
         }
-        let partners: Vec<(String, usize, Vec<String>)> = affected
-            .into_iter()
-            .map(|(robot, i)| {
-                let step = &self.robots[robot].steps[i];
-                let with = self
-                    .robots
-                    .iter()
-                    .filter(|(other, rp)| {
-                        other.as_str() != robot && overlapping(&rp.steps, step).next().is_some()
-                    })
-                    .map(|(other, _)| other.clone())
-                    .collect();
-                (robot.to_string(), i, with)
-            })
-            .collect();
-
         // A new step takes its partners; a step before its robot's tail is retracted
         // and added again when its partners changed.
-        let tail_from: BTreeMap<String, usize> =
-            tails.iter().map(|(r, s, _)| (r.clone(), *s)).collect();
+        let tail_from: BTreeMap<&str, usize> =
+            tails.iter().map(|(r, s, _)| (r.as_str(), *s)).collect();
+        let mut partners: Vec<(String, usize, Vec<String>)> = Vec::new();
+        for (robot, i) in affected {
+            let step = &self.robots[robot].steps[i];
+            let with = self.robots.iter().filter_map(|(other, rp)| {
+                (other.as_str() != robot && overlapping(&rp.steps, step).next().is_some())
+                    .then_some(other.as_str())
+            });
+            let in_tail = tail_from.get(robot).is_some_and(|&s| i >= s);
+            if in_tail || !with.clone().eq(step.joint_with.iter().map(String::as_str)) {
+                partners.push((robot.to_string(), i, with.map(str::to_string).collect()));
+            }
+        }
+        let tail_from: BTreeMap<String, usize> = tail_from
+            .into_iter()
+            .map(|(r, s)| (r.to_string(), s))
+            .collect();
         let (mut retracted, mut added) = (Vec::new(), Vec::new());
         for (robot, i, with) in partners {
             let Some(rp) = self.robots.get_mut(&robot) else {

@@ -792,11 +792,17 @@ impl Segmenter {
             stable.insert(label, old);
             taken.insert(old);
         }
-        let mut fresh: Vec<u32> = raw
-            .iter()
-            .flat_map(|(_, l)| l.iter().copied())
-            .filter(|l| !stable.contains_key(l))
-            .collect();
+        let mut fresh: Vec<u32> = Vec::new();
+        for (_, labels) in &raw {
+            // Once per run of equal labels.
+            let mut last = None;
+            for &l in labels {
+                if last != Some(l) && !stable.contains_key(&l) {
+                    fresh.push(l);
+                }
+                last = Some(l);
+            }
+        }
         fresh.sort_unstable();
         fresh.dedup();
         for label in fresh {

@@ -704,7 +704,7 @@ impl Segmenter {
         Some(Reclustering {
             horizon_ms,
             windows,
-            spectral: self.params.spectral.clone(),
+            spectral: self.params.spectral,
             wall_ns: started.elapsed().as_nanos() as u64,
         })
     }

@@ -1039,7 +1039,7 @@ pub fn segment<'scope>(
                             let Some((cap, mut records)) = pending.remove(&t) else {
                                 break;
                             };
-                            records.sort_by_cached_key(input_time);
+                            sort_inputs(&mut records);
                             for r in records {
                                 seg.push(r, &mut out);
                             }
@@ -1121,21 +1121,20 @@ struct InFlight {
     thread: std::thread::JoinHandle<()>,
 }
 
-fn input_time(i: &SegmentInput) -> (i64, u8, String, String, usize) {
+fn input_time(i: &SegmentInput) -> (i64, u8, &str, &str, usize) {
     // A total order, so that arrival order (which differs with the number of workers)
     // never changes the result.
     match i {
-        SegmentInput::Pose(p) => (p.t_ns, 0, p.robot.clone(), String::new(), 0),
-        SegmentInput::Object(o) => (o.t_ns, 1, o.robot.clone(), o.object_id.clone(), 0),
-        SegmentInput::Event(e) => (e.t_ns, 2, e.observer.clone(), e.subject.clone(), 0),
-        SegmentInput::Coherence(c) => (
-            c.t_ns,
-            3,
-            c.robot.clone(),
-            String::new(),
-            c.hypothesis.index(),
-        ),
+        SegmentInput::Pose(p) => (p.t_ns, 0, &p.robot, "", 0),
+        SegmentInput::Object(o) => (o.t_ns, 1, &o.robot, &o.object_id, 0),
+        SegmentInput::Event(e) => (e.t_ns, 2, &e.observer, &e.subject, 0),
+        SegmentInput::Coherence(c) => (c.t_ns, 3, &c.robot, "", c.hypothesis.index()),
     }
+}
+
+/// Sorts inputs by [`input_time`].
+fn sort_inputs(inputs: &mut [SegmentInput]) {
+    inputs.sort_by(|a, b| input_time(a).cmp(&input_time(b)));
 }
 
 #[cfg(test)]
@@ -1183,7 +1182,7 @@ mod tests {
                 }
             }
         }
-        out.sort_by_cached_key(input_time);
+        sort_inputs(&mut out);
         out
     }
 
@@ -1320,7 +1319,7 @@ mod tests {
         seg.recluster(None, &mut out);
         let mut all = inputs.clone();
         all.push(late);
-        all.sort_by_cached_key(input_time);
+        sort_inputs(&mut all);
         assert_eq!(steps_of(&seg), steps_of(&batch(&all, p)));
     }
 

@@ -147,8 +147,12 @@ impl Hasher for CellHasher {
 /// `|wrap(atan2(dy, dx) - θ)| ≤ cone`. The cosine of the angle decides the clear
 /// cases without `atan2`; only directions within a hair of the cone's edge take
 /// the exact test, so the answer is always the exact test's.
+/// Below this distance from the cone's edge (in cosine), [`within_cone`] decides by the
+/// angle itself.
+const CONE_MARGIN: f64 = 1e-9;
+
 fn within_cone(dx: f64, dy: f64, d: f64, theta: f64, heading: (f64, f64), cone: f64) -> bool {
-    const MARGIN: f64 = 1e-9;
+    const MARGIN: f64 = CONE_MARGIN;
     if (0.0..=std::f64::consts::PI).contains(&cone) && d > 0.0 {
         let cos_angle = (dx * heading.0 + dy * heading.1) / d;
         let cos_cone = cone.cos();
@@ -316,29 +320,35 @@ impl HammerParams {
             (horizon * (1.0 + 1e-9)).powi(2),
         );
         let heading = (pose.theta.cos(), pose.theta.sin());
+        let cone = self.search_cone_rad;
+        let narrow_cone =
+            (0.0..=std::f64::consts::PI).contains(&cone) && cone.cos() - CONE_MARGIN > 0.0;
         for i in c0.0..=c1.0 {
             for j in c0.1..=c1.1 {
                 let (cx, cy) = g.centre((i, j));
                 let (ex, ey) = (cx - pose.x, cy - pose.y);
                 let d2 = ex * ex + ey * ey;
                 let in_ring = d2 <= far2 && d2 >= near2;
-                if !(want_closest || in_ring) {
+                // A cell behind the robot is outside a cone narrower than a half
+                // plane: `within_cone` finds its cosine below the cone's.
+                let behind = narrow_cone && ex * heading.0 + ey * heading.1 <= 0.0;
+                if !(want_closest || (in_ring && !behind)) {
+                    continue;
+                }
+                // The geometry first: it is cheaper than the look-up of the explored
+                // set, and most cells fail it.
+                if g.cells.contains(&(i, j)) {
                     continue;
                 }
                 let d = ex.hypot(ey);
-                let counts = in_ring
-                    && d <= horizon
-                    && d > cell
-                    && within_cone(ex, ey, d, pose.theta, heading, self.search_cone_rad);
-                // The geometry first: most cells fail it, and it is cheaper than the
-                // look-up of the explored set.
-                if !(want_closest || counts) || g.cells.contains(&(i, j)) {
-                    continue;
-                }
                 if want_closest && closest.is_none_or(|(_, best)| d < best) {
                     closest = Some(((cx, cy), d));
                 }
-                if counts {
+                if in_ring
+                    && d <= horizon
+                    && d > cell
+                    && within_cone(ex, ey, d, pose.theta, heading, self.search_cone_rad)
+                {
                     sx += cx;
                     sy += cy;
                     n += 1;

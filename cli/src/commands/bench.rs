@@ -303,11 +303,12 @@ fn bench_mrclam(dir: &std::path::Path, args: &Args) -> anyhow::Result<()> {
     for &w in &args.workers {
         let mut walls = Vec::new();
         let mut last = None;
-        for _ in 0..args.repeat.clamp(1, 3) {
+        for _ in 0..args.repeat.max(1) {
             let started = Instant::now();
             last = Some(run_pipeline(source(&obs), options(&config, w))?);
             walls.push(started.elapsed());
         }
+        let fastest = walls.iter().min().copied().unwrap_or_default();
         let m = median(walls);
         let (k, reclusterings, recluster_ms) = last.map_or((0, 0, 0.0), |o| {
             (
@@ -321,8 +322,10 @@ fn bench_mrclam(dir: &std::path::Path, args: &Args) -> anyhow::Result<()> {
             m.as_secs_f64() * 1e3
         );
         println!(
-            "  with loading                                {:>8.1} ms",
-            (m + load_wall).as_secs_f64() * 1e3
+            "  with loading                                {:>8.1} ms  (median of {}; fastest {:.1} ms)",
+            (m + load_wall).as_secs_f64() * 1e3,
+            args.repeat.max(1),
+            (fastest + load_wall).as_secs_f64() * 1e3
         );
     }
     let batch = Config {

@@ -33,6 +33,16 @@
 //! one); other clusters start new classes. Steps are then cut where a robot's class or
 //! behaviour changes, over the whole history.
 //!
+//! # A thread per re-clustering
+//!
+//! A boundary's re-clustering has three parts: [`Segmenter::begin_recluster`] makes
+//! each open window's problem (samples and event links), [`Reclustering::solve`] runs
+//! the spectral clustering and touches no segmenter state, and
+//! [`Segmenter::finish_recluster`] applies the result. The operator runs `solve` on a
+//! thread and holds the boundary's capability meanwhile; it takes no input until the
+//! result is back (a `SyncActivator` wakes the worker), so the output is that of
+//! [`Segmenter::recluster`], while the operators before it go on with later ticks.
+//!
 //! Cluster ids stay stable across re-clusterings: new classes are matched to old ids
 //! by the number of observations they share (greedy, largest overlap first), and a new
 //! class with no match gets a fresh id. Ties are broken by label and id, so the result

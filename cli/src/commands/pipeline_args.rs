@@ -168,7 +168,9 @@ mod tests {
     use super::*;
     use clap::Parser;
 
+    // `-h` is timely's hostfile flag, as on the commands that run the pipeline.
     #[derive(Parser)]
+    #[command(disable_help_flag = true)]
     struct Cli {
         #[command(flatten)]
         pipeline: PipelineArgs,

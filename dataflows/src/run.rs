@@ -249,6 +249,11 @@ where
                 .segment
                 .recluster_every_ms
                 .is_some_and(|c| c > 0);
+            let step_every = if cadence {
+                STEP_EVERY_ADVANCES_WITH_CADENCE
+            } else {
+                STEP_EVERY_ADVANCES
+            };
             let mut last_t_ns: std::collections::HashMap<String, i64> = Default::default();
             // Records wait here until the watermark (latest time less the lateness)
             // passes them, then enter the dataflow in time order at their own time.
@@ -287,12 +292,7 @@ where
                             input.advance_to(t);
                             // Let the dataflow catch up now and then, not at every tick.
                             advances += 1;
-                            let every = if cadence {
-                                STEP_EVERY_ADVANCES_WITH_CADENCE
-                            } else {
-                                STEP_EVERY_ADVANCES
-                            };
-                            if advances.is_multiple_of(every) {
+                            if advances.is_multiple_of(step_every) {
                                 worker.step();
                             }
                         }

@@ -210,7 +210,7 @@ impl PlanState {
         // and added again when its partners changed.
         let tail_from: BTreeMap<&str, usize> =
             tails.iter().map(|(r, s, _)| (r.as_str(), *s)).collect();
-        let mut partners: Vec<(String, usize, Vec<String>)> = Vec::new();
+        let mut partners: Vec<(String, usize, bool, Vec<String>)> = Vec::new();
         for (robot, i) in affected {
             let step = &self.robots[robot].steps[i];
             let with = self.robots.iter().filter_map(|(other, rp)| {
@@ -219,22 +219,19 @@ impl PlanState {
             });
             let in_tail = tail_from.get(robot).is_some_and(|&s| i >= s);
             if in_tail || !with.clone().eq(step.joint_with.iter().map(String::as_str)) {
-                partners.push((robot.to_string(), i, with.map(str::to_string).collect()));
+                let with = with.map(str::to_string).collect();
+                partners.push((robot.to_string(), i, in_tail, with));
             }
         }
-        let tail_from: BTreeMap<String, usize> = tail_from
-            .into_iter()
-            .map(|(r, s)| (r.to_string(), s))
-            .collect();
         let (mut retracted, mut added) = (Vec::new(), Vec::new());
-        for (robot, i, with) in partners {
+        for (robot, i, in_tail, with) in partners {
             let Some(rp) = self.robots.get_mut(&robot) else {
                 continue;
             };
             let step = &mut rp.steps[i];
-            if tail_from.get(&robot).is_some_and(|&s| i >= s) {
+            if in_tail {
                 step.joint_with = with;
-            } else if step.joint_with != with {
+            } else {
                 retracted.push(step.clone());
                 step.joint_with = with;
                 added.push(step.clone());

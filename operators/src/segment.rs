@@ -475,10 +475,8 @@ impl Segmenter {
         self.stats.windows_reopened += 1;
     }
 
-    /// Clusters one window: resamples every entity's part of it, links its events,
-    /// and labels each robot tick in it with the label of its entity's nearest sample.
-    /// The clustering problem of one window: its samples and event links, and what
-    /// maps the labels of the samples back to the robots' ticks.
+    /// The clustering problem of one window: every entity's part of it resampled, its
+    /// events linked, and what maps the samples' labels back to the robots' ticks.
     fn prepare_window(&mut self, window: &Window) -> WindowProblem {
         let secs = |t: i64| (t - window.origin_ns) as f64 * 1e-9;
         let n_t = self.params.n_t;

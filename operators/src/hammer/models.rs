@@ -142,24 +142,23 @@ impl Hasher for CellHasher {
     }
 }
 
+/// Below this distance from the cone's edge (in cosine), [`within_cone`] decides by the
+/// angle itself.
+const CONE_MARGIN: f64 = 1e-9;
+
 /// Whether the direction `(dx, dy)`, at distance `d > 0`, lies within `cone` of
 /// the heading `theta` (`heading = (cos θ, sin θ)`): exactly
 /// `|wrap(atan2(dy, dx) - θ)| ≤ cone`. The cosine of the angle decides the clear
 /// cases without `atan2`; only directions within a hair of the cone's edge take
 /// the exact test, so the answer is always the exact test's.
-/// Below this distance from the cone's edge (in cosine), [`within_cone`] decides by the
-/// angle itself.
-const CONE_MARGIN: f64 = 1e-9;
-
 fn within_cone(dx: f64, dy: f64, d: f64, theta: f64, heading: (f64, f64), cone: f64) -> bool {
-    const MARGIN: f64 = CONE_MARGIN;
     if (0.0..=std::f64::consts::PI).contains(&cone) && d > 0.0 {
         let cos_angle = (dx * heading.0 + dy * heading.1) / d;
         let cos_cone = cone.cos();
-        if cos_angle > cos_cone + MARGIN {
+        if cos_angle > cos_cone + CONE_MARGIN {
             return true;
         }
-        if cos_angle < cos_cone - MARGIN {
+        if cos_angle < cos_cone - CONE_MARGIN {
             return false;
         }
     }

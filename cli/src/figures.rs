@@ -786,6 +786,7 @@ mod tests {
             cluster,
             joint_with: Vec::new(),
             confidence: Confidence::default(),
+            joint: Vec::new(),
         }
     }
 

@@ -174,7 +174,7 @@ pub fn plan_step_schema() -> Value {
         "end_ns": {"type": "integer", "description": "end, ns: the next step's start or the last observation"},
         "action": {"enum": ["Idle", "Search", "Approach", "Push", "Dock"]},
         "cluster": {"type": "integer", "minimum": 0, "description": "spatio-temporal cluster id"},
-        "joint_with": {"type": "array", "items": {"type": "string"}, "description": "robots in the same cluster overlapping in time"},
+        "joint_with": {"type": "array", "items": {"type": "string"}, "description": "robots this step is a joint action with: same cluster, overlapping in time, physically coupled"},
         "confidence": object(json!({"Idle": count, "Search": count, "Approach": count, "Push": count, "Dock": count}))
     }));
     s["title"] = json!("jointplan.PlanStep");
@@ -456,6 +456,7 @@ mod tests {
             cluster: 1,
             joint_with: vec![],
             confidence: Confidence::default(),
+            joint: vec![],
         }];
         plan.refresh_summary();
         let poses: Vec<PoseRecord> = (0..4)

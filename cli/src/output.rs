@@ -9,7 +9,7 @@ use std::path::Path;
 use anyhow::Context;
 use jointplan_dataflows::run::RunOutput;
 use jointplan_dataflows::Config;
-use jointplan_schemas::Plan;
+use jointplan_schemas::{JointEvidence, Plan};
 
 use crate::source::ReaderReport;
 
@@ -29,10 +29,11 @@ pub fn plan_text(plan: &Plan) -> String {
     for robot in &plan.robots {
         let _ = writeln!(s, "\n{robot}");
         for step in plan.steps_of(robot) {
-            let joint = if step.joint_with.is_empty() {
+            let joint = if step.joint.is_empty() {
                 String::new()
             } else {
-                format!("  joint with {}", step.joint_with.join(", "))
+                let with: Vec<String> = step.joint.iter().map(evidence_text).collect();
+                format!("  joint with {}", with.join(", "))
             };
             let c = step.confidence.counts();
             let _ = writeln!(
@@ -50,7 +51,38 @@ pub fn plan_text(plan: &Plan) -> String {
             );
         }
     }
+    if !plan.coalitions.is_empty() {
+        let _ = writeln!(s, "\ncoalitions");
+        for c in &plan.coalitions {
+            let at = c
+                .object
+                .as_deref()
+                .map_or(String::new(), |o| format!(" at {o}"));
+            let _ = writeln!(
+                s,
+                "  {:>7.1} – {:>7.1} s  {:<8}  {}{at}",
+                secs(c.start_ns),
+                secs(c.end_ns),
+                c.action.as_str(),
+                c.robots.join(" + "),
+            );
+        }
+    }
     s
+}
+
+/// One partner of a joint step: `r2 (12.0 s, 0.71 m, box1)`.
+fn evidence_text(e: &JointEvidence) -> String {
+    let object = e
+        .object
+        .as_deref()
+        .map_or(String::new(), |o| format!(", {o}"));
+    format!(
+        "{} ({:.1} s, {:.2} m{object})",
+        e.robot,
+        e.overlap_ns as f64 * 1e-9,
+        f64::from(e.mean_distance_mm) * 1e-3
+    )
 }
 
 /// Writes `plan.txt`, `plan.json` and, if asked, `revisions.ndjson` into `dir`.
@@ -124,6 +156,8 @@ pub fn summary(
         out.stats.reclusterings,
         out.stats.recluster_wall_ns as f64 * 1e-6
     );
+    let _ = writeln!(s, "  coalitions:  {}", out.plan.coalitions.len());
+    let _ = writeln!(s, "  coupling:    {}", config.coupling.summary());
     let _ = writeln!(s, "  workers:     {workers}");
     let _ = writeln!(s, "  wall time:   {:.3} s", out.wall.as_secs_f64());
     let _ = writeln!(s, "  parameters:  {}", parameters_line(config));

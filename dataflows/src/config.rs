@@ -10,6 +10,7 @@ use jointplan_operators::events::EventTable;
 use jointplan_operators::hammer::HammerParams;
 use jointplan_operators::memory::MemoryParams;
 use jointplan_operators::odometry::OdometryParams;
+use jointplan_operators::plan::coupling::CouplingParams;
 use jointplan_operators::segment::SegmentParams;
 use jointplan_schemas::TaskMap;
 use serde::{Deserialize, Serialize};
@@ -28,6 +29,8 @@ pub struct Config {
     pub hammer: HammerParams,
     /// Resampling, affinity, clustering and step segmentation.
     pub segment: SegmentParams,
+    /// When overlapping steps of one cluster are a joint action.
+    pub coupling: CouplingParams,
     /// The task's a priori map (base, search area, destination), when known.
     pub task: Option<TaskMap>,
     /// Records later than this behind the latest time seen are rejected as late, ms.

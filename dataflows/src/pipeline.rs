@@ -9,8 +9,8 @@
 //!                                                               │ assignments ((robot, t), step)
 //!                          coherent ticks ── join ── count ◀────┘
 //!                                                 │ confidences ((step, hypothesis), n)
-//!                                 BuildPlan (exchange to 0) ◀── assignments
-//!                                                 │
+//!                                 BuildPlan (exchange to 0) ◀── assignments, motion
+//!                                                 │   (pose, speed, object at: coupling)
 //!                                             revisions
 //! ```
 //!
@@ -28,7 +28,8 @@ use jointplan_operators::hammer::Hammer;
 use jointplan_operators::memory::{Memory, Perceived};
 use jointplan_operators::odometry::{Odometry, Posed};
 use jointplan_operators::ordered::InOrder;
-use jointplan_operators::plan::build_plan;
+use jointplan_operators::plan::coupling::Motion;
+use jointplan_operators::plan::{build_plan, PlanInput};
 use jointplan_operators::segment::{segment, SegKey, SegmentInput, SegmentStats};
 use jointplan_operators::validate::{Rejected, Validate};
 use jointplan_schemas::{
@@ -156,9 +157,12 @@ pub fn build<'scope>(
     )
     .as_collection();
     let counts = confidence(coherent, assignments.clone());
+    let coupling = config.coupling.clone();
+    let motions = perceived.map(move |p| PlanInput::Motion(Motion::of(&p, &coupling)));
     let revisions = build_plan(
-        assignment_updates,
+        assignment_updates.map(PlanInput::Assign).concat(motions),
         counts.inner,
+        config.coupling.clone(),
         Rc::clone(&handles.snapshot),
         handles.started,
     );

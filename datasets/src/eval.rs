@@ -1,13 +1,14 @@
 //! Scores a plan against ground truth: frame-wise action accuracy, segmental edit
-//! score, joint-action detection and the adjusted Rand index of clusters against
-//! ground-truth groups.
+//! score, joint-action detection (joint Push found; precision and recall of joint
+//! pairs frame by frame) and the adjusted Rand index of clusters against ground-truth
+//! groups.
 //!
 //! Ground truth is read here, for scoring only; nothing in this module is an input
 //! to the recognizer.
 
 use std::collections::{BTreeMap, HashMap};
 
-use jointplan_schemas::{Hypothesis, Plan};
+use jointplan_schemas::{Hypothesis, Plan, PlanStep};
 use serde::{Deserialize, Serialize};
 
 use crate::sim::TruthRow;
@@ -33,6 +34,21 @@ pub struct Scores {
     pub rows: usize,
     /// Frame accuracy per true action.
     pub per_action_accuracy: BTreeMap<String, f64>,
+    /// Joint pairs: over the frames of the truth and every pair of robots there, the
+    /// fraction of pairs the plan calls joint (the steps of both at that frame name
+    /// each other) that truly act together (1 when the plan calls none).
+    pub joint_precision: f64,
+    /// The same with the one-sided reading: a pair is called joint at a frame when
+    /// either robot's step then names the other, over the whole step.
+    pub joint_precision_one_sided: f64,
+    /// The fraction of pairs that truly act together that the plan calls joint (1 when
+    /// none do).
+    pub joint_recall: f64,
+    /// Frame-pairs the plan calls joint, and those that truly are.
+    pub joint_pairs: (u64, u64),
+    /// Plan steps joint with more robots than the largest true coalition their robot
+    /// is in during the step.
+    pub oversized_joint_steps: usize,
 }
 
 /// Scores `plan` against `truth`.
@@ -82,7 +98,17 @@ pub fn score(plan: &Plan, truth: &[TruthRow]) -> Scores {
         edit_sum / robots.len() as f64
     };
 
+    let joint = joint_pairs(plan, truth);
     Scores {
+        joint_precision: joint.precision(),
+        joint_precision_one_sided: if joint.one_sided == 0 {
+            1.0
+        } else {
+            joint.one_sided_both as f64 / joint.one_sided as f64
+        },
+        joint_recall: joint.recall(),
+        joint_pairs: (joint.predicted, joint.truly),
+        oversized_joint_steps: oversized_joint_steps(plan, truth),
         frame_accuracy,
         edit_score,
         adjusted_rand_index: adjusted_rand_index(&true_labels, &predicted_labels),
@@ -150,6 +176,169 @@ pub fn adjusted_rand_index(a: &[u64], b: &[u64]) -> f64 {
         return 1.0;
     }
     (index - expected) / (max - expected)
+}
+
+/// Counts of frame-pairs: `(a, b, t)` with both robots in the truth at `t`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct JointPairs {
+    /// Pairs the plan calls joint at their frame.
+    pub predicted: u64,
+    /// Pairs that truly act together (share a group) at their frame.
+    pub truly: u64,
+    /// Pairs both.
+    pub both: u64,
+    /// Pairs of which either robot's step names the other.
+    pub one_sided: u64,
+    /// Of those, pairs that truly act together.
+    pub one_sided_both: u64,
+}
+
+impl JointPairs {
+    /// `both / predicted`, 1 when nothing is predicted.
+    pub fn precision(&self) -> f64 {
+        if self.predicted == 0 {
+            1.0
+        } else {
+            self.both as f64 / self.predicted as f64
+        }
+    }
+    /// `both / truly`, 1 when nothing is true.
+    pub fn recall(&self) -> f64 {
+        if self.truly == 0 {
+            1.0
+        } else {
+            self.both as f64 / self.truly as f64
+        }
+    }
+}
+
+/// Each robot's steps, in time order, for look-ups by time.
+fn steps_by_robot(plan: &Plan) -> HashMap<&str, Vec<&PlanStep>> {
+    let mut by: HashMap<&str, Vec<&PlanStep>> = HashMap::new();
+    for s in &plan.steps {
+        by.entry(s.robot.as_str()).or_default().push(s);
+    }
+    for v in by.values_mut() {
+        v.sort_by_key(|s| s.start_ns);
+    }
+    by
+}
+
+/// The step of `steps` (in time order) covering `t_ns`: the last that starts at or
+/// before it, if it has not ended (as [`Plan::action_at`]).
+fn step_at<'a>(steps: &[&'a PlanStep], t_ns: i64) -> Option<&'a PlanStep> {
+    let i = steps.partition_point(|s| s.start_ns <= t_ns);
+    let s = *steps.get(i.checked_sub(1)?)?;
+    (t_ns <= s.end_ns).then_some(s)
+}
+
+/// A pair with the lesser name first.
+fn unordered<'a>((a, b): (&'a str, &'a str)) -> (&'a str, &'a str) {
+    if a < b {
+        (a, b)
+    } else {
+        (b, a)
+    }
+}
+
+/// Joint pairs of the plan against the truth, frame by frame: a pair is truly joint
+/// when both robots' rows at that time name one group (robots share a group only
+/// while acting together), and joint in the plan when the steps of both robots at
+/// that time name each other in `joint_with` (the time of their coalition); the
+/// one-sided counts take either naming the other.
+pub fn joint_pairs(plan: &Plan, truth: &[TruthRow]) -> JointPairs {
+    let steps = steps_by_robot(plan);
+    let mut frames: BTreeMap<i64, Vec<&TruthRow>> = BTreeMap::new();
+    for r in truth {
+        frames.entry(r.t_ns).or_default().push(r);
+    }
+    let mut out = JointPairs::default();
+    for (&t, rows) in &frames {
+        let present: std::collections::HashSet<&str> =
+            rows.iter().map(|r| r.robot.as_str()).collect();
+        let mut groups: HashMap<&str, Vec<&str>> = HashMap::new();
+        for r in rows {
+            groups.entry(r.group.as_str()).or_default().push(&r.robot);
+        }
+        let mut truly: std::collections::HashSet<(&str, &str)> = Default::default();
+        for members in groups.values_mut().filter(|m| m.len() >= 2) {
+            members.sort_unstable();
+            members.dedup();
+            for (i, a) in members.iter().enumerate() {
+                for b in &members[i + 1..] {
+                    truly.insert((a, b));
+                }
+            }
+        }
+        // Ordered pairs (a names b) at this frame.
+        let mut named: std::collections::HashSet<(&str, &str)> = Default::default();
+        for r in rows {
+            let Some(step) = steps.get(r.robot.as_str()).and_then(|s| step_at(s, t)) else {
+                continue;
+            };
+            for other in step.joint_with.iter().map(String::as_str) {
+                if present.contains(other) && other != r.robot {
+                    named.insert((r.robot.as_str(), other));
+                }
+            }
+        }
+        let one_sided: std::collections::HashSet<(&str, &str)> =
+            named.iter().map(|&p| unordered(p)).collect();
+        let mutual: std::collections::HashSet<(&str, &str)> = named
+            .iter()
+            .filter(|(a, b)| named.contains(&(*b, *a)))
+            .map(|&p| unordered(p))
+            .collect();
+        out.truly += truly.len() as u64;
+        out.predicted += mutual.len() as u64;
+        out.both += mutual.intersection(&truly).count() as u64;
+        out.one_sided += one_sided.len() as u64;
+        out.one_sided_both += one_sided.intersection(&truly).count() as u64;
+    }
+    out
+}
+
+/// Steps joint with more robots than the largest true group, less one, that their
+/// robot belongs to at any frame of the step.
+pub fn oversized_joint_steps(plan: &Plan, truth: &[TruthRow]) -> usize {
+    // Per robot and frame: the size of its true group then.
+    let mut size: HashMap<(&str, i64), usize> = HashMap::new();
+    let mut members: HashMap<(&str, i64), std::collections::HashSet<&str>> = HashMap::new();
+    for r in truth {
+        members
+            .entry((r.group.as_str(), r.t_ns))
+            .or_default()
+            .insert(&r.robot);
+    }
+    let mut frames: BTreeMap<&str, Vec<i64>> = BTreeMap::new();
+    for r in truth {
+        let n = members
+            .get(&(r.group.as_str(), r.t_ns))
+            .map_or(1, |m| m.len());
+        size.insert((r.robot.as_str(), r.t_ns), n);
+        frames.entry(r.robot.as_str()).or_default().push(r.t_ns);
+    }
+    for v in frames.values_mut() {
+        v.sort_unstable();
+    }
+    plan.steps
+        .iter()
+        .filter(|s| !s.joint_with.is_empty())
+        .filter(|s| {
+            let Some(times) = frames.get(s.robot.as_str()) else {
+                return true;
+            };
+            let lo = times.partition_point(|&t| t < s.start_ns);
+            let hi = times.partition_point(|&t| t <= s.end_ns);
+            let largest = times[lo..hi.max(lo)]
+                .iter()
+                .filter_map(|&t| size.get(&(s.robot.as_str(), t)))
+                .max()
+                .copied()
+                .unwrap_or(1);
+            s.joint_with.len() + 1 > largest
+        })
+        .count()
 }
 
 /// Whether, for every pair of robots that truly push one box together, the plan has a

@@ -10,8 +10,8 @@ use jointplan_io::arrow::{write_ipc, write_parquet};
 use jointplan_io::mcap::{McapObservationWriter, McapWriteOptions};
 use jointplan_io::write_observations;
 use jointplan_schemas::{
-    Area, Command, Confidence, Detection, Hypothesis, Measurement, ObjectKind, Observation,
-    PlanStep, Pose2, PoseRecord, TaskMap,
+    Area, Command, Confidence, Detection, Hypothesis, JointEvidence, Measurement, ObjectKind,
+    Observation, PlanStep, Pose2, PoseRecord, TaskMap,
 };
 
 fn area(name: &str, x_min: f64, y_min: f64, x_max: f64, y_max: f64) -> Area {
@@ -110,6 +110,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         cluster: 0,
         joint_with: vec!["r2".into()],
         confidence: Confidence::from_counts([0, 3, 1, 0, 0]),
+        joint: vec![JointEvidence {
+            robot: "r2".into(),
+            overlap_ns: observations[observations.len() - 1].t_ns - observations[0].t_ns,
+            mean_distance_mm: 700,
+            object: Some("box1".into()),
+        }],
     }];
     write_ipc(dir.join("plan.arrow"), &steps)?;
     expected.insert("plan.arrow".to_string(), serde_json::json!({"rows": 1}));

@@ -3,8 +3,8 @@
 use std::path::PathBuf;
 
 use jointplan_schemas::{
-    Area, Assignment, Coherence, Command, Confidence, Detection, Event, Hypothesis, Joystick,
-    Measurement, ObjectKind, Observation, Percept, PlanStep, Pose2, PoseRecord, TaskMap,
+    Area, Assignment, Coherence, Command, Confidence, Detection, Event, Hypothesis, JointEvidence,
+    Joystick, Measurement, ObjectKind, Observation, Percept, PlanStep, Pose2, PoseRecord, TaskMap,
 };
 use proptest::collection::vec;
 use proptest::option;
@@ -172,18 +172,37 @@ pub fn plan_step() -> impl Strategy<Value = PlanStep> {
         any::<i64>(),
         hypothesis(),
         any::<u32>(),
-        vec(robot_id(), 0..3),
+        vec(
+            (
+                robot_id(),
+                any::<i64>(),
+                any::<u32>(),
+                option::of(robot_id()),
+            ),
+            0..3,
+        ),
         any::<[u64; 5]>(),
     )
         .prop_map(
-            |(robot, start_ns, end_ns, action, cluster, joint_with, c)| PlanStep {
+            |(robot, start_ns, end_ns, action, cluster, joint, c)| PlanStep {
                 robot,
                 start_ns,
                 end_ns,
                 action,
                 cluster,
-                joint_with,
+                joint_with: joint.iter().map(|j| j.0.clone()).collect(),
                 confidence: Confidence::from_counts(c),
+                joint: joint
+                    .into_iter()
+                    .map(
+                        |(robot, overlap_ns, mean_distance_mm, object)| JointEvidence {
+                            robot,
+                            overlap_ns,
+                            mean_distance_mm,
+                            object,
+                        },
+                    )
+                    .collect(),
             },
         )
 }

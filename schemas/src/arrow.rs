@@ -15,8 +15,8 @@ use arrow::buffer::{NullBuffer, OffsetBuffer};
 use arrow::datatypes::{DataType, Field, Fields, Schema, SchemaRef};
 
 use crate::records::{
-    Assignment, Coherence, Command, Confidence, Detection, Event, Hypothesis, Joystick,
-    Measurement, ObjectKind, Observation, Percept, PlanStep, Pose2, PoseRecord,
+    Assignment, Coherence, Command, Confidence, Detection, Event, Hypothesis, JointEvidence,
+    Joystick, Measurement, ObjectKind, Observation, Percept, PlanStep, Pose2, PoseRecord,
 };
 use crate::{Error, Result};
 
@@ -627,9 +627,51 @@ impl ArrowRecord for PlanStep {
                 false,
             ));
         }
+        // The joint evidence, one item per robot of `joint_with`, in its order.
+        for (name, item, nullable) in JOINT_EVIDENCE_COLUMNS {
+            fields.push(Field::new(
+                name,
+                DataType::List(Arc::new(Field::new("item", item, nullable))),
+                false,
+            ));
+        }
         schema_with(Self::NAME, fields)
     }
     fn to_record_batch(rows: &[Self]) -> Result<RecordBatch> {
+        let lengths = || rows.iter().map(|r| r.joint.len());
+        let list = |item: DataType, nullable: bool, values: ArrayRef| {
+            ListArray::try_new(
+                Arc::new(Field::new("item", item, nullable)),
+                OffsetBuffer::from_lengths(lengths()),
+                values,
+                None,
+            )
+        };
+        let evidence = || rows.iter().flat_map(|r| r.joint.iter());
+        let overlap = list(
+            DataType::Int64,
+            false,
+            i64_col(evidence().map(|e| e.overlap_ns)),
+        )?;
+        let distance = list(
+            DataType::UInt32,
+            false,
+            Arc::new(UInt32Array::from_iter_values(
+                evidence().map(|e| e.mean_distance_mm),
+            )),
+        )?;
+        let object = list(
+            DataType::Utf8,
+            true,
+            Arc::new(StringArray::from_iter(
+                evidence().map(|e| e.object.as_deref()),
+            )),
+        )?;
+        if rows.iter().any(|r| r.joint.len() != r.joint_with.len()) {
+            return Err(Error::Invalid {
+                what: "plan step: joint evidence and joint_with differ in length",
+            });
+        }
         let joint = ListArray::try_new(
             Arc::new(Field::new("item", DataType::Utf8, false)),
             OffsetBuffer::from_lengths(rows.iter().map(|r| r.joint_with.len())),
@@ -654,6 +696,9 @@ impl ArrowRecord for PlanStep {
                 rows.iter().map(|r| r.confidence.counts()[h.index()]),
             )));
         }
+        columns.push(Arc::new(overlap));
+        columns.push(Arc::new(distance));
+        columns.push(Arc::new(object));
         Ok(RecordBatch::try_new(Self::schema(), columns)?)
     }
     fn from_record_batch(batch: &RecordBatch) -> Result<Vec<Self>> {
@@ -675,6 +720,15 @@ impl ArrowRecord for PlanStep {
         for n in names {
             conf.push(column::<UInt64Array>(batch, n)?);
         }
+        // Files written before joint evidence existed have none of its columns.
+        let evidence = match batch.column_by_name("joint_overlap_ns") {
+            None => None,
+            Some(_) => Some((
+                column::<ListArray>(batch, "joint_overlap_ns")?,
+                column::<ListArray>(batch, "joint_mean_distance_mm")?,
+                column::<ListArray>(batch, "joint_object")?,
+            )),
+        };
         (0..batch.num_rows())
             .map(|i| {
                 let jv = j.value(i);
@@ -689,16 +743,71 @@ impl ArrowRecord for PlanStep {
                 for (k, col) in conf.iter().enumerate() {
                     counts[k] = col.value(i);
                 }
+                let joint_with: Vec<String> =
+                    (0..jv.len()).map(|k| jv.value(k).to_string()).collect();
+                let joint = match &evidence {
+                    Some((o, d, n)) => joint_evidence(&joint_with, o, d, n, i)?,
+                    None => Vec::new(),
+                };
                 Ok(PlanStep {
                     robot: robot.value(i).to_string(),
                     start_ns: s.value(i),
                     end_ns: e.value(i),
                     action: a.value(i).parse()?,
                     cluster: c.value(i),
-                    joint_with: (0..jv.len()).map(|k| jv.value(k).to_string()).collect(),
+                    joint_with,
                     confidence: Confidence::from_counts(counts),
+                    joint,
                 })
             })
             .collect()
     }
+}
+
+/// The plan-step columns of joint evidence: name, item type, nullable items.
+const JOINT_EVIDENCE_COLUMNS: [(&str, DataType, bool); 3] = [
+    ("joint_overlap_ns", DataType::Int64, false),
+    ("joint_mean_distance_mm", DataType::UInt32, false),
+    ("joint_object", DataType::Utf8, true),
+];
+
+/// The evidence of row `i`'s joint steps, from the three evidence list columns.
+fn joint_evidence(
+    joint_with: &[String],
+    overlap: &ListArray,
+    distance: &ListArray,
+    object: &ListArray,
+    i: usize,
+) -> Result<Vec<JointEvidence>> {
+    fn items<T: Array + 'static>(list: &ListArray, i: usize, column: &'static str) -> Result<T>
+    where
+        T: Clone,
+    {
+        let v = list.value(i);
+        v.as_any()
+            .downcast_ref::<T>()
+            .cloned()
+            .ok_or_else(|| Error::WrongType {
+                column,
+                found: v.data_type().to_string(),
+            })
+    }
+    let o = items::<Int64Array>(overlap, i, "joint_overlap_ns")?;
+    let d = items::<UInt32Array>(distance, i, "joint_mean_distance_mm")?;
+    let n = items::<StringArray>(object, i, "joint_object")?;
+    if o.len() != joint_with.len() || d.len() != joint_with.len() || n.len() != joint_with.len() {
+        return Err(Error::Invalid {
+            what: "plan step: joint evidence and joint_with differ in length",
+        });
+    }
+    Ok(joint_with
+        .iter()
+        .enumerate()
+        .map(|(k, robot)| JointEvidence {
+            robot: robot.clone(),
+            overlap_ns: o.value(k),
+            mean_distance_mm: d.value(k),
+            object: (!n.is_null(k)).then(|| n.value(k).to_string()),
+        })
+        .collect())
 }

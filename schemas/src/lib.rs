@@ -25,9 +25,9 @@ pub mod reject;
 
 pub use crate::arrow::{ArrowRecord, RECORD_KEY, SCHEMA_VERSION, SCHEMA_VERSION_KEY};
 pub use crate::records::{
-    Area, Assignment, Coherence, Command, Confidence, Detection, Event, Hypothesis, Joystick,
-    Measurement, ObjectKind, Observation, Percept, Plan, PlanStep, Pose2, PoseRecord, Revision,
-    TaskMap,
+    Area, Assignment, Coalition, Coherence, Command, Confidence, Detection, Event, Hypothesis,
+    JointEvidence, Joystick, Measurement, ObjectKind, Observation, Percept, Plan, PlanStep, Pose2,
+    PoseRecord, Revision, TaskMap,
 };
 pub use crate::reject::{RejectCounts, RejectReason};
 
@@ -70,6 +70,12 @@ pub enum Error {
         what: &'static str,
         /// The string found.
         value: String,
+    },
+    /// Values that do not fit together, e.g. list columns of different lengths.
+    #[error("{what}")]
+    Invalid {
+        /// What is wrong.
+        what: &'static str,
     },
     /// The data was written with another schema version.
     #[error("schema version {found} found, this build reads version {expected}")]

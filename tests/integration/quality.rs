@@ -12,6 +12,9 @@ use jointplan_tests::{batch, run_with};
 /// Frame-wise accuracy every run of this suite must reach on average.
 const MIN_MEAN_ACCURACY: f64 = 0.85;
 
+/// Mean precision and recall of joint pairs (frame by frame, every pair of robots).
+const MIN_MEAN_JOINT: f64 = 0.9;
+
 #[test]
 fn plans_match_ground_truth_over_trials_and_seeds() {
     let mut cases: Vec<(u8, u64)> = (1..=4).map(|t| (t, 0)).collect();
@@ -19,6 +22,8 @@ fn plans_match_ground_truth_over_trials_and_seeds() {
     let mut accuracy = Vec::new();
     let mut edit = Vec::new();
     let mut ari = Vec::new();
+    let mut precision = Vec::new();
+    let mut recall = Vec::new();
     let mut failures = Vec::new();
     for (trial, seed) in cases {
         let sim = simulate(&SimConfig::trial(trial, seed)).expect("simulates");
@@ -30,8 +35,16 @@ fn plans_match_ground_truth_over_trials_and_seeds() {
         let out = run_with(&sim.observations, &batch(&config), 1);
         let s = score(&out.plan, &sim.truth);
         eprintln!(
-            "trial {trial} seed {seed:>3}: accuracy {:.3} edit {:>5.1} ARI {:.3} joint push {} begins Search {} ends Dock {}",
-            s.frame_accuracy, s.edit_score, s.adjusted_rand_index, s.joint_push_found, s.begins_with_search, s.ends_with_dock
+            "trial {trial} seed {seed:>3}: accuracy {:.3} edit {:>5.1} ARI {:.3} joint push {} \
+             joint precision {:.3} recall {:.3} begins Search {} ends Dock {}",
+            s.frame_accuracy,
+            s.edit_score,
+            s.adjusted_rand_index,
+            s.joint_push_found,
+            s.joint_precision,
+            s.joint_recall,
+            s.begins_with_search,
+            s.ends_with_dock
         );
         if !s.joint_push_found {
             failures.push(format!(
@@ -46,16 +59,28 @@ fn plans_match_ground_truth_over_trials_and_seeds() {
         accuracy.push(s.frame_accuracy);
         edit.push(s.edit_score);
         ari.push(s.adjusted_rand_index);
+        precision.push(s.joint_precision);
+        recall.push(s.joint_recall);
     }
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
     eprintln!(
-        "mean over {} runs: accuracy {:.3} (min {:.3}), edit score {:.1}, ARI {:.3}",
+        "mean over {} runs: accuracy {:.3} (min {:.3}), edit score {:.1}, ARI {:.3}, \
+         joint precision {:.3} recall {:.3}",
         accuracy.len(),
         mean(&accuracy),
         accuracy.iter().copied().fold(1.0, f64::min),
         mean(&edit),
-        mean(&ari)
+        mean(&ari),
+        mean(&precision),
+        mean(&recall)
     );
+    for (what, v) in [("precision", &precision), ("recall", &recall)] {
+        assert!(
+            mean(v) >= MIN_MEAN_JOINT,
+            "mean joint-pair {what} {:.3} below {MIN_MEAN_JOINT}",
+            mean(v)
+        );
+    }
     assert!(
         mean(&accuracy) >= MIN_MEAN_ACCURACY,
         "mean frame accuracy {:.3} below {MIN_MEAN_ACCURACY}",

@@ -73,6 +73,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     println!("  adjusted Rand index:   {:.3}", s.adjusted_rand_index);
     println!("  joint push found:      {}", s.joint_push_found);
     println!(
+        "  joint pairs:           precision {:.3}, recall {:.3} ({} called joint, {} truly)",
+        s.joint_precision, s.joint_recall, s.joint_pairs.0, s.joint_pairs.1
+    );
+    println!(
         "  begins Search/ends Dock: {}/{}",
         s.begins_with_search, s.ends_with_dock
     );

@@ -170,6 +170,10 @@ fn scores_html(s: &Scores) -> String {
         format!("{:.3}", s.adjusted_rand_index),
     );
     row("joint push found", s.joint_push_found.to_string());
+    row(
+        "joint pairs: precision, recall",
+        format!("{:.3}, {:.3}", s.joint_precision, s.joint_recall),
+    );
     row("begins with Search", s.begins_with_search.to_string());
     row("ends with Dock", s.ends_with_dock.to_string());
     for (action, acc) in &s.per_action_accuracy {

@@ -14,7 +14,9 @@
 //! and cover the robot's observed span. Each step's action is the hypothesis with the
 //! highest confidence; consecutive steps of one robot with the same action and
 //! cluster are one step. Steps of different robots in one cluster that overlap in
-//! time are joint actions (`joint_with`).
+//! time are joint actions (`joint_with`, with their [`JointEvidence`]) when the robots
+//! are physically coupled over the overlap ([`coupling`]): for that the plan also
+//! takes each robot tick's [`Motion`] (pose, speed, the remembered object it is at).
 //!
 //! # Examples
 //!
@@ -37,13 +39,18 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::rc::Rc;
 use std::time::Instant;
 
-use jointplan_schemas::{Confidence, Hypothesis, Plan, PlanStep, Revision};
+pub mod coupling;
+
+use jointplan_schemas::{Confidence, Hypothesis, JointEvidence, Plan, PlanStep, Revision};
 use timely::dataflow::channels::pact::Exchange;
 use timely::dataflow::operators::generic::Operator;
 use timely::dataflow::operators::Capability;
 use timely::dataflow::StreamVec;
 
+use serde::{Deserialize, Serialize};
+
 use crate::segment::{AssignmentTriple, SegKey};
+use coupling::{CouplingParams, Motion, Tick};
 
 /// A confidence update as a differential `(data, time, diff)` triple.
 pub type CountTriple = (((SegKey, Hypothesis), isize), u64, isize);
@@ -61,6 +68,9 @@ pub struct PlanState {
     segments: BTreeMap<String, BTreeMap<(i64, u32), SegState>>,
     robots: BTreeMap<String, RobotPlan>,
     dirty: BTreeSet<String>,
+    /// Per robot, its motion ticks in time order, for coupling.
+    motion: BTreeMap<String, Vec<Tick>>,
+    coupling: CouplingParams,
 }
 
 /// One segment's member ticks (with their multiplicities) and confidence counts.
@@ -96,6 +106,48 @@ struct RobotPlan {
 }
 
 impl PlanState {
+    /// An empty plan whose joint steps are judged with `coupling`.
+    pub fn new(coupling: CouplingParams) -> Self {
+        Self {
+            coupling,
+            ..Self::default()
+        }
+    }
+
+    /// Records one robot tick's motion. Motion is evidence for the steps overlapping
+    /// its time; it arrives with the tick's assignment, which marks the robot changed.
+    pub fn moved(&mut self, m: Motion) {
+        if !self.motion.contains_key(&m.robot) {
+            self.motion.insert(m.robot.clone(), Vec::new());
+        }
+        if let Some(track) = self.motion.get_mut(&m.robot) {
+            coupling::insert(track, Tick::from(m));
+        }
+    }
+
+    /// The evidence that `step` is joint with robot `other`'s steps, if it is: of the
+    /// coupled steps of `other` in its cluster that overlap it (with its action, when
+    /// the parameters ask for that), the longest overlap.
+    fn partner(&self, step: &PlanStep, other: &str, steps: &[PlanStep]) -> Option<JointEvidence> {
+        let empty: &[Tick] = &[];
+        let mine = self.motion.get(&step.robot).map_or(empty, Vec::as_slice);
+        let theirs = self.motion.get(other).map_or(empty, Vec::as_slice);
+        overlapping(steps, step)
+            .map(|i| &steps[i])
+            .filter(|s| !self.coupling.same_action || s.action == step.action)
+            .filter_map(|s| {
+                let span = (step.start_ns.max(s.start_ns), step.end_ns.min(s.end_ns));
+                coupling::evidence(
+                    (&step.robot, mine),
+                    (other, theirs),
+                    span,
+                    other,
+                    &self.coupling,
+                )
+            })
+            .max_by(|a, b| a.overlap_ns.cmp(&b.overlap_ns).then(b.cmp(a)))
+    }
+
     fn touch(&mut self, robot: &str) {
         if !self.dirty.contains(robot) {
             self.dirty.insert(robot.to_string());
@@ -210,16 +262,17 @@ impl PlanState {
         // and added again when its partners changed.
         let tail_from: BTreeMap<&str, usize> =
             tails.iter().map(|(r, s, _)| (r.as_str(), *s)).collect();
-        let mut partners: Vec<(String, usize, bool, Vec<String>)> = Vec::new();
+        let mut partners: Vec<(String, usize, bool, Vec<JointEvidence>)> = Vec::new();
         for (robot, i) in affected {
             let step = &self.robots[robot].steps[i];
-            let with = self.robots.iter().filter_map(|(other, rp)| {
-                (other.as_str() != robot && overlapping(&rp.steps, step).next().is_some())
-                    .then_some(other.as_str())
-            });
+            let with: Vec<JointEvidence> = self
+                .robots
+                .iter()
+                .filter(|(other, _)| other.as_str() != robot)
+                .filter_map(|(other, rp)| self.partner(step, other, &rp.steps))
+                .collect();
             let in_tail = tail_from.get(robot).is_some_and(|&s| i >= s);
-            if in_tail || !with.clone().eq(step.joint_with.iter().map(String::as_str)) {
-                let with = with.map(str::to_string).collect();
+            if in_tail || with != step.joint {
                 partners.push((robot.to_string(), i, in_tail, with));
             }
         }
@@ -229,11 +282,12 @@ impl PlanState {
                 continue;
             };
             let step = &mut rp.steps[i];
-            if in_tail {
-                step.joint_with = with;
-            } else {
+            if !in_tail {
                 retracted.push(step.clone());
-                step.joint_with = with;
+            }
+            step.joint_with = with.iter().map(|e| e.robot.clone()).collect();
+            step.joint = with;
+            if !in_tail {
                 added.push(step.clone());
             }
         }
@@ -310,6 +364,7 @@ fn build_steps(
                     cluster: seg.cluster,
                     joint_with: Vec::new(),
                     confidence: conf,
+                    joint: Vec::new(),
                 });
                 first_seg.push(i);
             }
@@ -357,89 +412,87 @@ fn diff_by_start(old: &[PlanStep], new: &[PlanStep], mut f: impl FnMut(bool, &Pl
     }
 }
 
-type AssignmentBatch = Vec<AssignmentTriple>;
-type CountBatch = Vec<CountTriple>;
+/// What the plan operator takes besides confidences: assignment updates (which carry
+/// their own time) and each tick's motion (at its stamp).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum PlanInput {
+    /// An assignment update.
+    Assign(AssignmentTriple),
+    /// A robot tick's motion.
+    Motion(Motion),
+}
 
-/// Builds revisions from assignment and confidence updates. The latest plan is kept in
-/// `snapshot`, which a reader may clone at any time for a full snapshot.
+/// The updates of one time: assignments, motions and counts.
+type Batch = (Vec<AssignmentTriple>, Vec<Motion>, Vec<CountTriple>);
+
+/// The batch of time `t` (no earlier than `cap`'s), created with a capability for it.
+fn batch_at<'a>(
+    pending: &'a mut BTreeMap<u64, (Capability<u64>, Batch)>,
+    cap: &Capability<u64>,
+    t: u64,
+) -> &'a mut Batch {
+    let t = t.max(*cap.time());
+    &mut pending
+        .entry(t)
+        .or_insert_with(|| (cap.delayed(&t), Batch::default()))
+        .1
+}
+
+/// Builds revisions from assignment, motion and confidence updates. The latest plan is
+/// kept in `snapshot`, which a reader may clone at any time for a full snapshot.
 pub fn build_plan<'scope>(
-    assignments: StreamVec<'scope, u64, AssignmentTriple>,
+    inputs: StreamVec<'scope, u64, PlanInput>,
     counts: StreamVec<'scope, u64, CountTriple>,
+    coupling: CouplingParams,
     snapshot: Rc<RefCell<Plan>>,
     started: Instant,
 ) -> StreamVec<'scope, u64, Revision> {
-    let to_zero_a = Exchange::new(|_: &AssignmentTriple| 0u64);
+    let to_zero_a = Exchange::new(|_: &PlanInput| 0u64);
     let to_zero_c = Exchange::new(|_: &CountTriple| 0u64);
-    assignments.binary_frontier(
+    inputs.binary_frontier(
         counts,
         to_zero_a,
         to_zero_c,
         "BuildPlan",
         move |_cap, _info| {
-            let mut state = PlanState::default();
-            let mut pending: BTreeMap<u64, (Capability<u64>, AssignmentBatch, CountBatch)> =
-                BTreeMap::new();
+            let mut state = PlanState::new(coupling);
+            let mut pending: BTreeMap<u64, (Capability<u64>, Batch)> = BTreeMap::new();
             move |(input1, frontier1), (input2, frontier2), output| {
+                // Updates carry their own times, which may be later than their stamp:
+                // each goes to the batch of its own time.
                 input1.for_each_stamp(|cap, data| {
-                    let (Some(&t), Some(c)) =
-                        (cap.least(), cap.retain_least(output.output_index()))
-                    else {
+                    let Some(c) = cap.retain_least(output.output_index()) else {
                         return;
                     };
-                    let e = pending
-                        .entry(t)
-                        .or_insert_with(|| (c, Vec::new(), Vec::new()));
-                    for d in data {
-                        e.1.append(d);
+                    for d in data.flat_map(|d| d.drain(..)) {
+                        match d {
+                            PlanInput::Assign(u) => {
+                                batch_at(&mut pending, &c, u.1).0.push(u);
+                            }
+                            PlanInput::Motion(m) => {
+                                batch_at(&mut pending, &c, *c.time()).1.push(m);
+                            }
+                        }
                     }
                 });
                 input2.for_each_stamp(|cap, data| {
-                    let (Some(&t), Some(c)) =
-                        (cap.least(), cap.retain_least(output.output_index()))
-                    else {
+                    let Some(c) = cap.retain_least(output.output_index()) else {
                         return;
                     };
-                    let e = pending
-                        .entry(t)
-                        .or_insert_with(|| (c, Vec::new(), Vec::new()));
-                    for d in data {
-                        e.2.append(d);
+                    for u in data.flat_map(|d| d.drain(..)) {
+                        batch_at(&mut pending, &c, u.1).2.push(u);
                     }
                 });
-                // Updates carry their own times, which may be later than their stamp; regroup.
-                let mut regroup: Vec<(u64, AssignmentBatch, CountBatch)> = Vec::new();
-                for (&t, (_, a, c)) in pending.iter_mut() {
-                    let late_a: AssignmentBatch = a.extract_if(.., |u| u.1 > t).collect();
-                    let late_c: CountBatch = c.extract_if(.., |u| u.1 > t).collect();
-                    if !late_a.is_empty() || !late_c.is_empty() {
-                        regroup.push((t, late_a, late_c));
-                    }
-                }
-                for (t, a, c) in regroup {
-                    for u in a {
-                        let cap = pending[&t].0.delayed(&u.1);
-                        pending
-                            .entry(u.1)
-                            .or_insert_with(|| (cap, Vec::new(), Vec::new()))
-                            .1
-                            .push(u);
-                    }
-                    for u in c {
-                        let cap = pending[&t].0.delayed(&u.1);
-                        pending
-                            .entry(u.1)
-                            .or_insert_with(|| (cap, Vec::new(), Vec::new()))
-                            .2
-                            .push(u);
-                    }
-                }
                 while let Some((&t, _)) = pending.first_key_value() {
                     if frontier1.less_equal(&t) || frontier2.less_equal(&t) {
                         break;
                     }
-                    let Some((_, (cap, a, c))) = pending.pop_first() else {
+                    let Some((_, (cap, (a, m, c)))) = pending.pop_first() else {
                         break;
                     };
+                    for motion in m {
+                        state.moved(motion);
+                    }
                     for ((tick, seg), _, diff) in a {
                         state.assign(tick, seg, diff);
                     }
@@ -472,26 +525,77 @@ mod tests {
         (robot.to_string(), start, cluster)
     }
 
-    #[test]
-    fn joint_steps_share_a_cluster_and_overlap() {
-        let mut s = PlanState::default();
-        for t in [0, 10, 20] {
-            s.assign(("a".into(), t), seg("a", 0, 1), 1);
-            s.assign(("b".into(), t + 5), seg("b", 5, 1), 1);
+    /// A robot tick's motion at `(x, 0)`, at object `near`.
+    fn motion(robot: &str, t_ns: i64, x: f64, near: Option<&str>) -> Motion {
+        Motion {
+            robot: robot.to_string(),
+            t_ns,
+            x,
+            y: 0.0,
+            theta: 0.0,
+            v: 0.0,
+            near: near.map(str::to_string),
         }
-        s.count((seg("a", 0, 1), Hypothesis::Push), 3, 1);
-        s.count((seg("b", 5, 1), Hypothesis::Push), 3, 1);
-        let p = s.plan();
-        assert_eq!(p.steps.len(), 2);
-        assert_eq!(p.steps[0].joint_with, vec!["b".to_string()]);
-        assert_eq!(p.clusters, 1);
     }
 
     #[test]
-    fn joint_partners_match_all_pairs() {
+    fn joint_steps_share_a_cluster_overlap_and_an_object() {
+        let mut s = PlanState::default();
+        for t in [0, 10, 20, 30] {
+            s.assign(("a".into(), t), seg("a", 0, 1), 1);
+            s.assign(("b".into(), t + 5), seg("b", 5, 1), 1);
+            s.moved(motion("a", t, 0.0, Some("box1")));
+            s.moved(motion("b", t + 5, 0.6, Some("box1")));
+        }
+        s.count((seg("a", 0, 1), Hypothesis::Push), 4, 1);
+        s.count((seg("b", 5, 1), Hypothesis::Push), 4, 1);
+        let p = s.plan();
+        assert_eq!(p.steps.len(), 2);
+        assert_eq!(p.steps[0].joint_with, vec!["b".to_string()]);
+        let e = &p.steps[0].joint[0];
+        assert_eq!((e.robot.as_str(), e.overlap_ns), ("b", 25));
+        assert_eq!(
+            (e.mean_distance_mm, e.object.as_deref()),
+            (600, Some("box1"))
+        );
+        assert_eq!(p.steps[1].joint_with, vec!["a".to_string()]);
+        assert_eq!(p.clusters, 1);
+        assert_eq!(p.coalitions.len(), 1);
+        let c = &p.coalitions[0];
+        assert_eq!(c.robots, vec!["a".to_string(), "b".to_string()]);
+        assert_eq!((c.start_ns, c.end_ns, c.action), (5, 30, Hypothesis::Push));
+        assert_eq!(c.object.as_deref(), Some("box1"));
+    }
+
+    #[test]
+    fn same_cluster_and_overlap_without_coupling_is_not_joint() {
+        let mut s = PlanState::default();
+        for t in [0, 10, 20, 30] {
+            s.assign(("a".into(), t), seg("a", 0, 1), 1);
+            s.assign(("b".into(), t), seg("b", 0, 1), 1);
+            // Far apart, at no common object: two robots searching one room.
+            s.moved(motion("a", t, 0.0, None));
+            s.moved(motion("b", t, 6.0, Some("box1")));
+        }
+        let p = s.plan();
+        assert_eq!(p.steps.len(), 2);
+        assert!(p
+            .steps
+            .iter()
+            .all(|s| s.joint_with.is_empty() && s.joint.is_empty()));
+        assert!(p.coalitions.is_empty());
+    }
+
+    #[test]
+    fn joint_partners_of_coupled_robots_match_all_pairs() {
         let mut rng = crate::spectral::rng::SplitMix64::new(5);
+        // Every robot always at one box: every same-cluster overlap is coupled.
+        let coupling = CouplingParams {
+            min_ticks: 1,
+            ..CouplingParams::default()
+        };
         for _ in 0..20 {
-            let mut s = PlanState::default();
+            let mut s = PlanState::new(coupling.clone());
             for r in 0..4 {
                 let robot = format!("r{r}");
                 let mut start = 0;
@@ -501,6 +605,7 @@ mod tests {
                     }
                     let cluster = (start / 10 % 3) as u32;
                     s.assign((robot.clone(), t * 10), seg(&robot, start, cluster), 1);
+                    s.moved(motion(&robot, t * 10, 0.0, Some("box1")));
                 }
             }
             let p = s.plan();
@@ -528,6 +633,8 @@ mod tests {
         let mut live = PlanState::default();
         let mut applied = Plan::empty();
         let mut log: Vec<(bool, SegKey, i64, isize)> = Vec::new();
+        let mut moves: Vec<Motion> = Vec::new();
+        let mut joint_seen = false;
         let mut current: BTreeMap<(usize, i64), SegKey> = BTreeMap::new();
         for step in 0..400 {
             let r = (rng.next_f64() * 3.0) as usize;
@@ -546,6 +653,15 @@ mod tests {
                 }
             } else if let std::collections::btree_map::Entry::Vacant(slot) = current.entry((r, t)) {
                 let sg = seg(&robot, t - t % 50, (t / 50 % 3) as u32);
+                // Robots sometimes at one of two boxes, so some overlaps are joint.
+                let near = match (rng.next_f64() * 3.0) as usize {
+                    0 => None,
+                    1 => Some("box1"),
+                    _ => Some("box2"),
+                };
+                let m = motion(&robot, t, r as f64 * 0.5, near);
+                live.moved(m.clone());
+                moves.push(m);
                 live.assign((robot.clone(), t), sg.clone(), 1);
                 log.push((true, sg.clone(), t, 1));
                 let h = (rng.next_f64() * 5.0) as usize;
@@ -554,6 +670,9 @@ mod tests {
                 slot.insert(sg);
             }
             let mut fresh = PlanState::default();
+            for m in &moves {
+                fresh.moved(m.clone());
+            }
             for (is_assign, sg, x, d) in &log {
                 if *is_assign {
                     fresh.assign((sg.0.clone(), *x), sg.clone(), *d);
@@ -570,9 +689,11 @@ mod tests {
                 added,
             });
             let want = fresh.plan();
+            joint_seen |= want.steps.iter().any(|s| !s.joint.is_empty());
             assert_eq!(applied, want, "after update {step}");
             assert_eq!(live.plan(), want, "after update {step}");
         }
+        assert!(joint_seen, "the updates made joint steps");
     }
 
     #[test]

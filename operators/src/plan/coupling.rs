@@ -1,0 +1,396 @@
+//! Whether two overlapping steps of two robots are one joint action.
+//!
+//! Sharing a cluster and overlapping in time is not enough: two robots searching one
+//! room in sync share a cluster, yet each searches on its own. Two steps are joint
+//! only when the robots are *physically coupled* over the overlap (the reading of the
+//! method's own demonstration: Search and Approach are independent even when
+//! synchronised, Push is tightly coupled):
+//!
+//! - **at the same object**: for at least `min_fraction` of the paired ticks both
+//!   robots are within `object_reach_m` of the same remembered object (of a kind in
+//!   `object_kinds`); each robot measures the distance to its own estimate of the
+//!   object, so odometry drift between the robots does not matter; or
+//! - **moving together**: for at least `min_fraction` of the paired ticks the robots
+//!   are within `coupling_distance_m` of each other, both move (speed at least
+//!   `min_speed`), with headings within `max_heading_diff_rad` and speeds within
+//!   `max_speed_diff` of each other, and their distance over those ticks is steady
+//!   (standard deviation at most `max_distance_std_m`).
+//!
+//! With `same_action` (the default) the two steps must also have the same action: a
+//! joint action is one action done together, so a robot waiting at a box is not
+//! pushing it with the robot that pushes.
+//!
+//! Ticks are paired by time: each tick of the robot whose name sorts first takes the
+//! other robot's nearest tick within `pair_tolerance_ms`, both inside the overlap. The
+//! pairing and so the answer are the same whichever step asks, and depend only on
+//! ticks inside the overlap: a step's evidence never changes once both steps are
+//! over. Fewer than `min_ticks` pairs are not enough evidence.
+
+use jointplan_schemas::{JointEvidence, ObjectKind, PoseRecord};
+use serde::{Deserialize, Serialize};
+
+use crate::memory::Perceived;
+
+/// Thresholds of physical coupling. Reconstructed choices; see the module docs.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CouplingParams {
+    /// Joint steps have the same action.
+    pub same_action: bool,
+    /// Object kinds robots act on jointly.
+    pub object_kinds: Vec<ObjectKind>,
+    /// A robot within this distance of a remembered object is at it, m. Pushers of a
+    /// box stand about half a box and half a robot from its centre.
+    pub object_reach_m: f64,
+    /// Robots moving together stay within this distance of each other, m: about two
+    /// robot widths, closer than robots that merely drive the same way.
+    pub coupling_distance_m: f64,
+    /// Robots moving together head within this angle of each other, rad.
+    pub max_heading_diff_rad: f64,
+    /// Robots moving together have speeds within this of each other, m/s.
+    pub max_speed_diff: f64,
+    /// A robot slower than this is not moving, m/s.
+    pub min_speed: f64,
+    /// The distance of robots moving together varies at most this much (standard
+    /// deviation), m.
+    pub max_distance_std_m: f64,
+    /// The fraction of the paired ticks a coupling must hold for.
+    pub min_fraction: f64,
+    /// Fewer paired ticks than this are not evidence.
+    pub min_ticks: usize,
+    /// Two robots' ticks at most this far apart in time are paired, ms.
+    pub pair_tolerance_ms: u64,
+}
+
+impl Default for CouplingParams {
+    fn default() -> Self {
+        Self {
+            same_action: true,
+            object_kinds: vec![ObjectKind::Box],
+            object_reach_m: 1.2,
+            coupling_distance_m: 1.0,
+            max_heading_diff_rad: 0.5,
+            max_speed_diff: 0.1,
+            min_speed: 0.05,
+            max_distance_std_m: 0.25,
+            min_fraction: 0.5,
+            min_ticks: 3,
+            pair_tolerance_ms: 1_000,
+        }
+    }
+}
+
+impl CouplingParams {
+    /// One line for the run summary.
+    pub fn summary(&self) -> String {
+        let kinds: Vec<&str> = self.object_kinds.iter().map(|k| k.as_str()).collect();
+        format!(
+            "joint = same cluster{} + overlap + coupled for {:.0}% of ≥{} paired ticks \
+             (±{} ms): at one {} within {} m, or moving together within {} m (Δheading ≤ {} \
+             rad, Δspeed ≤ {} m/s, speed ≥ {} m/s, distance sd ≤ {} m)",
+            if self.same_action { " + action" } else { "" },
+            self.min_fraction * 100.0,
+            self.min_ticks,
+            self.pair_tolerance_ms,
+            if kinds.is_empty() {
+                "(no object kind)".to_string()
+            } else {
+                kinds.join("/")
+            },
+            self.object_reach_m,
+            self.coupling_distance_m,
+            self.max_heading_diff_rad,
+            self.max_speed_diff,
+            self.min_speed,
+            self.max_distance_std_m,
+        )
+    }
+}
+
+/// What the plan needs of one robot tick to judge coupling.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Motion {
+    /// Robot id.
+    pub robot: String,
+    /// Time, ns.
+    pub t_ns: i64,
+    /// x, m.
+    pub x: f64,
+    /// y, m.
+    pub y: f64,
+    /// Heading, rad.
+    pub theta: f64,
+    /// Translational speed, m/s.
+    pub v: f64,
+    /// The nearest remembered object of a coupling kind within reach, if any.
+    pub near: Option<String>,
+}
+
+impl Motion {
+    /// The motion of one perceived tick.
+    pub fn of(p: &Perceived, params: &CouplingParams) -> Self {
+        let PoseRecord {
+            robot,
+            t_ns,
+            x,
+            y,
+            theta,
+            v,
+            ..
+        } = &p.pose;
+        let near = p
+            .percepts
+            .iter()
+            .filter(|o| params.object_kinds.contains(&o.kind))
+            .map(|o| ((o.x - x).hypot(o.y - y), o))
+            .filter(|(d, _)| *d <= params.object_reach_m)
+            .min_by(|a, b| a.0.total_cmp(&b.0).then(a.1.object_id.cmp(&b.1.object_id)))
+            .map(|(_, o)| o.object_id.clone());
+        Self {
+            robot: robot.clone(),
+            t_ns: *t_ns,
+            x: *x,
+            y: *y,
+            theta: *theta,
+            v: *v,
+            near,
+        }
+    }
+}
+
+/// One tick of a robot's motion track (the robot is the track's).
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct Tick {
+    pub t_ns: i64,
+    pub x: f64,
+    pub y: f64,
+    pub theta: f64,
+    pub v: f64,
+    pub near: Option<String>,
+}
+
+impl From<Motion> for Tick {
+    fn from(m: Motion) -> Self {
+        Self {
+            t_ns: m.t_ns,
+            x: m.x,
+            y: m.y,
+            theta: m.theta,
+            v: m.v,
+            near: m.near,
+        }
+    }
+}
+
+/// Inserts a tick into a time-sorted track (a repeated time replaces the tick).
+pub(crate) fn insert(track: &mut Vec<Tick>, tick: Tick) {
+    match track.last() {
+        Some(last) if last.t_ns < tick.t_ns => track.push(tick),
+        None => track.push(tick),
+        _ => match track.binary_search_by_key(&tick.t_ns, |t| t.t_ns) {
+            Ok(i) => track[i] = tick,
+            Err(i) => track.insert(i, tick),
+        },
+    }
+}
+
+/// The smallest absolute difference of two angles, rad.
+fn angle_diff(a: f64, b: f64) -> f64 {
+    let d = (a - b).rem_euclid(std::f64::consts::TAU);
+    d.min(std::f64::consts::TAU - d)
+}
+
+/// Whether robots `a` and `b` (tracks `ta`, `tb`) are coupled over `[start, end]`,
+/// and the evidence naming `other` (one of the two) if they are. The answer does not
+/// depend on which of the two robots asks.
+pub(crate) fn evidence(
+    (a, ta): (&str, &[Tick]),
+    (b, tb): (&str, &[Tick]),
+    (start, end): (i64, i64),
+    other: &str,
+    params: &CouplingParams,
+) -> Option<JointEvidence> {
+    if end <= start {
+        return None;
+    }
+    // The robot whose name sorts first leads the pairing.
+    let (ta, tb) = if a <= b { (ta, tb) } else { (tb, ta) };
+    fn inside(t: &[Tick], start: i64, end: i64) -> &[Tick] {
+        let lo = t.partition_point(|x| x.t_ns < start);
+        let hi = t.partition_point(|x| x.t_ns <= end);
+        &t[lo..hi.max(lo)]
+    }
+    let (ta, tb) = (inside(ta, start, end), inside(tb, start, end));
+    let tolerance = i64::try_from(params.pair_tolerance_ms)
+        .unwrap_or(i64::MAX)
+        .saturating_mul(1_000_000);
+    let mut paired = 0usize;
+    let mut distance_sum = 0.0;
+    let mut at_object: Vec<&str> = Vec::new();
+    let mut together: Vec<f64> = Vec::new();
+    let mut j = 0usize;
+    for p in ta {
+        // The nearest tick of `tb` to `p` (the earlier one on ties).
+        while j + 1 < tb.len() && (tb[j + 1].t_ns - p.t_ns).abs() < (tb[j].t_ns - p.t_ns).abs() {
+            j += 1;
+        }
+        let Some(q) = tb.get(j) else { break };
+        if (q.t_ns - p.t_ns).abs() > tolerance {
+            continue;
+        }
+        paired += 1;
+        let d = (p.x - q.x).hypot(p.y - q.y);
+        distance_sum += d;
+        if let (Some(o), Some(o2)) = (&p.near, &q.near) {
+            if o == o2 {
+                at_object.push(o);
+            }
+        }
+        if d <= params.coupling_distance_m
+            && p.v.abs() >= params.min_speed
+            && q.v.abs() >= params.min_speed
+            && (p.v - q.v).abs() <= params.max_speed_diff
+            && angle_diff(p.theta, q.theta) <= params.max_heading_diff_rad
+        {
+            together.push(d);
+        }
+    }
+    if paired < params.min_ticks.max(1) {
+        return None;
+    }
+    let enough = |n: usize| n as f64 >= params.min_fraction * paired as f64;
+    let object = enough(at_object.len())
+        .then(|| {
+            at_object.sort_unstable();
+            // The object at most often; ties to the lower id.
+            let mut best: Option<(&str, usize)> = None;
+            for run in at_object.chunk_by(|x, y| x == y) {
+                if best.is_none_or(|(_, n)| run.len() > n) {
+                    best = Some((run[0], run.len()));
+                }
+            }
+            best.map(|(o, _)| o.to_string())
+        })
+        .flatten();
+    let moving_together = enough(together.len()) && {
+        let n = together.len() as f64;
+        let mean = together.iter().sum::<f64>() / n;
+        let var = together.iter().map(|d| (d - mean).powi(2)).sum::<f64>() / n;
+        var.sqrt() <= params.max_distance_std_m
+    };
+    if object.is_none() && !moving_together {
+        return None;
+    }
+    let mean_m = distance_sum / paired as f64;
+    Some(JointEvidence {
+        robot: other.to_string(),
+        overlap_ns: end - start,
+        mean_distance_mm: (mean_m * 1000.0).round().clamp(0.0, u32::MAX as f64) as u32,
+        object,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const S: i64 = 1_000_000_000;
+
+    fn track(n: i64, f: impl Fn(i64) -> (f64, f64, f64, f64, Option<&'static str>)) -> Vec<Tick> {
+        (0..n)
+            .map(|k| {
+                let (x, y, theta, v, near) = f(k);
+                Tick {
+                    t_ns: k * S / 2,
+                    x,
+                    y,
+                    theta,
+                    v,
+                    near: near.map(str::to_string),
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn robots_at_one_box_are_joint_and_name_it() {
+        let p = CouplingParams::default();
+        let a = track(20, |k| (k as f64 * 0.1, 0.0, 0.0, 0.2, Some("box1")));
+        let b = track(20, |k| (k as f64 * 0.1, 0.7, 0.0, 0.2, Some("box1")));
+        let e = evidence(("a", &a), ("b", &b), (0, 10 * S), "b", &p).expect("coupled");
+        assert_eq!(e.object.as_deref(), Some("box1"));
+        assert_eq!(e.mean_distance_mm, 700);
+        assert_eq!(e.overlap_ns, 10 * S);
+    }
+
+    #[test]
+    fn robots_searching_apart_are_not_joint() {
+        let p = CouplingParams::default();
+        // Same speed and heading, 4 m apart: in sync, but not coupled.
+        let a = track(20, |k| (k as f64 * 0.1, 0.0, 0.0, 0.3, None));
+        let b = track(20, |k| (k as f64 * 0.1, 4.0, 0.0, 0.3, None));
+        assert_eq!(evidence(("a", &a), ("b", &b), (0, 10 * S), "b", &p), None);
+    }
+
+    #[test]
+    fn robots_at_different_boxes_are_not_joint() {
+        let p = CouplingParams::default();
+        let a = track(20, |_| (0.0, 0.0, 0.0, 0.0, Some("box1")));
+        let b = track(20, |_| (0.0, 1.0, 0.0, 0.0, Some("box2")));
+        assert_eq!(evidence(("a", &a), ("b", &b), (0, 10 * S), "b", &p), None);
+    }
+
+    #[test]
+    fn robots_driving_side_by_side_are_joint_and_idle_neighbours_are_not() {
+        let p = CouplingParams::default();
+        let a = track(20, |k| (k as f64 * 0.15, 0.0, 0.05, 0.3, None));
+        let b = track(20, |k| (k as f64 * 0.15, 1.0, -0.05, 0.32, None));
+        let e = evidence(("a", &a), ("b", &b), (0, 10 * S), "a", &p).expect("coupled");
+        assert_eq!((e.robot.as_str(), e.object), ("a", None));
+        // Standing still side by side is not moving together.
+        let a = track(20, |_| (0.0, 0.0, 0.0, 0.0, None));
+        let b = track(20, |_| (0.0, 1.0, 0.0, 0.0, None));
+        assert_eq!(evidence(("a", &a), ("b", &b), (0, 10 * S), "b", &p), None);
+    }
+
+    #[test]
+    fn the_answer_is_the_same_whichever_robot_asks() {
+        let p = CouplingParams::default();
+        let a = track(30, |k| {
+            (
+                k as f64 * 0.1,
+                0.0,
+                0.0,
+                0.2,
+                (k % 3 != 0).then_some("box1"),
+            )
+        });
+        // b ticks a quarter tick later and misses the box at other ticks.
+        let b: Vec<Tick> = track(30, |k| {
+            (
+                k as f64 * 0.1,
+                0.6,
+                0.0,
+                0.2,
+                (k % 2 == 0).then_some("box1"),
+            )
+        })
+        .into_iter()
+        .map(|mut t| {
+            t.t_ns += S / 8;
+            t
+        })
+        .collect();
+        let ab = evidence(("a", &a), ("b", &b), (S, 12 * S), "b", &p);
+        let ba = evidence(("b", &b), ("a", &a), (S, 12 * S), "b", &p);
+        assert_eq!(ab, ba);
+    }
+
+    #[test]
+    fn too_few_ticks_are_no_evidence() {
+        let p = CouplingParams::default();
+        let a = track(2, |_| (0.0, 0.0, 0.0, 0.0, Some("box1")));
+        let b = track(2, |_| (0.0, 0.5, 0.0, 0.0, Some("box1")));
+        assert_eq!(evidence(("a", &a), ("b", &b), (0, S), "b", &p), None);
+    }
+}

@@ -10,7 +10,7 @@ use jointplan_datasets::sim::{simulate, SimConfig};
 use jointplan_tests::{batch, run_with};
 
 /// Frame-wise accuracy every run of this suite must reach on average.
-const MIN_MEAN_ACCURACY: f64 = 0.85;
+const MIN_MEAN_ACCURACY: f64 = 0.9;
 
 /// Mean precision and recall of joint pairs (frame by frame, every pair of robots).
 const MIN_MEAN_JOINT: f64 = 0.9;

@@ -1,0 +1,180 @@
+//! Segments every robot's observations into plan steps: spatio-temporal affinity over
+//! the resampled trajectories in each window of event time, spectral clustering, and a
+//! split where the recognised behaviour changes. The "detailed" refresh of the plan.
+//!
+//! Input is one stream of [`SegmentInput`]: robot poses, sightings of tracked objects
+//! (boxes), events and coherences, all exchanged to worker 0 (one interacting group;
+//! the key is a constant). Output is a differential collection of assignments
+//! `((robot, t_ns), SegKey)` with `SegKey = (robot, start_ns, cluster)`:
+//!
+//! - every pose at time `t` is assigned at once, at `t`, to its robot's current last
+//!   segment (the "sparse" per-tick update);
+//! - at every re-clustering boundary `B` (multiples of `recluster_every_ms` of event
+//!   time, or only when the input ends when it is `None`), once the frontier has passed
+//!   `B`, everything seen so far is re-clustered and the assignments that changed are
+//!   retracted and re-added at time `B`. The input's end is a boundary too.
+//!
+//! # Windows
+//!
+//! Clustering runs per window of `window_ms` of event time (default 300 s), counted
+//! from the first robot tick; `None` makes the whole history one window. In a window
+//! each trajectory is resampled to `N_T` samples, and in the window still filling, to
+//! `N_T` times the part of the window that has passed, so the samples come at one rate
+//! and the cost of a re-clustering is bounded by one window's, however long the run.
+//! A window whose every clustered input has arrived (the frontier passed its end) is
+//! clustered for the last time and kept: later re-clusterings cluster only the windows
+//! after it. Its result is the same as clustering it afresh, so the final revision
+//! still equals one batch over the whole log, and the plan at a boundary equals a fresh
+//! run over the observations up to it (tests hold both). An input that arrives for a
+//! kept window after all reopens it and every window after it.
+//!
+//! Windows are joined by their robots: a window's cluster continues the class of the
+//! previous window that most robots move from straight into it at the edge (one to
+//! one); other clusters start new classes. Steps are then cut where a robot's class or
+//! behaviour changes, over the whole history.
+//!
+//! # A thread per re-clustering
+//!
+//! A boundary's re-clustering has three parts: [`Segmenter::begin_recluster`] makes
+//! each open window's problem (samples and event links), [`Reclustering::solve`] runs
+//! the spectral clustering and touches no segmenter state, and
+//! [`Segmenter::finish_recluster`] applies the result. The operator runs `solve` on a
+//! thread and holds the boundary's capability meanwhile; it takes no input until the
+//! result is back (a `SyncActivator` wakes the worker), so the output is that of
+//! [`Segmenter::recluster`], while the operators before it go on with later ticks.
+//!
+//! Cluster ids stay stable across re-clusterings: new classes are matched to old ids
+//! by the number of observations they share (greedy, largest overlap first), and a new
+//! class with no match gets a fresh id. Ties are broken by label and id, so the result
+//! depends only on the data, never on arrival order or worker count.
+//!
+//! Reconstructed choices (each a [`SegmentParams`] field): the window and its length;
+//! observations take the label of the nearest sample (in time) of their own entity;
+//! cluster runs and behaviour runs shorter than `min_step_ticks` are merged into the
+//! preceding run; the behaviour of a tick is the hypothesis most often coherent within
+//! `behaviour_window_ticks` of it.
+//!
+//! # Layout
+//!
+//! `operator.rs` holds the timely operator [`segment`]; `segmenter.rs` the
+//! [`Segmenter`] state, its `push` and the three parts of a re-clustering;
+//! `window.rs` the windows of event time and each window's clustering problem;
+//! `labels.rs` what turns a window's labels into steps (windows stitched together,
+//! stable cluster ids, [`merge_short_runs`], behaviour labels).
+
+use jointplan_schemas::{Coherence, Event, ObjectKind, Percept, PoseRecord};
+use serde::{Deserialize, Serialize};
+
+use crate::spectral::SpectralParams;
+
+mod labels;
+mod operator;
+mod segmenter;
+mod window;
+
+pub use labels::merge_short_runs;
+pub use operator::segment;
+pub use segmenter::{Reclustering, Segmenter, Solved};
+
+/// A plan step's identity: robot, start time (ns) and cluster id.
+pub type SegKey = (String, i64, u32);
+
+/// A robot tick: `(robot, t_ns)`.
+pub type Tick = (String, i64);
+
+/// An assignment update: `((robot, t_ns), segment)` and its difference.
+pub type AssignmentUpdate = ((Tick, SegKey), isize);
+
+/// An assignment update as a differential `(data, time, diff)` triple.
+pub type AssignmentTriple = ((Tick, SegKey), u64, isize);
+
+/// What the segmenter consumes.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum SegmentInput {
+    /// A robot pose.
+    Pose(PoseRecord),
+    /// A sighting of a tracked object.
+    Object(Percept),
+    /// A tagged event.
+    Event(Event),
+    /// A coherence.
+    Coherence(Coherence),
+}
+
+/// Parameters of segmentation.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct SegmentParams {
+    /// Re-cluster every this many ms of event time; `None` re-clusters only at the end.
+    pub recluster_every_ms: Option<u64>,
+    /// Cluster per window of this many ms of event time, counted from the first robot
+    /// tick; `None` clusters the whole history as one window. Reconstructed: 300 000,
+    /// longer than a typical demonstration (which then is one window, as in the
+    /// original method), short enough to bound the cost of live re-clustering of long
+    /// runs. See the module docs.
+    pub window_ms: Option<u64>,
+    /// `N_T`: samples per trajectory (confirmed: 100); with windows, per trajectory
+    /// through a whole window.
+    pub n_t: usize,
+    /// Spectral clustering parameters.
+    pub spectral: SpectralParams,
+    /// Split cluster runs where the recognised behaviour changes.
+    pub refine_by_behaviour: bool,
+    /// Half-width, in ticks, of the window over which coherences are counted to name
+    /// a tick's behaviour.
+    pub behaviour_window_ticks: usize,
+    /// Runs shorter than this many ticks are merged into the preceding run.
+    pub min_step_ticks: usize,
+    /// Object kinds tracked as clustered entities besides the robots.
+    pub object_entities: Vec<ObjectKind>,
+}
+
+impl Default for SegmentParams {
+    fn default() -> Self {
+        Self {
+            recluster_every_ms: Some(5_000),
+            window_ms: Some(300_000),
+            n_t: 100,
+            spectral: SpectralParams::default(),
+            refine_by_behaviour: true,
+            behaviour_window_ticks: 3,
+            min_step_ticks: 6,
+            object_entities: vec![ObjectKind::Box],
+        }
+    }
+}
+
+/// Counters of the segmenter's work.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct SegmentStats {
+    /// Re-clusterings run.
+    pub reclusterings: u64,
+    /// Wall time spent re-clustering, ns.
+    pub recluster_wall_ns: u64,
+    /// Clusters found by the last re-clustering.
+    pub last_k: usize,
+    /// Samples clustered by the last re-clustering.
+    pub last_samples: usize,
+    /// Assignment updates emitted.
+    pub updates: u64,
+    /// Windows whose clustering is kept because no input can change them any more.
+    pub windows_kept: u64,
+    /// Kept windows reopened because an input arrived for them after all.
+    pub windows_reopened: u64,
+}
+
+fn input_time(i: &SegmentInput) -> (i64, u8, &str, &str, usize) {
+    // A total order, so that arrival order (which differs with the number of workers)
+    // never changes the result.
+    match i {
+        SegmentInput::Pose(p) => (p.t_ns, 0, &p.robot, "", 0),
+        SegmentInput::Object(o) => (o.t_ns, 1, &o.robot, &o.object_id, 0),
+        SegmentInput::Event(e) => (e.t_ns, 2, &e.observer, &e.subject, 0),
+        SegmentInput::Coherence(c) => (c.t_ns, 3, &c.robot, "", c.hypothesis.index()),
+    }
+}
+
+/// Sorts inputs by [`input_time`].
+fn sort_inputs(inputs: &mut [SegmentInput]) {
+    inputs.sort_by(|a, b| input_time(a).cmp(&input_time(b)));
+}

@@ -1,0 +1,538 @@
+//! The segmentation state, its per-tick update and its re-clusterings.
+
+use std::collections::{BTreeMap, HashMap};
+use std::time::Instant;
+
+use jointplan_schemas::Event;
+
+use super::labels::{behaviour_labels, merge_short_runs};
+use super::window::{ms_of, window_of, Frozen, LinkCache, Window, WindowProblem};
+use super::{AssignmentUpdate, SegKey, SegmentInput, SegmentParams, SegmentStats};
+use crate::spectral::{self, Clustering, SpectralParams};
+
+/// One robot's ticks, their coherences and their assignments.
+#[derive(Debug, Default)]
+pub(super) struct RobotTrack {
+    /// Poses `(t_ns, x, y)`, in time order.
+    pub(super) ticks: Vec<(i64, f64, f64)>,
+    /// Coherences of each tick, aligned with `ticks`.
+    pub(super) rows: Vec<[bool; 5]>,
+    /// Coherences that arrived before their tick's pose.
+    pub(super) early: BTreeMap<i64, [bool; 5]>,
+    /// The segment each tick is assigned to, `(start_ns, cluster)`, aligned with `ticks`.
+    pub(super) assigned: Vec<(i64, u32)>,
+    /// The class of each tick of a kept window: a prefix of `ticks`.
+    pub(super) classes: Vec<u32>,
+}
+
+/// A re-clustering in progress: the problems of the windows not kept, made by
+/// [`Segmenter::begin_recluster`]. [`Reclustering::solve`] is the costly part and
+/// touches no segmenter state, so it may run on another thread while the segmenter
+/// waits; [`Segmenter::finish_recluster`] applies its result.
+#[derive(Debug)]
+pub struct Reclustering {
+    horizon_ms: Option<i64>,
+    windows: Vec<WindowProblem>,
+    spectral: SpectralParams,
+    wall_ns: u64,
+}
+
+/// The clusterings of a [`Reclustering`]'s windows, from [`Reclustering::solve`].
+#[derive(Debug)]
+pub struct Solved {
+    clusterings: Vec<Clustering>,
+    wall_ns: u64,
+}
+
+impl Reclustering {
+    /// Clusters every window.
+    pub fn solve(&self) -> Solved {
+        let started = Instant::now();
+        let clusterings = self
+            .windows
+            .iter()
+            .map(|w| spectral::cluster(&w.samples, &w.links, &self.spectral))
+            .collect();
+        Solved {
+            clusterings,
+            wall_ns: started.elapsed().as_nanos() as u64,
+        }
+    }
+}
+
+/// The segmentation state: everything seen so far, and the assignment last emitted.
+#[derive(Debug)]
+pub struct Segmenter {
+    pub(super) params: SegmentParams,
+    pub(super) robots: BTreeMap<String, RobotTrack>,
+    pub(super) objects: BTreeMap<String, Vec<(i64, f64, f64)>>,
+    pub(super) events: Vec<Event>,
+    pub(super) link_cache: LinkCache,
+    last_segment: HashMap<String, SegKey>,
+    pub(super) next_cluster: u32,
+    /// Windows whose clustering is kept, in time order.
+    frozen: Vec<Frozen>,
+    /// The next class a window's clustering allocates after the kept windows.
+    next_class: u32,
+    stats: SegmentStats,
+}
+
+impl Segmenter {
+    /// A new segmenter.
+    pub fn new(params: SegmentParams) -> Self {
+        Self {
+            params,
+            robots: BTreeMap::new(),
+            objects: BTreeMap::new(),
+            events: Vec::new(),
+            link_cache: LinkCache::default(),
+            last_segment: HashMap::new(),
+            next_cluster: 0,
+            frozen: Vec::new(),
+            next_class: 0,
+            stats: SegmentStats::default(),
+        }
+    }
+
+    /// The parameters.
+    pub fn params(&self) -> &SegmentParams {
+        &self.params
+    }
+
+    /// Work counters.
+    pub fn stats(&self) -> &SegmentStats {
+        &self.stats
+    }
+
+    /// Consumes one input (in time order), pushing the per-tick assignment updates.
+    pub fn push(&mut self, input: SegmentInput, out: &mut Vec<AssignmentUpdate>) {
+        match &input {
+            SegmentInput::Pose(p) => self.reopen(p.t_ns),
+            SegmentInput::Object(o) => self.reopen(o.t_ns),
+            SegmentInput::Event(e) => self.reopen(e.t_ns),
+            SegmentInput::Coherence(_) => {}
+        }
+        match input {
+            SegmentInput::Pose(p) => {
+                let track = self.robots.entry(p.robot.clone()).or_default();
+                if track.ticks.last().is_some_and(|last| last.0 >= p.t_ns) {
+                    return;
+                }
+                track.ticks.push((p.t_ns, p.x, p.y));
+                track
+                    .rows
+                    .push(track.early.remove(&p.t_ns).unwrap_or_default());
+                let key = match self.last_segment.get(&p.robot) {
+                    Some(k) => k.clone(),
+                    None => {
+                        let k = (p.robot.clone(), p.t_ns, self.next_cluster);
+                        self.next_cluster += 1;
+                        self.last_segment.insert(p.robot.clone(), k.clone());
+                        k
+                    }
+                };
+                track.assigned.push((key.1, key.2));
+                out.push((((p.robot, p.t_ns), key), 1));
+                self.stats.updates += 1;
+            }
+            SegmentInput::Object(o) => {
+                if self.params.object_entities.contains(&o.kind) && o.in_view {
+                    self.objects
+                        .entry(o.object_id)
+                        .or_default()
+                        .push((o.t_ns, o.x, o.y));
+                }
+            }
+            SegmentInput::Event(e) => {
+                if self.events.last().is_none_or(|last| last.t_ns <= e.t_ns) {
+                    self.events.push(e);
+                } else {
+                    // Out of time order: keep the list sorted, and link afresh.
+                    let at = self.events.partition_point(|x| x.t_ns <= e.t_ns);
+                    self.events.insert(at, e);
+                    self.link_cache = LinkCache::default();
+                }
+            }
+            SegmentInput::Coherence(c) => {
+                let track = self.robots.entry(c.robot).or_default();
+                let row = match track.ticks.binary_search_by_key(&c.t_ns, |t| t.0) {
+                    Ok(i) => &mut track.rows[i],
+                    Err(_) => track.early.entry(c.t_ns).or_default(),
+                };
+                row[c.hypothesis.index()] = c.coherent;
+            }
+        }
+    }
+
+    /// Windows are counted from the first robot tick's ms.
+    fn origin_ms(&self) -> Option<i64> {
+        self.robots
+            .values()
+            .filter_map(|r| r.ticks.first().map(|t| ms_of(t.0)))
+            .min()
+    }
+
+    /// Reopens the kept windows from the one holding `t_ns` on. Clustered inputs come
+    /// in time order and windows are kept only once later inputs are promised, so this
+    /// is a guard: it keeps the result that of the data, whatever the order.
+    fn reopen(&mut self, t_ns: i64) {
+        let (Some(w), Some(last)) = (self.params.window_ms.filter(|&w| w > 0), self.frozen.last())
+        else {
+            return;
+        };
+        let Some(t0) = self.origin_ms() else {
+            return;
+        };
+        let i = window_of(t_ns, w as i64, t0);
+        if i > last.index {
+            return;
+        }
+        let k = self.frozen.partition_point(|f| f.index < i);
+        let first = self.frozen[k];
+        self.frozen.truncate(k);
+        self.next_class = first.class_start;
+        for track in self.robots.values_mut() {
+            let keep = track.ticks.partition_point(|t| t.0 < first.start_ns);
+            track.classes.truncate(keep);
+        }
+        self.stats.windows_reopened += 1;
+    }
+
+    /// Re-clusters everything seen so far and pushes the assignment changes.
+    ///
+    /// `horizon_ms`: every clustered input (pose, tracked object, event) still to come
+    /// has an event time after this many ms, so windows that end before it are
+    /// complete and their clustering is kept. `None` keeps nothing (the input's end).
+    pub fn recluster(&mut self, horizon_ms: Option<i64>, out: &mut Vec<AssignmentUpdate>) {
+        if let Some(job) = self.begin_recluster(horizon_ms) {
+            let solved = job.solve();
+            self.finish_recluster(job, solved, out);
+        }
+    }
+
+    /// The first part of [`Segmenter::recluster`]: the clustering problems of the
+    /// windows not kept (`None` before the first robot tick). No input may be pushed
+    /// before [`Segmenter::finish_recluster`].
+    pub fn begin_recluster(&mut self, horizon_ms: Option<i64>) -> Option<Reclustering> {
+        let started = Instant::now();
+        let first_ns = self
+            .robots
+            .values()
+            .filter_map(|r| r.ticks.first().map(|t| t.0))
+            .min()?;
+        let last_ns = self
+            .robots
+            .values()
+            .filter_map(|r| r.ticks.last().map(|t| t.0))
+            .max()
+            .unwrap_or(first_ns);
+
+        // The windows to cluster: those not kept from earlier re-clusterings.
+        let windows: Vec<Window> = match self.params.window_ms.filter(|&w| w > 0) {
+            None => vec![Window::whole(first_ns)],
+            Some(w) => {
+                let w = w as i64;
+                let from = self.frozen.last().map_or(0, |f| f.index + 1);
+                let t0 = ms_of(first_ns);
+                (from..=window_of(last_ns, w, t0))
+                    .map(|i| Window::of(i, w, t0))
+                    .collect()
+            }
+        };
+        let windows = windows.iter().map(|w| self.prepare_window(w)).collect();
+        Some(Reclustering {
+            horizon_ms,
+            windows,
+            spectral: self.params.spectral,
+            wall_ns: started.elapsed().as_nanos() as u64,
+        })
+    }
+
+    /// The last part of [`Segmenter::recluster`]: applies the clusterings, keeps the
+    /// windows that are complete, and pushes the assignment changes.
+    pub fn finish_recluster(
+        &mut self,
+        job: Reclustering,
+        solved: Solved,
+        out: &mut Vec<AssignmentUpdate>,
+    ) {
+        let started = Instant::now();
+        let horizon_ms = job.horizon_ms;
+        // Classes of the ticks of windows not kept, per robot.
+        let mut open: BTreeMap<String, Vec<u32>> = BTreeMap::new();
+        let mut next_class = self.next_class;
+        for (problem, clustering) in job.windows.into_iter().zip(&solved.clusterings) {
+            self.stats.last_k = clustering.k;
+            self.stats.last_samples = problem.samples.len();
+            let window = problem.window;
+            let labels = problem.labels(clustering);
+            next_class = self.stitch(&window, labels, next_class, &mut open);
+            let complete = match (horizon_ms, window.end_ms) {
+                (Some(h), Some(end)) => end <= h,
+                _ => false,
+            };
+            if complete {
+                for (robot, classes) in std::mem::take(&mut open) {
+                    if let Some(track) = self.robots.get_mut(&robot) {
+                        track.classes.extend(classes);
+                    }
+                }
+                self.frozen.push(Frozen {
+                    index: window.index,
+                    start_ns: window.start_ns,
+                    class_start: self.next_class,
+                });
+                self.next_class = next_class;
+                self.stats.windows_kept += 1;
+            }
+        }
+
+        // Raw labels per robot tick: the class of its window's clustering.
+        let robot_names: Vec<String> = self.robots.keys().cloned().collect();
+        let mut raw: Vec<(String, Vec<u32>)> = Vec::new();
+        for name in robot_names {
+            let track = &self.robots[&name];
+            let mut labels = track.classes.clone();
+            if let Some(rest) = open.remove(&name) {
+                labels.extend(rest);
+            }
+            labels.resize(track.ticks.len(), u32::MAX);
+            raw.push((name, labels));
+        }
+
+        let stable = self.stable_ids(&raw);
+
+        // Segments per robot, and the differences against what was emitted.
+        let min_run = self.params.min_step_ticks.max(1);
+        for (robot, labels) in raw {
+            let Some(track) = self.robots.get_mut(&robot) else {
+                continue;
+            };
+            let mut clusters: Vec<u32> = labels
+                .iter()
+                .map(|l| stable.get(l).copied().unwrap_or(0))
+                .collect();
+            merge_short_runs(&mut clusters, min_run);
+            let behaviour = if self.params.refine_by_behaviour {
+                let mut b = behaviour_labels(track, self.params.behaviour_window_ticks);
+                merge_short_runs(&mut b, min_run);
+                b
+            } else {
+                vec![0; clusters.len()]
+            };
+            let mut start = 0usize;
+            let mut last_key = None;
+            for i in 0..track.ticks.len() {
+                if i > 0 && (clusters[i] != clusters[i - 1] || behaviour[i] != behaviour[i - 1]) {
+                    start = i;
+                }
+                let key = (track.ticks[start].0, clusters[i]);
+                let old = track.assigned[i];
+                if old != key {
+                    let at = (robot.clone(), track.ticks[i].0);
+                    out.push(((at.clone(), (robot.clone(), old.0, old.1)), -1));
+                    out.push(((at, (robot.clone(), key.0, key.1)), 1));
+                    self.stats.updates += 1;
+                    track.assigned[i] = key;
+                }
+                last_key = Some(key);
+            }
+            if let Some((start_ns, cluster)) = last_key {
+                self.last_segment
+                    .insert(robot.clone(), (robot, start_ns, cluster));
+            }
+        }
+        self.stats.reclusterings += 1;
+        self.stats.recluster_wall_ns +=
+            job.wall_ns + solved.wall_ns + started.elapsed().as_nanos() as u64;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::segment::{input_time, sort_inputs};
+    use jointplan_schemas::{Coherence, Event, Hypothesis, PoseRecord};
+
+    /// Two robots that meet, part and meet again over `secs` seconds at 2 Hz, seeing
+    /// each other while together, with a coherence per tick.
+    fn meetings(secs: i64) -> Vec<SegmentInput> {
+        let mut out = Vec::new();
+        for k in 0..secs * 2 {
+            let t_ns = 1_000_000_000_000 + k * 500_000_000;
+            let phase = (k as f64 * 0.05).sin();
+            for (i, robot) in ["a", "b"].into_iter().enumerate() {
+                let side = if i == 0 { 1.0 } else { -1.0 };
+                let x = side * 4.0 * phase.abs() + (k as f64 * 0.3).cos() * 0.2;
+                let y = (k as f64 * 0.01).sin() * 3.0 + side * 0.1;
+                out.push(SegmentInput::Pose(PoseRecord {
+                    robot: robot.into(),
+                    t_ns,
+                    x,
+                    y,
+                    theta: 0.0,
+                    v: 0.1,
+                    omega: 0.0,
+                }));
+                out.push(SegmentInput::Coherence(Coherence {
+                    robot: robot.into(),
+                    t_ns,
+                    hypothesis: if phase.abs() < 0.3 {
+                        Hypothesis::Approach
+                    } else {
+                        Hypothesis::Search
+                    },
+                    coherent: true,
+                }));
+                if phase.abs() < 0.3 {
+                    out.push(SegmentInput::Event(Event {
+                        t_ns,
+                        kind: "SEESROBOT".into(),
+                        observer: robot.into(),
+                        subject: if i == 0 { "b".into() } else { "a".into() },
+                        importance: 1.0,
+                    }));
+                }
+            }
+        }
+        sort_inputs(&mut out);
+        out
+    }
+
+    fn params(window_ms: Option<u64>) -> SegmentParams {
+        SegmentParams {
+            window_ms,
+            ..SegmentParams::default()
+        }
+    }
+
+    /// Each robot tick's step as `(start_ns, cluster)`, cluster ids renamed in order of
+    /// first appearance (ids depend on the order of re-clusterings, steps do not).
+    fn steps_of(seg: &Segmenter) -> Vec<(String, Vec<(i64, u32)>)> {
+        let mut names: HashMap<u32, u32> = HashMap::new();
+        seg.robots
+            .iter()
+            .map(|(r, track)| {
+                let steps = track
+                    .assigned
+                    .iter()
+                    .map(|&(start, c)| {
+                        let n = names.len() as u32;
+                        (start, *names.entry(c).or_insert(n))
+                    })
+                    .collect();
+                (r.clone(), steps)
+            })
+            .collect()
+    }
+
+    /// Feeds `inputs` re-clustering every `every_ms` of event time, as the operator
+    /// does: a boundary's inputs first, then the re-clustering with that horizon.
+    fn live(inputs: &[SegmentInput], params: SegmentParams, every_ms: i64) -> Segmenter {
+        let mut seg = Segmenter::new(params);
+        let mut out = Vec::new();
+        let mut boundary = None;
+        for input in inputs {
+            let ms = input_time(input).0.div_euclid(1_000_000);
+            let b = (ms + every_ms - 1).div_euclid(every_ms) * every_ms;
+            if let Some(prev) = boundary.filter(|&p| p < b) {
+                seg.recluster(Some(prev), &mut out);
+            }
+            boundary = Some(b);
+            seg.push(input.clone(), &mut out);
+        }
+        seg.recluster(None, &mut out);
+        seg
+    }
+
+    fn batch(inputs: &[SegmentInput], params: SegmentParams) -> Segmenter {
+        let mut seg = Segmenter::new(params);
+        let mut out = Vec::new();
+        for input in inputs {
+            seg.push(input.clone(), &mut out);
+        }
+        seg.recluster(None, &mut out);
+        seg
+    }
+
+    #[test]
+    fn kept_windows_give_the_batch_result() {
+        let inputs = meetings(150);
+        let p = params(Some(40_000));
+        let live = live(&inputs, p.clone(), 5_000);
+        let once = batch(&inputs, p);
+        assert!(live.stats.reclusterings > 25, "{:?}", live.stats);
+        assert_eq!(live.stats.windows_kept, 3, "windows of 40 s in 150 s");
+        assert_eq!(once.stats.windows_kept, 0, "the end keeps nothing");
+        assert_eq!(steps_of(&live), steps_of(&once));
+        // Windows that are over are not clustered again: the last re-clustering
+        // clustered the open window only (its newest tick 29.5 s into 40: 74 samples
+        // per robot).
+        assert_eq!(live.stats.last_samples, 2 * 74);
+    }
+
+    #[test]
+    fn the_whole_history_is_one_window() {
+        let inputs = meetings(150);
+        let live = live(&inputs, params(None), 5_000);
+        let once = batch(&inputs, params(None));
+        assert_eq!(live.stats.windows_kept, 0);
+        assert_eq!(live.stats.last_samples, 2 * 100);
+        assert_eq!(steps_of(&live), steps_of(&once));
+    }
+
+    #[test]
+    fn steps_cross_window_edges_only_by_carried_clusters() {
+        // At each window's edge a robot's step either goes on (its cluster carried
+        // over into the next window) or a new step starts exactly there.
+        let inputs = meetings(150);
+        let w = batch(&inputs, params(Some(40_000)));
+        for (_, steps) in steps_of(&w) {
+            assert!(
+                steps.windows(2).all(|p| p[0].0 <= p[1].0),
+                "starts in order"
+            );
+        }
+        let edges: Vec<i64> = (1..4)
+            .map(|i| 1_000_000_000_000 + i * 40_000_000_000)
+            .collect();
+        let track = &w.robots["a"];
+        for edge in edges {
+            let i = track.ticks.partition_point(|t| t.0 < edge);
+            let (before, after) = (track.assigned[i - 1], track.assigned[i]);
+            // Either a new step starts at the edge, or the step goes on.
+            assert!(
+                after.0 == edge || after == before,
+                "at {edge}: {before:?} then {after:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn an_input_for_a_kept_window_reopens_it() {
+        let inputs = meetings(120);
+        let p = params(Some(40_000));
+        let mut seg = live(&inputs, p.clone(), 5_000);
+        assert!(seg.stats.windows_kept >= 2);
+        // An event inside the first window, after it was kept.
+        let late = SegmentInput::Event(Event {
+            t_ns: 1_000_000_000_000 + 10_000_000_000,
+            kind: "SEESROBOT".into(),
+            observer: "a".into(),
+            subject: "b".into(),
+            importance: 1.0,
+        });
+        let mut out = Vec::new();
+        seg.push(late.clone(), &mut out);
+        assert_eq!(seg.stats.windows_reopened, 1);
+        assert!(
+            seg.frozen.is_empty(),
+            "the first window and all after it reopen"
+        );
+        seg.recluster(None, &mut out);
+        let mut all = inputs.clone();
+        all.push(late);
+        sort_inputs(&mut all);
+        assert_eq!(steps_of(&seg), steps_of(&batch(&all, p)));
+    }
+}

@@ -1,0 +1,268 @@
+//! Windows of event time, and the clustering problem of one window.
+
+use std::borrow::Cow;
+use std::collections::HashMap;
+
+use super::labels::nearest_index;
+use super::segmenter::Segmenter;
+use crate::resample::resample;
+use crate::spectral::{Clustering, EventLink, Sample};
+
+/// A window of event time: the ticks, sightings and events it holds.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct Window {
+    pub(super) index: i64,
+    /// Origin of the samples' time.
+    pub(super) origin_ns: i64,
+    /// Inputs at or after this time belong to the window...
+    pub(super) start_ns: i64,
+    /// ...and before this one.
+    pub(super) end_ns: i64,
+    /// The last event-time ms the window holds; `None` for the whole history.
+    pub(super) end_ms: Option<i64>,
+    /// Its length, to scale the samples of trajectories that cover part of it.
+    pub(super) len_ns: Option<i64>,
+}
+
+impl Window {
+    pub(super) fn whole(origin_ns: i64) -> Self {
+        Self {
+            index: 0,
+            origin_ns,
+            start_ns: i64::MIN,
+            end_ns: i64::MAX,
+            end_ms: None,
+            len_ns: None,
+        }
+    }
+
+    /// Window `i` of `w` ms from `t0` ms holds event-time ms `[t0 + i w, t0 + (i + 1) w)`.
+    pub(super) fn of(i: i64, w: i64, t0: i64) -> Self {
+        let ns = |m: i64| m.saturating_mul(1_000_000);
+        let start = t0.saturating_add(i.saturating_mul(w));
+        Self {
+            index: i,
+            origin_ns: ns(start),
+            start_ns: ns(start),
+            end_ns: ns(start.saturating_add(w)),
+            end_ms: Some(start.saturating_add(w) - 1),
+            len_ns: Some(ns(w)),
+        }
+    }
+
+    /// The part of a time-sorted slice inside the window.
+    pub(super) fn slice<'a, T>(&self, items: &'a [T], t: impl Fn(&T) -> i64) -> (usize, &'a [T]) {
+        let lo = items.partition_point(|x| t(x) < self.start_ns);
+        let hi = items.partition_point(|x| t(x) < self.end_ns);
+        (lo, &items[lo..hi.max(lo)])
+    }
+}
+
+/// Event-time ms of a time stamp, as timely times are.
+pub(super) fn ms_of(t_ns: i64) -> i64 {
+    t_ns.div_euclid(1_000_000)
+}
+
+/// The window (of `w` ms from `t0` ms) holding time `t_ns`.
+pub(super) fn window_of(t_ns: i64, w: i64, t0: i64) -> i64 {
+    (ms_of(t_ns) - t0).div_euclid(w)
+}
+
+/// A point of a trajectory: `(t_ns, x, y)`.
+type Point = (i64, f64, f64);
+
+/// A window whose clustering is kept.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct Frozen {
+    pub(super) index: i64,
+    pub(super) start_ns: i64,
+    /// The first class the window's clustering allocated.
+    pub(super) class_start: u32,
+}
+
+/// One window's clustering: per robot, the index of its first tick in the window and
+/// the labels of its ticks there.
+pub(super) type WindowLabels = Vec<(String, usize, Vec<u32>)>;
+
+/// One window's clustering problem (made by the segmenter, solved anywhere).
+#[derive(Debug)]
+pub(super) struct WindowProblem {
+    pub(super) window: Window,
+    pub(super) samples: Vec<Sample>,
+    pub(super) links: Vec<EventLink>,
+    robots: Vec<RobotSamples>,
+}
+
+/// A robot's ticks in a window and its entity's samples there.
+#[derive(Debug)]
+struct RobotSamples {
+    robot: String,
+    /// Index of its first tick in the window.
+    first: usize,
+    /// Times of its ticks in the window.
+    ticks: Vec<i64>,
+    /// Index of its entity's first sample.
+    offset: usize,
+    /// Times of its entity's samples.
+    sample_times: Vec<i64>,
+}
+
+impl WindowProblem {
+    /// Each robot tick takes the label of its entity's nearest sample.
+    pub(super) fn labels(self, clustering: &Clustering) -> WindowLabels {
+        self.robots
+            .into_iter()
+            .map(|r| {
+                let labels = r
+                    .ticks
+                    .iter()
+                    .map(|&t| {
+                        let i = nearest_index(&r.sample_times, t);
+                        clustering.labels.get(r.offset + i).copied().unwrap_or(0)
+                    })
+                    .collect();
+                (r.robot, r.first, labels)
+            })
+            .collect()
+    }
+}
+
+/// The event links of earlier re-clusterings. Events only ever arrive, so while the
+/// entities (and their order) and the time origin stay the same, the links of the
+/// events seen before are unchanged and only the new events need linking.
+#[derive(Debug, Default)]
+pub(super) struct LinkCache {
+    entities: Vec<String>,
+    t0: i64,
+    events_linked: usize,
+    links: Vec<EventLink>,
+}
+
+impl Segmenter {
+    /// The clustering problem of one window: every entity's part of it resampled, its
+    /// events linked, and what maps the samples' labels back to the robots' ticks.
+    pub(super) fn prepare_window(&mut self, window: &Window) -> WindowProblem {
+        let secs = |t: i64| (t - window.origin_ns) as f64 * 1e-9;
+        let n_t = self.params.n_t;
+        // Samples per trajectory: N_T in a window that is over; in the window still
+        // filling, N_T times the part of it that has passed (the newest robot tick),
+        // so its clustering grows with it instead of costing a whole window's at once.
+        let n = match window.len_ns {
+            Some(len) if len > 0 => {
+                let newest = self
+                    .robots
+                    .values()
+                    .filter_map(|r| window.slice(&r.ticks, |t| t.0).1.last().map(|t| t.0))
+                    .max()
+                    .unwrap_or(window.start_ns);
+                let passed = (newest - window.start_ns) as f64 / len as f64;
+                ((n_t as f64 * passed).ceil() as usize).clamp(2.min(n_t), n_t)
+            }
+            _ => n_t,
+        };
+        let samples_for = |_: &[(i64, f64, f64)]| n;
+
+        // Entities: robots first, then tracked objects.
+        let mut entity_index: HashMap<&str, u32> = HashMap::new();
+        let mut entity_names: Vec<&str> = Vec::new();
+        let mut samples = Vec::new();
+        let mut sample_times: Vec<Vec<i64>> = Vec::new();
+        let mut sample_offset = Vec::new();
+        let mut robot_ticks: Vec<(&str, usize, &[Point])> = Vec::new();
+        // Robot ticks are in time order (`push` keeps them so); sightings may not be.
+        let objects: Vec<(&String, Cow<'_, [Point]>)> = self
+            .objects
+            .iter()
+            .map(|(n, o)| {
+                if o.windows(2).all(|w| w[0].0 <= w[1].0) {
+                    (n, Cow::Borrowed(o.as_slice()))
+                } else {
+                    let mut sorted = o.clone();
+                    sorted.sort_by_key(|s| s.0);
+                    (n, Cow::Owned(sorted))
+                }
+            })
+            .collect();
+        for (name, track, is_robot) in self
+            .robots
+            .iter()
+            .map(|(n, r)| (n, r.ticks.as_slice(), true))
+            .chain(objects.iter().map(|(n, o)| (*n, o.as_ref(), false)))
+        {
+            let (first, part) = window.slice(track, |s| s.0);
+            let rs = resample(part, samples_for(part));
+            if rs.is_empty() {
+                continue;
+            }
+            if is_robot {
+                robot_ticks.push((name.as_str(), first, part));
+            }
+            let e = sample_times.len() as u32;
+            entity_index.insert(name.as_str(), e);
+            entity_names.push(name.as_str());
+            sample_offset.push(samples.len());
+            sample_times.push(rs.iter().map(|s| s.0).collect());
+            samples.extend(rs.iter().map(|&(t, x, y)| Sample {
+                entity: e,
+                x,
+                y,
+                t: secs(t),
+            }));
+        }
+        // Events only ever arrive, in time order: while the window's entities and
+        // origin stay the same, the links made before are kept and only new events
+        // are linked.
+        let (events_from, events) = window.slice(&self.events, |e| e.t_ns);
+        let events_to = events_from + events.len();
+        let cache = &mut self.link_cache;
+        if cache.t0 != window.origin_ns
+            || cache.events_linked < events_from
+            || cache.events_linked > events_to
+            || cache.entities.len() != entity_names.len()
+            || cache
+                .entities
+                .iter()
+                .zip(&entity_names)
+                .any(|(a, b)| a != b)
+        {
+            cache.entities = entity_names.iter().map(|n| (*n).to_string()).collect();
+            cache.t0 = window.origin_ns;
+            cache.events_linked = events_from;
+            cache.links.clear();
+        }
+        cache.links.extend(
+            self.events[cache.events_linked..events_to]
+                .iter()
+                .filter_map(|ev| {
+                    let a = *entity_index.get(ev.observer.as_str())?;
+                    let b = *entity_index.get(ev.subject.as_str())?;
+                    Some(EventLink {
+                        a,
+                        b,
+                        t: secs(ev.t_ns),
+                        importance: ev.importance,
+                    })
+                }),
+        );
+        cache.events_linked = events_to;
+        let robots = robot_ticks
+            .into_iter()
+            .map(|(name, first, ticks)| {
+                let e = entity_index[name] as usize;
+                RobotSamples {
+                    robot: name.to_string(),
+                    first,
+                    ticks: ticks.iter().map(|t| t.0).collect(),
+                    offset: sample_offset[e],
+                    sample_times: std::mem::take(&mut sample_times[e]),
+                }
+            })
+            .collect();
+        WindowProblem {
+            window: *window,
+            samples,
+            links: cache.links.clone(),
+            robots,
+        }
+    }
+}

@@ -152,9 +152,11 @@ pub fn summary(
     let _ = writeln!(s, "  revisions:   {}", out.revisions.len());
     let _ = writeln!(
         s,
-        "  reclustered: {} times, {:.1} ms in all",
+        "  reclustered: {} times, {:.1} ms in all; last window: {} interaction group(s), {} samples",
         out.stats.reclusterings,
-        out.stats.recluster_wall_ns as f64 * 1e-6
+        out.stats.recluster_wall_ns as f64 * 1e-6,
+        out.stats.last_groups,
+        out.stats.last_samples
     );
     let _ = writeln!(s, "  coalitions:  {}", out.plan.coalitions.len());
     let _ = writeln!(s, "  coupling:    {}", config.coupling.summary());

@@ -28,6 +28,17 @@
 //! run over the observations up to it (tests hold both). An input that arrives for a
 //! kept window after all reopens it and every window after it.
 //!
+//! # Interaction groups
+//!
+//! Within a window, entities that come within `interaction_radius_m` of each other,
+//! see each other or see one object form an interaction group (the connected
+//! components of that graph; see `groups.rs`), and each group is clustered alone:
+//! robots that never meet never share a cluster, and the cost of a re-clustering
+//! follows the sizes of the groups, not of the fleet. Groups merge and split from one
+//! window to the next as robots meet and part. The groups of one re-clustering are
+//! independent problems, solved on `solve_threads` threads; a window of one group is
+//! the problem of the whole window, unchanged.
+//!
 //! Windows are joined by their robots: a window's cluster continues the class of the
 //! previous window that most robots move from straight into it at the edge (one to
 //! one); other clusters start new classes. Steps are then cut where a robot's class or
@@ -67,6 +78,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::spectral::SpectralParams;
 
+mod groups;
 mod labels;
 mod operator;
 mod segmenter;
@@ -127,6 +139,13 @@ pub struct SegmentParams {
     pub min_step_ticks: usize,
     /// Object kinds tracked as clustered entities besides the robots.
     pub object_entities: Vec<ObjectKind>,
+    /// Entities of a window that come within this distance of each other (m), see
+    /// each other or see one object form an interaction group, and each group is
+    /// clustered alone; `None` clusters each window as one group. Reconstructed: 3 m,
+    /// beyond the ~2 m at which robots recognise objects and each other.
+    pub interaction_radius_m: Option<f64>,
+    /// Threads that solve one re-clustering's group problems (at least 1).
+    pub solve_threads: usize,
 }
 
 impl Default for SegmentParams {
@@ -140,6 +159,8 @@ impl Default for SegmentParams {
             behaviour_window_ticks: 3,
             min_step_ticks: 6,
             object_entities: vec![ObjectKind::Box],
+            interaction_radius_m: Some(3.0),
+            solve_threads: 2,
         }
     }
 }
@@ -153,6 +174,8 @@ pub struct SegmentStats {
     pub recluster_wall_ns: u64,
     /// Clusters found by the last re-clustering.
     pub last_k: usize,
+    /// Interaction groups of the last window clustered.
+    pub last_groups: usize,
     /// Samples clustered by the last re-clustering.
     pub last_samples: usize,
     /// Assignment updates emitted.

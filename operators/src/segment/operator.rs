@@ -23,6 +23,7 @@ pub fn segment<'scope>(
     stats: Rc<RefCell<SegmentStats>>,
 ) -> StreamVec<'scope, u64, AssignmentTriple> {
     let cadence = params.recluster_every_ms.filter(|&c| c > 0);
+    let threads = params.solve_threads.max(1);
     let scope = input.scope();
     input.unary_frontier(
         Exchange::new(|_: &SegmentInput| 0u64),
@@ -125,7 +126,7 @@ pub fn segment<'scope>(
                                 let thread = std::thread::Builder::new()
                                     .name("jointplan-recluster".into())
                                     .spawn(move || {
-                                        let solved = job.solve();
+                                        let solved = job.solve_on(threads);
                                         // The result first, then wake the worker (it may
                                         // be parked). Errors mean the dataflow is gone.
                                         let _ = send.send((job, solved));

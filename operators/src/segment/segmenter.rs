@@ -37,26 +37,87 @@ pub struct Reclustering {
     wall_ns: u64,
 }
 
-/// The clusterings of a [`Reclustering`]'s windows, from [`Reclustering::solve`].
+/// The clusterings of a [`Reclustering`]'s windows (per window, one per interaction
+/// group), from [`Reclustering::solve`].
 #[derive(Debug)]
 pub struct Solved {
-    clusterings: Vec<Clustering>,
+    clusterings: Vec<Vec<Clustering>>,
     wall_ns: u64,
 }
 
 impl Reclustering {
-    /// Clusters every window.
-    pub fn solve(&self) -> Solved {
+    /// The number of group problems, over all windows.
+    pub fn problems(&self) -> usize {
+        self.windows.iter().map(|w| w.groups.len()).sum()
+    }
+
+    /// Clusters every interaction group of every window, on up to `threads` threads
+    /// (each group on one thread; the result does not depend on the number).
+    pub fn solve_on(&self, threads: usize) -> Solved {
         let started = Instant::now();
-        let clusterings = self
+        let jobs: Vec<(usize, usize)> = self
             .windows
             .iter()
-            .map(|w| spectral::cluster(&w.samples, &w.links, &self.spectral))
+            .enumerate()
+            .flat_map(|(w, p)| (0..p.groups.len()).map(move |g| (w, g)))
             .collect();
+        let solve = |&(w, g): &(usize, usize)| {
+            let p = &self.windows[w].groups[g];
+            spectral::cluster(&p.samples, &p.links, &self.spectral)
+        };
+        let threads = threads.clamp(1, jobs.len().max(1));
+        let mut flat: Vec<Option<Clustering>> = Vec::new();
+        if threads == 1 {
+            flat.extend(jobs.iter().map(|j| Some(solve(j))));
+        } else {
+            // Largest problems first, taken by whichever thread is free.
+            let mut order: Vec<usize> = (0..jobs.len()).collect();
+            order.sort_by_key(|&i| {
+                let (w, g) = jobs[i];
+                std::cmp::Reverse(self.windows[w].groups[g].samples.len())
+            });
+            let next = std::sync::atomic::AtomicUsize::new(0);
+            let results: Vec<Vec<(usize, Clustering)>> = std::thread::scope(|scope| {
+                let handles: Vec<_> = (0..threads)
+                    .map(|_| {
+                        scope.spawn(|| {
+                            let mut done = Vec::new();
+                            loop {
+                                let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                                let Some(&i) = order.get(k) else { break };
+                                done.push((i, solve(&jobs[i])));
+                            }
+                            done
+                        })
+                    })
+                    .collect();
+                handles
+                    .into_iter()
+                    .map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
+                    .collect()
+            });
+            flat.resize_with(jobs.len(), || None);
+            for (i, c) in results.into_iter().flatten() {
+                flat[i] = Some(c);
+            }
+        }
+        let mut clusterings: Vec<Vec<Clustering>> = self
+            .windows
+            .iter()
+            .map(|p| Vec::with_capacity(p.groups.len()))
+            .collect();
+        for (&(w, _), c) in jobs.iter().zip(flat) {
+            clusterings[w].push(c.unwrap_or_default());
+        }
         Solved {
             clusterings,
             wall_ns: started.elapsed().as_nanos() as u64,
         }
+    }
+
+    /// Clusters every interaction group of every window on this thread.
+    pub fn solve(&self) -> Solved {
+        self.solve_on(1)
     }
 }
 
@@ -261,11 +322,12 @@ impl Segmenter {
         // Classes of the ticks of windows not kept, per robot.
         let mut open: BTreeMap<String, Vec<u32>> = BTreeMap::new();
         let mut next_class = self.next_class;
-        for (problem, clustering) in job.windows.into_iter().zip(&solved.clusterings) {
-            self.stats.last_k = clustering.k;
-            self.stats.last_samples = problem.samples.len();
+        for (problem, clusterings) in job.windows.into_iter().zip(&solved.clusterings) {
+            self.stats.last_k = clusterings.iter().map(|c| c.k).sum();
+            self.stats.last_samples = problem.samples();
+            self.stats.last_groups = clusterings.len();
             let window = problem.window;
-            let labels = problem.labels(clustering);
+            let labels = problem.labels(clusterings);
             next_class = self.stitch(&window, labels, next_class, &mut open);
             let complete = match (horizon_ms, window.end_ms) {
                 (Some(h), Some(end)) => end <= h,

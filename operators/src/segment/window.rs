@@ -3,6 +3,7 @@
 use std::borrow::Cow;
 use std::collections::HashMap;
 
+use super::groups;
 use super::labels::nearest_index;
 use super::segmenter::Segmenter;
 use crate::resample::resample;
@@ -84,10 +85,19 @@ pub(super) struct Frozen {
 /// the labels of its ticks there.
 pub(super) type WindowLabels = Vec<(String, usize, Vec<u32>)>;
 
-/// One window's clustering problem (made by the segmenter, solved anywhere).
+/// One window's clustering problems, one per interaction group (made by the
+/// segmenter, solved anywhere).
 #[derive(Debug)]
 pub(super) struct WindowProblem {
     pub(super) window: Window,
+    pub(super) groups: Vec<GroupProblem>,
+}
+
+/// The clustering problem of one interaction group of one window: its entities'
+/// samples and event links (entities numbered within the group), and what maps the
+/// labels back to its robots' ticks.
+#[derive(Debug)]
+pub(super) struct GroupProblem {
     pub(super) samples: Vec<Sample>,
     pub(super) links: Vec<EventLink>,
     robots: Vec<RobotSamples>,
@@ -108,23 +118,106 @@ struct RobotSamples {
 }
 
 impl WindowProblem {
-    /// Each robot tick takes the label of its entity's nearest sample.
-    pub(super) fn labels(self, clustering: &Clustering) -> WindowLabels {
-        self.robots
-            .into_iter()
-            .map(|r| {
+    /// Each robot tick takes the label of its entity's nearest sample in its group's
+    /// clustering (one per group, in order); the labels of each group follow those of
+    /// the groups before it, so groups never share a label.
+    pub(super) fn labels(self, clusterings: &[Clustering]) -> WindowLabels {
+        let mut out = Vec::new();
+        let mut base = 0u32;
+        for (group, clustering) in self.groups.into_iter().zip(clusterings) {
+            for r in group.robots {
                 let labels = r
                     .ticks
                     .iter()
                     .map(|&t| {
                         let i = nearest_index(&r.sample_times, t);
-                        clustering.labels.get(r.offset + i).copied().unwrap_or(0)
+                        base + clustering.labels.get(r.offset + i).copied().unwrap_or(0)
                     })
                     .collect();
-                (r.robot, r.first, labels)
-            })
-            .collect()
+                out.push((r.robot, r.first, labels));
+            }
+            base += clustering.k.max(1) as u32;
+        }
+        // Robots in name order, as one problem of the whole window would give them.
+        out.sort_by(|a, b| a.0.cmp(&b.0));
+        out
     }
+
+    /// Samples in all groups.
+    pub(super) fn samples(&self) -> usize {
+        self.groups.iter().map(|g| g.samples.len()).sum()
+    }
+}
+
+/// Splits one window's problem (entities `0..n`, robots first) into its interaction
+/// groups (`group[e]`: the lowest entity of `e`'s group), in order of their lowest
+/// entity. A group without a robot has nothing to label and is left out. Entities keep
+/// their order within a group, so a window of one group is the problem unchanged.
+fn split_groups(
+    group: &[u32],
+    samples: Vec<Sample>,
+    links: Vec<EventLink>,
+    robots: Vec<RobotSamples>,
+    robot_entity: &[u32],
+) -> Vec<GroupProblem> {
+    if group.iter().all(|&g| g == 0) {
+        return vec![GroupProblem {
+            samples,
+            links,
+            robots,
+        }];
+    }
+    // Per entity: its group's position and its index within the group.
+    let mut roots: Vec<u32> = group.to_vec();
+    roots.sort_unstable();
+    roots.dedup();
+    let mut sizes = vec![0u32; roots.len()];
+    let mut place: Vec<(usize, u32)> = Vec::with_capacity(group.len());
+    for &g in group {
+        let k = roots.partition_point(|&r| r < g);
+        place.push((k, sizes[k]));
+        sizes[k] += 1;
+    }
+    let mut problems: Vec<GroupProblem> = (0..roots.len())
+        .map(|_| GroupProblem {
+            samples: Vec::new(),
+            links: Vec::new(),
+            robots: Vec::new(),
+        })
+        .collect();
+    // Sample offsets change: entity `e`'s first sample moves to the end of its group's
+    // samples so far (an entity's samples are contiguous).
+    let mut new_offset = vec![0usize; group.len()];
+    let mut seen = vec![false; group.len()];
+    for s in samples {
+        let Some(&(k, e)) = place.get(s.entity as usize) else {
+            continue;
+        };
+        let p = &mut problems[k];
+        if !seen[s.entity as usize] {
+            seen[s.entity as usize] = true;
+            new_offset[s.entity as usize] = p.samples.len();
+        }
+        p.samples.push(Sample { entity: e, ..s });
+    }
+    for l in links {
+        let (Some(&(ka, a)), Some(&(kb, b))) = (place.get(l.a as usize), place.get(l.b as usize))
+        else {
+            continue;
+        };
+        if ka == kb {
+            problems[ka].links.push(EventLink { a, b, ..l });
+        }
+    }
+    for (mut r, &e) in robots.into_iter().zip(robot_entity) {
+        let Some(&(k, _)) = place.get(e as usize) else {
+            continue;
+        };
+        r.offset = new_offset[e as usize];
+        problems[k].robots.push(r);
+    }
+    problems.retain(|p| !p.robots.is_empty());
+    problems
 }
 
 /// The event links of earlier re-clusterings. Events only ever arrive, so while the
@@ -245,6 +338,23 @@ impl Segmenter {
                 }),
         );
         cache.events_linked = events_to;
+        let links = cache.links.clone();
+        let group = match self.params.interaction_radius_m {
+            Some(radius) => {
+                // "At the same time": within the samples' spacing.
+                let dt = sample_times
+                    .iter()
+                    .filter(|t| t.len() >= 2)
+                    .map(|t| (t[t.len() - 1] - t[0]) as f64 * 1e-9 / (t.len() - 1) as f64)
+                    .fold(0.0, f64::max);
+                groups::groups(entity_names.len(), &samples, &links, radius, dt.max(1e-3))
+            }
+            None => vec![0; entity_names.len()],
+        };
+        let robot_entity: Vec<u32> = robot_ticks
+            .iter()
+            .map(|(n, _, _)| entity_index[n])
+            .collect();
         let robots = robot_ticks
             .into_iter()
             .map(|(name, first, ticks)| {
@@ -260,9 +370,7 @@ impl Segmenter {
             .collect();
         WindowProblem {
             window: *window,
-            samples,
-            links: cache.links.clone(),
-            robots,
+            groups: split_groups(&group, samples, links, robots, &robot_entity),
         }
     }
 }

@@ -150,6 +150,50 @@ mod tests {
     }
 
     #[test]
+    fn observation_json_is_pinned() {
+        // The JSON of MCAP observation channels: absent options left out, each
+        // measurement tagged with its `type`. Files written before must still read.
+        let mut o = Observation::new("r1", 7);
+        o.pose = Some(Pose2::new(1.0, 2.0, 0.5));
+        o.detections = vec![
+            Detection {
+                object_id: "box1".into(),
+                kind: ObjectKind::Box,
+                measurement: Measurement::RangeBearing {
+                    range_m: 1.5,
+                    bearing_rad: -0.25,
+                },
+            },
+            Detection {
+                object_id: "r2".into(),
+                kind: ObjectKind::Robot,
+                measurement: Measurement::RelativePose {
+                    x: 1.0,
+                    y: 0.0,
+                    theta: 3.0,
+                },
+            },
+        ];
+        o.laser = Some(vec![1.0, f32::INFINITY]);
+        let json = r#"{"robot":"r1","t_ns":7,"pose":{"x":1.0,"y":2.0,"theta":0.5},"detections":[{"object_id":"box1","kind":"box","measurement":{"type":"range_bearing","range_m":1.5,"bearing_rad":-0.25}},{"object_id":"r2","kind":"robot","measurement":{"type":"relative_pose","x":1.0,"y":0.0,"theta":3.0}}],"laser":[1.0,null]}"#;
+        assert_eq!(String::from_utf8_lossy(&observation_to_json(&o)), json);
+        assert_eq!(observation_from_json(json.as_bytes()).unwrap(), o);
+        let mut all = o.clone();
+        all.command = Some(Command {
+            v: 0.5,
+            omega: -0.125,
+        });
+        all.joystick = Some(Joystick {
+            forward: 1.0,
+            turn: 0.0,
+        });
+        all.sonar = Some(vec![2.0]);
+        let json = r#"{"robot":"r1","t_ns":7,"pose":{"x":1.0,"y":2.0,"theta":0.5},"command":{"v":0.5,"omega":-0.125},"joystick":{"forward":1.0,"turn":0.0},"detections":[{"object_id":"box1","kind":"box","measurement":{"type":"range_bearing","range_m":1.5,"bearing_rad":-0.25}},{"object_id":"r2","kind":"robot","measurement":{"type":"relative_pose","x":1.0,"y":0.0,"theta":3.0}}],"laser":[1.0,null],"sonar":[2.0]}"#;
+        assert_eq!(String::from_utf8_lossy(&observation_to_json(&all)), json);
+        assert_eq!(observation_from_json(json.as_bytes()).unwrap(), all);
+    }
+
+    #[test]
     fn schema_is_valid_json() {
         let v: serde_json::Value = serde_json::from_str(OBSERVATION_JSON_SCHEMA).unwrap();
         assert_eq!(v["title"], "jointplan.Observation");

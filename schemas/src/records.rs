@@ -113,8 +113,10 @@ impl FromStr for ObjectKind {
 }
 
 /// Where a detected object is, relative to the observing robot.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "type", rename_all = "snake_case")]
+///
+/// In files, tagged by a `type` field (`relative_pose`, `range_bearing`); between
+/// workers, by variant index (serde in [`crate::compact`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Measurement {
     /// The object's pose in the robot frame.
     RelativePose {
@@ -165,29 +167,32 @@ pub struct Detection {
 }
 
 /// One timestamped observation of one robot: the unit every source decodes to.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+///
+/// In files, absent options are left out; between workers every field is written
+/// (`Serialize` in [`crate::compact`]).
+#[derive(Clone, Debug, PartialEq, Deserialize)]
 pub struct Observation {
     /// The robot's id, as the input names it.
     pub robot: String,
     /// Time stamp, integer nanoseconds since the Unix epoch.
     pub t_ns: i64,
     /// Logged odometry pose, if the source has one.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(default)]
     pub pose: Option<Pose2>,
     /// Motor command in force at this time.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(default)]
     pub command: Option<Command>,
     /// Joystick input.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(default)]
     pub joystick: Option<Joystick>,
     /// Objects recognised in this observation.
     #[serde(default)]
     pub detections: Vec<Detection>,
     /// Laser ranges, 181 beams over 0–180°, metres.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(default)]
     pub laser: Option<Vec<f32>>,
     /// Sonar ranges, 16 transducers, metres.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(default)]
     pub sonar: Option<Vec<f32>>,
 }
 

@@ -11,6 +11,7 @@ use jointplan_dataflows::run::RunOutput;
 use jointplan_dataflows::Config;
 use jointplan_schemas::Plan;
 
+use crate::commands::pipeline_args::PipelineArgs;
 use crate::source::ReaderReport;
 
 /// The plan as a human-readable table.
@@ -51,6 +52,22 @@ pub fn plan_text(plan: &Plan) -> String {
         }
     }
     s
+}
+
+/// Whether the run's output is on another process: true on the processes of a cluster
+/// other than process 0, which holds the plan, revisions and counts (see
+/// `jointplan_dataflows::run`). Then it says so on standard error, and the command
+/// writes nothing, leaving the files to process 0.
+pub fn output_elsewhere(out: &RunOutput, pipeline: &PipelineArgs) -> bool {
+    if out.primary {
+        return false;
+    }
+    eprintln!(
+        "process {} of {}: done; process 0 holds the output",
+        pipeline.process,
+        pipeline.processes.max(1)
+    );
+    true
 }
 
 /// Writes `plan.txt`, `plan.json` and, if asked, `revisions.ndjson` into `dir`.

@@ -6,6 +6,13 @@
 //! less the allowed lateness; a record older than that is rejected as late. The run
 //! returns the final plan, every revision, and counts that reconcile:
 //! `read = accepted + rejected`.
+//!
+//! All of that is gathered on worker 0: the plan is built there, and the counts and
+//! exports of the other workers are sent to it. In a cluster (`-n` > 1) the process of
+//! worker 0 (`-p 0`) returns the run's output and every other process returns an empty
+//! one, with [`RunOutput::primary`] false. Every process builds the same dataflow, so
+//! each needs the whole configuration (the task map too), but only process 0 reads
+//! its source.
 
 use std::cell::RefCell;
 use std::collections::BTreeMap;
@@ -18,7 +25,8 @@ use jointplan_schemas::{
     Assignment, Coherence, Event, Observation, Percept, Plan, PoseRecord, RejectCounts,
     RejectReason, Revision,
 };
-use timely::dataflow::operators::core::{Inspect, Probe};
+use timely::dataflow::operators::core::{Exchange, Inspect, Probe};
+use timely::dataflow::operators::vec::Map;
 use timely::dataflow::{InputHandleVec, ProbeHandle};
 
 use crate::config::Config;
@@ -83,6 +91,9 @@ pub struct RunOutput {
     /// With `sync_every_tick`: per input tick, the wall time to bring the plan up to
     /// date and whether the tick re-clustered.
     pub ticks: Vec<TickTiming>,
+    /// Whether this process ran worker 0, which holds everything above. False on the
+    /// processes of a cluster other than process 0, whose output is empty.
+    pub primary: bool,
 }
 
 /// The cost of one input tick in a synchronised run.
@@ -195,30 +206,45 @@ where
             out.revisions
                 .inspect(move |rev| r.borrow_mut().revisions.push(rev.clone()))
                 .probe_with(&probe);
+            // Counts and exports are gathered on worker 0, so that one process holds
+            // them all; an accepted record is counted there as a unit, not sent whole.
             let r = Rc::clone(&result);
             out.accepted
+                .map(|_| ())
+                .exchange(|_| 0)
                 .inspect(move |_| r.borrow_mut().counts.accept())
                 .probe_with(&probe);
             let r = Rc::clone(&result);
             out.rejected
+                .exchange(|_| 0)
                 .inspect(move |rej| r.borrow_mut().counts.reject(&rej.reason))
                 .probe_with(&probe);
+            // Exports are probed too: the run ends only once worker 0 has them all.
             if export {
                 let r = Rc::clone(&result);
                 out.poses
-                    .inspect(move |x| r.borrow_mut().exports.poses.push(x.clone()));
+                    .exchange(|_| 0)
+                    .inspect(move |x| r.borrow_mut().exports.poses.push(x.clone()))
+                    .probe_with(&probe);
                 let r = Rc::clone(&result);
                 out.percepts
-                    .inspect(move |x| r.borrow_mut().exports.percepts.push(x.clone()));
+                    .exchange(|_| 0)
+                    .inspect(move |x| r.borrow_mut().exports.percepts.push(x.clone()))
+                    .probe_with(&probe);
                 let r = Rc::clone(&result);
                 out.events
-                    .inspect(move |x| r.borrow_mut().exports.events.push(x.clone()));
+                    .exchange(|_| 0)
+                    .inspect(move |x| r.borrow_mut().exports.events.push(x.clone()))
+                    .probe_with(&probe);
                 let r = Rc::clone(&result);
                 out.coherences
-                    .inspect(move |x| r.borrow_mut().exports.coherences.push(x.clone()));
+                    .exchange(|_| 0)
+                    .inspect(move |x| r.borrow_mut().exports.coherences.push(x.clone()))
+                    .probe_with(&probe);
                 let r = Rc::clone(&result);
                 out.assignments
                     .inner
+                    .exchange(|_| 0)
                     .inspect(move |((tick, seg), _t, diff)| {
                         // A map, not a list: a re-clustering retracts thousands of
                         // assignments, and each must find its match at once.
@@ -229,7 +255,8 @@ where
                         if *m == 0 {
                             a.remove(&key);
                         }
-                    });
+                    })
+                    .probe_with(&probe);
             }
         });
 
@@ -385,14 +412,17 @@ where
         wall: Duration::ZERO,
         exports: None,
         ticks: Vec::new(),
+        primary: false,
     };
     let mut exports = Exports::default();
     for result in guards.join() {
         let (plan, revisions, counts, stats, ex, ticks) =
             result.map_err(|message| Error::Timely { message })?;
         out.ticks.extend(ticks);
+        // Only worker 0 returns a plan (see the module docs).
         if let Some(p) = plan {
             out.plan = p;
+            out.primary = true;
         }
         if let Some(s) = stats {
             out.stats = s;

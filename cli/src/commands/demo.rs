@@ -58,6 +58,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         false,
         false,
     )?;
+    if crate::output::output_elsewhere(&out, &args.pipeline) {
+        return Ok(());
+    }
     write_plan_files(&dir.join("plan"), &out, true)?;
     print!("{}", plan_text(&out.plan));
     // Ground truth is read only now, to score the finished plan.

@@ -9,7 +9,7 @@ use jointplan_io::ReadOptions;
 
 use super::input_args::InputArgs;
 use super::pipeline_args::PipelineArgs;
-use crate::output::{summary, write_plan_files};
+use crate::output::{output_elsewhere, summary, write_plan_files};
 use crate::progress;
 use crate::source::{FileSource, ReaderReport};
 
@@ -237,6 +237,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         args.export.is_some() || extras.needs_exports(),
         args.quiet,
     )?;
+    if output_elsewhere(&out, &args.pipeline) {
+        return Ok(());
+    }
     write_plan_files(&args.out, &out, args.revisions)?;
     let extra_lines = super::report::write_replay_extras(&extras, &out, &config)?;
     let exported = match &args.export {

@@ -321,6 +321,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         true,
         args.quiet,
     )?;
+    if crate::output::output_elsewhere(&out, &args.pipeline) {
+        return Ok(());
+    }
     let title = args.file.file_name().map_or_else(
         || args.file.display().to_string(),
         |n| n.to_string_lossy().into_owned(),

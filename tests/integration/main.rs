@@ -1,13 +1,16 @@
 //! jointplan's integration tests, built into one binary: whole pipelines on simulated
 //! trials (quality against ground truth, incremental against batch, one worker
-//! against several, revisions against snapshots, bad input), and real files from
-//! `../shared/datasets` (ROS 2 bags, MRCLAM), and ROS 2 bags written by jointplan's own
-//! CDR encoder.
+//! against several, two processes over loopback TCP, revisions against snapshots, bad
+//! input), every type that crosses workers through timely's serializer, real files
+//! from `../shared/datasets` (ROS 2 bags, MRCLAM), and ROS 2 bags written by
+//! jointplan's own CDR encoder.
 
 mod bad_input;
+mod cluster;
 mod incremental;
 mod mrclam;
 mod quality;
 mod real_bags;
 mod ros2;
 mod truth_isolation;
+mod wire;

@@ -1,0 +1,251 @@
+//! Every type that crosses a worker or process boundary survives timely's serializer.
+//!
+//! Between processes timely encodes each batch of an `Exchange` pact (and of
+//! differential's arrangements) as a `Message` of a `Vec` with bincode. Serde features
+//! that need a self-describing format (internally tagged or untagged enums, `flatten`,
+//! `skip_serializing_if`, `deserialize_any`) serialize there but fail to decode, and
+//! only a run over TCP would show it. So this sends one value of each such type through
+//! `Message`'s own `Bytesable` implementation, the code timely runs on both ends of a
+//! connection, and checks it comes back equal. A new type that crosses workers gets a
+//! line in [`every_exchanged_type_round_trips`]. Leaves out the transport itself (see
+//! `cluster`).
+
+use std::fmt::Debug;
+use std::panic::{catch_unwind, AssertUnwindSafe};
+
+use jointplan_operators::plan::CountTriple;
+use jointplan_operators::segment::{AssignmentTriple, SegKey, SegmentInput, Tick};
+use jointplan_operators::validate::Rejected;
+use jointplan_schemas::{
+    Assignment, Coherence, Command, Confidence, Detection, Event, Hypothesis, Joystick,
+    Measurement, ObjectKind, Observation, Percept, Plan, PlanStep, Pose2, PoseRecord, RejectReason,
+    Revision,
+};
+use timely::bytes::arc::BytesMut;
+use timely::communication::Bytesable;
+use timely::dataflow::channels::{Message, Stamp};
+use timely::ExchangeData;
+
+/// `values` as timely sends them to another process and decodes them there, or the
+/// panic message of the decoding.
+fn through_timely<D: ExchangeData + Clone>(values: &[D]) -> Result<Vec<D>, String> {
+    let message = Message::new(Stamp::from_elem(7u64), values.to_vec());
+    let mut bytes = Vec::with_capacity(message.length_in_bytes());
+    message.into_bytes(&mut bytes);
+    if bytes.len() != message.length_in_bytes() {
+        return Err(format!(
+            "wrote {} bytes, announced {}",
+            bytes.len(),
+            message.length_in_bytes()
+        ));
+    }
+    let decoded = catch_unwind(AssertUnwindSafe(|| {
+        <Message<u64, Vec<D>> as Bytesable>::from_bytes(BytesMut::from(bytes).freeze())
+    }))
+    .map_err(|panic| {
+        panic
+            .downcast_ref::<String>()
+            .cloned()
+            .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
+            .unwrap_or_default()
+    })?;
+    Ok(decoded.data)
+}
+
+/// Checks that `values` come back equal; records the type's name if not.
+fn check<D: ExchangeData + Clone + PartialEq + Debug>(failed: &mut Vec<String>, values: Vec<D>) {
+    let name = std::any::type_name::<D>();
+    match through_timely(&values) {
+        Ok(back) if back == values => {}
+        Ok(back) => failed.push(format!("{name}: {values:?} came back as {back:?}")),
+        Err(e) => failed.push(format!("{name}: {e}")),
+    }
+}
+
+fn observations() -> Vec<Observation> {
+    let mut full = Observation::new("r1", 1_000_000_007);
+    full.pose = Some(Pose2::new(1.0, -2.0, 0.5));
+    full.command = Some(Command {
+        v: 0.3,
+        omega: -0.1,
+    });
+    full.joystick = Some(Joystick {
+        forward: 1.0,
+        turn: -0.5,
+    });
+    full.detections = vec![
+        Detection {
+            object_id: "box1".into(),
+            kind: ObjectKind::Box,
+            measurement: Measurement::RangeBearing {
+                range_m: 1.5,
+                bearing_rad: 0.25,
+            },
+        },
+        Detection {
+            object_id: "r2".into(),
+            kind: ObjectKind::Robot,
+            measurement: Measurement::RelativePose {
+                x: 0.5,
+                y: 0.25,
+                theta: 3.0,
+            },
+        },
+    ];
+    full.laser = Some(vec![1.0, f32::INFINITY]);
+    full.sonar = Some(vec![0.5; 16]);
+    // Every option absent, and each present alone: bincode has no field names, so a
+    // field left out anywhere shifts every field after it.
+    let mut some = vec![full.clone(), Observation::new("r2", 3)];
+    let mut only_sonar = Observation::new("r3", 4);
+    only_sonar.sonar = full.sonar.clone();
+    some.push(only_sonar);
+    let mut only_pose = Observation::new("r3", 5);
+    only_pose.pose = full.pose;
+    some.push(only_pose);
+    some
+}
+
+fn pose() -> PoseRecord {
+    PoseRecord {
+        robot: "r1".into(),
+        t_ns: 5,
+        x: 1.0,
+        y: 2.0,
+        theta: -0.5,
+        v: 0.3,
+        omega: 0.1,
+    }
+}
+
+fn percept() -> Percept {
+    Percept {
+        robot: "r1".into(),
+        t_ns: 5,
+        object_id: "box1".into(),
+        kind: ObjectKind::Box,
+        x: 4.0,
+        y: -1.0,
+        last_seen_ns: 3,
+        in_view: true,
+    }
+}
+
+fn event() -> Event {
+    Event {
+        t_ns: 5,
+        kind: "SEESBOX".into(),
+        observer: "r1".into(),
+        subject: "box1".into(),
+        importance: 1.0,
+    }
+}
+
+fn coherence() -> Coherence {
+    Coherence {
+        robot: "r1".into(),
+        t_ns: 5,
+        hypothesis: Hypothesis::Push,
+        coherent: true,
+    }
+}
+
+fn step() -> PlanStep {
+    PlanStep {
+        robot: "r1".into(),
+        start_ns: 5,
+        end_ns: 9,
+        action: Hypothesis::Search,
+        cluster: 2,
+        joint_with: vec!["r2".into()],
+        confidence: Confidence::from_counts([0, 4, 1, 0, 0]),
+    }
+}
+
+#[test]
+fn every_exchanged_type_round_trips() {
+    let tick: Tick = ("r1".into(), 5);
+    let seg: SegKey = ("r1".into(), 5, 2);
+    let mut failed = Vec::new();
+
+    // Source to Validate: exchanged by robot.
+    check(&mut failed, observations());
+    // Into Segment: exchanged to worker 0.
+    check(
+        &mut failed,
+        vec![
+            SegmentInput::Pose(pose()),
+            SegmentInput::Object(percept()),
+            SegmentInput::Event(event()),
+            SegmentInput::Coherence(coherence()),
+        ],
+    );
+    // Differential's join and count arrange these by key.
+    check(
+        &mut failed,
+        vec![((tick.clone(), seg.clone()), 7u64, -1isize)],
+    );
+    check(
+        &mut failed,
+        vec![((tick.clone(), Hypothesis::Dock), 7u64, 1isize)],
+    );
+    check(
+        &mut failed,
+        vec![(((seg.clone(), Hypothesis::Approach), ()), 7u64, 1isize)],
+    );
+    // Into BuildPlan: exchanged to worker 0.
+    check::<AssignmentTriple>(&mut failed, vec![((tick, seg.clone()), 7, 1)]);
+    check::<CountTriple>(&mut failed, vec![(((seg, Hypothesis::Idle), 3), 7, -1)]);
+    // Gathered to worker 0 for the run's counts and exports.
+    check(&mut failed, vec![(), ()]);
+    check(
+        &mut failed,
+        vec![
+            Rejected {
+                robot: "r1".into(),
+                t_ns: 5,
+                reason: RejectReason::NonFinite {
+                    field: "pose".into(),
+                },
+            },
+            Rejected {
+                robot: "r2".into(),
+                t_ns: 6,
+                reason: RejectReason::DuplicateTimestamp,
+            },
+        ],
+    );
+    check(&mut failed, vec![pose()]);
+    check(&mut failed, vec![percept()]);
+    check(&mut failed, vec![event()]);
+    check(&mut failed, vec![coherence()]);
+    check(
+        &mut failed,
+        vec![Assignment {
+            entity: "box1".into(),
+            t_ns: 5,
+            cluster: 1,
+        }],
+    );
+    // Plan records: produced on worker 0 today, but small enough to send anywhere.
+    check(&mut failed, vec![step()]);
+    check(
+        &mut failed,
+        vec![Revision {
+            t_ns: 9,
+            wall_ns: 11,
+            retracted: vec![step()],
+            added: Vec::new(),
+        }],
+    );
+    let mut plan = Plan::empty();
+    plan.steps.push(step());
+    plan.refresh_summary();
+    check(&mut failed, vec![plan]);
+
+    assert!(
+        failed.is_empty(),
+        "types that do not survive timely's serializer:\n{}",
+        failed.join("\n")
+    );
+}

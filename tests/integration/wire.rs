@@ -249,3 +249,20 @@ fn every_exchanged_type_round_trips() {
         failed.join("\n")
     );
 }
+
+#[test]
+fn the_check_fails_on_what_bincode_cannot_read() {
+    // `serde_json::Value` reads with `deserialize_any`, as an internally tagged or
+    // untagged enum does: it is written, then does not decode (timely's panic message
+    // is printed above).
+    let mut failed = Vec::new();
+    check(
+        &mut failed,
+        vec![serde_json::json!({"type": "range_bearing"})],
+    );
+    assert_eq!(failed.len(), 1, "{failed:?}");
+    assert!(
+        failed[0].contains("DeserializeAnyNotSupported"),
+        "{failed:?}"
+    );
+}

@@ -32,6 +32,7 @@ pub mod plan;
 pub mod resample;
 pub mod segment;
 pub mod spectral;
+pub mod stash;
 pub mod validate;
 
 /// A stable hash of a robot id, used to exchange per-robot work between workers.

@@ -3,18 +3,18 @@
 //! Timely may deliver records of different timestamps in any order. The per-robot
 //! operators of jointplan (odometry, short memory, HAMMER) are state machines that
 //! must see each robot's records in time order, so they stash records by timestamp
-//! and release a timestamp only once the input frontier has passed it.
+//! and release a timestamp only once the input frontier has passed it (a
+//! [`Stash`]).
 //!
 //! Inputs are `(data, time)`; outputs are produced at the time of the record that
 //! caused them. Records sharing a timestamp are first sorted with [`Step::sort`], so
 //! the result does not depend on arrival order.
 
-use std::collections::BTreeMap;
-
 use timely::dataflow::channels::pact::ParallelizationContract;
 use timely::dataflow::operators::generic::Operator;
-use timely::dataflow::operators::Capability;
 use timely::dataflow::StreamVec;
+
+use crate::stash::Stash;
 
 /// A state machine fed one record at a time, in timestamp order.
 pub trait Step: 'static {
@@ -48,28 +48,18 @@ impl<'scope, D: timely::ExchangeData> InOrder<'scope> for StreamVec<'scope, u64,
         P: ParallelizationContract<u64, Vec<D>>,
     {
         self.unary_frontier(pact, name, move |_cap, _info| {
-            let mut pending: BTreeMap<u64, (Capability<u64>, Vec<D>)> = BTreeMap::new();
+            let mut pending: Stash<Vec<D>> = Stash::default();
             let mut out = Vec::new();
             move |(input, frontier), output| {
                 input.for_each_stamp(|cap, data| {
-                    let Some(time) = cap.least().copied() else {
-                        return;
-                    };
                     let Some(owned) = cap.retain_least(output.output_index()) else {
                         return;
                     };
-                    let entry = pending.entry(time).or_insert_with(|| (owned, Vec::new()));
-                    for batch in data {
-                        entry.1.append(batch);
-                    }
+                    pending.push(owned, data);
                 });
-                while let Some((&time, _)) = pending.first_key_value() {
-                    if frontier.less_equal(&time) {
-                        break;
-                    }
-                    let Some((_, (cap, mut records))) = pending.pop_first() else {
-                        break;
-                    };
+                while let Some((cap, mut records)) = pending.pop_ready(|t| !frontier.less_equal(t))
+                {
+                    let time = *cap.time();
                     S::sort(&mut records);
                     for r in records {
                         state.step(time, r, &mut out);

@@ -2,7 +2,6 @@
 //! [`segment`](super) for its time semantics).
 
 use std::cell::RefCell;
-use std::collections::BTreeMap;
 use std::rc::Rc;
 
 use timely::dataflow::channels::pact::Exchange;
@@ -14,6 +13,7 @@ use super::segmenter::{Reclustering, Segmenter, Solved};
 use super::{
     sort_inputs, AssignmentTriple, AssignmentUpdate, SegmentInput, SegmentParams, SegmentStats,
 };
+use crate::stash::Stash;
 
 /// Runs the [`Segmenter`] as an operator (see the module docs for its time semantics).
 /// `stats` is updated after every re-clustering.
@@ -29,8 +29,8 @@ pub fn segment<'scope>(
         "Segment",
         move |_cap, info| {
             let mut seg = Segmenter::new(params);
-            let mut pending: BTreeMap<u64, (Capability<u64>, Vec<SegmentInput>)> = BTreeMap::new();
-            let mut boundaries: BTreeMap<u64, Capability<u64>> = BTreeMap::new();
+            let mut pending: Stash<Vec<SegmentInput>> = Stash::default();
+            let mut boundaries: Stash<()> = Stash::default();
             let mut final_cap: Option<Capability<u64>> = None;
             let mut dirty = false;
             let mut out: Vec<AssignmentUpdate> = Vec::new();
@@ -49,7 +49,7 @@ pub fn segment<'scope>(
                     match cadence {
                         Some(every) => {
                             let b = t.div_ceil(every).saturating_mul(every);
-                            boundaries.entry(b).or_insert_with(|| owned.delayed(&b));
+                            boundaries.entry_at(&owned, b);
                         }
                         None => {
                             if final_cap.as_ref().is_none_or(|c| *c.time() < t) {
@@ -57,10 +57,7 @@ pub fn segment<'scope>(
                             }
                         }
                     }
-                    let e = pending.entry(t).or_insert_with(|| (owned, Vec::new()));
-                    for d in data {
-                        e.1.append(d);
-                    }
+                    pending.push(owned, data);
                 });
                 loop {
                     if let Some(flight) = in_flight.take() {
@@ -87,17 +84,12 @@ pub fn segment<'scope>(
                                 .give_iterator(out.drain(..).map(|(d, r)| (d, b, r)));
                         }
                     }
-                    let next_data = pending
-                        .first_key_value()
-                        .map(|(t, _)| *t)
-                        .filter(|t| !frontier.less_equal(t));
-                    let next_boundary = boundaries
-                        .first_key_value()
-                        .map(|(b, _)| *b)
-                        .filter(|b| !frontier.less_equal(b));
+                    let passed = |t: &u64| !frontier.less_equal(t);
+                    let next_data = pending.next_ready(passed);
+                    let next_boundary = boundaries.next_ready(passed);
                     match (next_data, next_boundary) {
                         (Some(t), b) if b.is_none_or(|b| t <= b) => {
-                            let Some((cap, mut records)) = pending.remove(&t) else {
+                            let Some((cap, mut records)) = pending.pop_ready(passed) else {
                                 break;
                             };
                             sort_inputs(&mut records);
@@ -112,7 +104,7 @@ pub fn segment<'scope>(
                             }
                         }
                         (_, Some(b)) => {
-                            let Some(cap) = boundaries.remove(&b) else {
+                            let Some((cap, ())) = boundaries.pop_ready(passed) else {
                                 break;
                             };
                             if !dirty {

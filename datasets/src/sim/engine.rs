@@ -543,14 +543,25 @@ impl<'s> Engine<'s> {
         }
     }
 
+    /// The robots of band `m` and of the bands either side, band by band: the only
+    /// robots that can come near band `m`'s robots or its box (bands are 12 m tall).
+    fn neighbourhood(&self, m: usize) -> impl Iterator<Item = usize> + '_ {
+        let lo = m.saturating_sub(1);
+        let hi = (m + 2).min(self.band_members.len());
+        self.band_members
+            .get(lo..hi)
+            .unwrap_or_default()
+            .iter()
+            .flatten()
+            .copied()
+    }
+
     /// Whether robot `i` must wait: a moving robot of higher priority (lower index)
     /// is close in front of it. Priorities are a total order, so nobody waits in a cycle.
     fn must_yield(&self, i: usize) -> bool {
         let me = self.agents[i].body.pose;
         let m = self.scen.robots[i].band;
-        let lo = m.saturating_sub(1);
-        let hi = (m + 2).min(self.band_members.len());
-        self.band_members[lo..hi].iter().flatten().any(|&j| {
+        self.neighbourhood(m).any(|j| {
             if j >= i {
                 return false;
             }
@@ -568,10 +579,8 @@ impl<'s> Engine<'s> {
     fn nearest_ahead(&self, i: usize) -> Option<(f64, f64)> {
         let me = self.agents[i].body.pose;
         let m = self.scen.robots[i].band;
-        let lo = m.saturating_sub(1);
-        let hi = (m + 2).min(self.band_members.len());
         let mut best: Option<(f64, f64)> = None;
-        for &j in self.band_members[lo..hi].iter().flatten() {
+        for j in self.neighbourhood(m) {
             if j == i {
                 continue;
             }
@@ -834,9 +843,8 @@ impl<'s> Engine<'s> {
             }
             let bx = &self.boxes[m];
             let contacts = self
-                .agents
-                .iter()
-                .filter(|a| Self::touches(&a.body, bx))
+                .neighbourhood(m)
+                .filter(|&j| Self::touches(&self.agents[j].body, bx))
                 .count();
             let [p0, p1] = self.scen.bands[m].pushers;
             let pushing = [p0, p1]

@@ -60,6 +60,7 @@
 //! assert!(sim.task.base.contains(2.2, 7.0));
 //! ```
 
+mod buckets;
 mod engine;
 mod fit;
 mod robot;

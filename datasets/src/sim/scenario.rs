@@ -337,6 +337,15 @@ impl Scenario {
             box_poses.push(place_box(m, &mut layout).ok_or(SimError::Placement { seed, band: m })?);
         }
         let box_xy: Vec<P2> = box_poses.iter().map(|p| (p.x, p.y)).collect();
+        // The boxes a band's walks must keep clear of: its own and its neighbours'
+        // (the boxes of farther bands are more than `BOX_CLEARANCE_M` from its grid).
+        let near_boxes = |m: usize| -> Vec<P2> {
+            let lo = m.saturating_sub(1);
+            box_xy
+                .get(lo..(m + 2).min(box_xy.len()))
+                .unwrap_or_default()
+                .to_vec()
+        };
 
         let mut members: Vec<Vec<usize>> = vec![Vec::new(); bands_n];
         for i in 0..shape.robots {
@@ -386,6 +395,7 @@ impl Scenario {
             });
 
             let cells = band_cells(m);
+            let box_xy = near_boxes(m);
             let free: Vec<bool> = cells.iter().map(|&c| clear_of_boxes(c, &box_xy)).collect();
             for (k, &i) in mem.iter().enumerate() {
                 let (role, side, spot_x) = match k {

@@ -14,13 +14,20 @@
 //!
 //! Each robot has its own noise stream, so the rendering is deterministic and
 //! independent of the order robots are rendered in.
+//!
+//! Each frame's robots and boxes are filed in [`YBuckets`] strips, and walls and
+//! markers in the world's own; every sensor reads only the candidates near it and
+//! then applies the same exact test as before, in the same (ascending) order, so
+//! a fleet renders in time linear in its size and the noise streams are drawn
+//! exactly as an all-pairs rendering would draw them.
 
+use super::buckets::YBuckets;
 use super::engine::{Frame, BOX_HALF_M, CAMERA_HALF_FOV, CAMERA_RANGE_M};
 use super::robot::{OMEGA_MAX, ROBOT_RADIUS_M, V_MAX};
 use super::scenario::{stream_id, Scenario, STREAM_SENSE};
 use super::world::{
     add_scaled, dist, ray_circle, segment_hits_circle, sub, unit, wrap_angle, Seg, P2,
-    POST_RADIUS_M,
+    POST_RADIUS_M, QUERY_MARGIN_M,
 };
 use crate::rng::Rng;
 use jointplan_schemas::{Detection, Joystick, Measurement, ObjectKind, Observation, Pose2};
@@ -146,6 +153,45 @@ fn box_sides(p: &Pose2) -> [Seg; 4] {
     ]
 }
 
+/// Where one frame's robots and boxes are, for neighbour queries.
+struct FrameIndex<'f> {
+    frame: &'f Frame,
+    robots: YBuckets,
+    boxes: YBuckets,
+}
+
+impl<'f> FrameIndex<'f> {
+    fn new(scen: &Scenario, frame: &'f Frame) -> Self {
+        let (y0, y1) = (scen.world.task.bounds.y_min, scen.world.task.bounds.y_max);
+        Self {
+            frame,
+            robots: YBuckets::points(y0, y1, frame.robots.iter().map(|r| r.pose.y)),
+            boxes: YBuckets::points(y0, y1, frame.boxes.iter().map(|b| b.y)),
+        }
+    }
+
+    /// Robot indices, ascending, among them every robot within `reach` of y.
+    fn robots_near(&self, y: f64, reach: f64, out: &mut Vec<usize>) {
+        let reach = reach + QUERY_MARGIN_M;
+        self.robots.sorted(y - reach, y + reach, out);
+    }
+
+    /// Box indices, ascending, among them every box within `reach` of y.
+    fn boxes_near(&self, y: f64, reach: f64, out: &mut Vec<usize>) {
+        let reach = reach + QUERY_MARGIN_M;
+        self.boxes.sorted(y - reach, y + reach, out);
+    }
+}
+
+/// Reused candidate lists.
+#[derive(Default)]
+struct Scratch {
+    walls: Vec<usize>,
+    robots: Vec<usize>,
+    markers: Vec<usize>,
+    boxes: Vec<usize>,
+}
+
 /// Renders every robot's observations, tick by tick, robots in `order`.
 pub(crate) fn render(
     scen: &Scenario,
@@ -157,8 +203,11 @@ pub(crate) fn render(
         .map(|i| Rng::stream(scen.seed, stream_id(STREAM_SENSE, i)))
         .collect();
     let mut out = Vec::with_capacity(frames.len() * order.len());
-    let mut near = Vec::new();
+    let mut sc = Scratch::default();
+    // Laser-scene reach: other robots, posts and boxes up to this far count, m.
+    let scene_reach = LASER_MAX_M + 1.0;
     for (frame, &t_ns) in frames.iter().zip(times_ns) {
+        let fi = FrameIndex::new(scen, frame);
         for &i in order {
             let (Some(me), Some(rng), Some(plan)) =
                 (frame.robots.get(i), rngs.get_mut(i), scen.robots.get(i))
@@ -172,29 +221,37 @@ pub(crate) fn render(
                 forward: (me.cmd.v / V_MAX + rng.gaussian(0.0, 0.01)).clamp(-1.0, 1.0),
                 turn: (me.cmd.omega / OMEGA_MAX + rng.gaussian(0.0, 0.01)).clamp(-1.0, 1.0),
             });
-            obs.detections = detections(scen, frame, i, rng);
+            obs.detections = detections(scen, &fi, i, rng, &mut sc);
 
             let pos = (me.pose.x, me.pose.y);
-            scen.world.walls_near(pos, LASER_MAX_M + 0.5, &mut near);
-            let mut walls: Vec<Seg> = near
+            scen.world.walls_near(pos, LASER_MAX_M + 0.5, &mut sc.walls);
+            let mut walls: Vec<Seg> = sc
+                .walls
                 .iter()
                 .filter_map(|&w| scen.world.walls.get(w))
                 .copied()
                 .collect();
             let mut circles = Vec::new();
-            for (j, other) in frame.robots.iter().enumerate() {
+            fi.robots_near(pos.1, scene_reach, &mut sc.robots);
+            for &j in &sc.robots {
+                let Some(other) = frame.robots.get(j) else {
+                    continue;
+                };
                 let c = (other.pose.x, other.pose.y);
-                if j != i && dist(c, pos) < LASER_MAX_M + 1.0 {
+                if j != i && dist(c, pos) < scene_reach {
                     circles.push((c, ROBOT_RADIUS_M));
                 }
             }
-            for m in &scen.world.markers {
-                if m.on_post && dist(m.pos, pos) < LASER_MAX_M + 1.0 {
+            scen.world
+                .marker_candidates(pos, scene_reach, &mut sc.markers);
+            for m in sc.markers.iter().filter_map(|&k| scen.world.markers.get(k)) {
+                if m.on_post && dist(m.pos, pos) < scene_reach {
                     circles.push((m.pos, POST_RADIUS_M));
                 }
             }
-            for b in &frame.boxes {
-                if dist((b.x, b.y), pos) < LASER_MAX_M + 1.0 {
+            fi.boxes_near(pos.1, scene_reach, &mut sc.boxes);
+            for b in sc.boxes.iter().filter_map(|&k| frame.boxes.get(k)) {
+                if dist((b.x, b.y), pos) < scene_reach {
                     walls.extend(box_sides(b));
                 }
             }
@@ -249,15 +306,17 @@ pub(crate) fn render(
     out
 }
 
-/// Whether robot `i` sees `target` in `frame`; `skip_robot` / `skip_box` is the target itself.
+/// Whether robot `i` sees `target` in the indexed frame; `skip_robot` / `skip_box`
+/// is the target itself.
 fn sees(
     scen: &Scenario,
-    frame: &Frame,
+    fi: &FrameIndex<'_>,
     i: usize,
     target: P2,
     skip_robot: Option<usize>,
     skip_box: Option<usize>,
 ) -> Option<(f64, f64)> {
+    let frame = fi.frame;
     let me = frame.robots.get(i)?.pose;
     let pos = (me.x, me.y);
     let d = sub(target, pos);
@@ -269,24 +328,52 @@ fn sees(
     if bearing.abs() > CAMERA_HALF_FOV || !scen.world.line_of_sight(pos, target) {
         return None;
     }
-    let robot_hides = frame.robots.iter().enumerate().any(|(j, o)| {
-        j != i
-            && Some(j) != skip_robot
-            && segment_hits_circle(pos, target, (o.pose.x, o.pose.y), ROBOT_RADIUS_M)
-    });
-    let box_hides = frame.boxes.iter().enumerate().any(|(j, b)| {
-        Some(j) != skip_box && segment_hits_circle(pos, target, (b.x, b.y), BOX_HALF_M)
-    });
+    // Anything that hides the target lies within its radius of the sight line.
+    let (lo, hi) = (pos.1.min(target.1), pos.1.max(target.1));
+    let mid = 0.5 * (lo + hi);
+    let robot_reach = 0.5 * (hi - lo) + ROBOT_RADIUS_M + QUERY_MARGIN_M;
+    let robot_hides = fi
+        .robots
+        .candidates(mid - robot_reach, mid + robot_reach)
+        .any(|j| {
+            j != i
+                && Some(j) != skip_robot
+                && frame.robots.get(j).is_some_and(|o| {
+                    segment_hits_circle(pos, target, (o.pose.x, o.pose.y), ROBOT_RADIUS_M)
+                })
+        });
+    let box_reach = 0.5 * (hi - lo) + BOX_HALF_M + QUERY_MARGIN_M;
+    let box_hides = fi
+        .boxes
+        .candidates(mid - box_reach, mid + box_reach)
+        .any(|j| {
+            Some(j) != skip_box
+                && frame
+                    .boxes
+                    .get(j)
+                    .is_some_and(|b| segment_hits_circle(pos, target, (b.x, b.y), BOX_HALF_M))
+        });
     (!robot_hides && !box_hides).then_some((r, bearing))
 }
 
-fn detections(scen: &Scenario, frame: &Frame, i: usize, rng: &mut Rng) -> Vec<Detection> {
+fn detections(
+    scen: &Scenario,
+    fi: &FrameIndex<'_>,
+    i: usize,
+    rng: &mut Rng,
+    sc: &mut Scratch,
+) -> Vec<Detection> {
+    let frame = fi.frame;
     let mut out = Vec::new();
     let Some(me) = frame.robots.get(i).map(|r| r.pose) else {
         return out;
     };
-    for (j, b) in frame.boxes.iter().enumerate() {
-        if sees(scen, frame, i, (b.x, b.y), None, Some(j)).is_none() || rng.chance(DETECTION_MISS) {
+    fi.boxes_near(me.y, CAMERA_RANGE_M, &mut sc.boxes);
+    for &j in &sc.boxes {
+        let Some(b) = frame.boxes.get(j) else {
+            continue;
+        };
+        if sees(scen, fi, i, (b.x, b.y), None, Some(j)).is_none() || rng.chance(DETECTION_MISS) {
             continue;
         }
         let d = sub((b.x, b.y), (me.x, me.y));
@@ -315,17 +402,23 @@ fn detections(scen: &Scenario, frame: &Frame, i: usize, rng: &mut Rng) -> Vec<De
             }
         }
     };
-    for (j, other) in frame.robots.iter().enumerate() {
+    fi.robots_near(me.y, CAMERA_RANGE_M, &mut sc.robots);
+    for &j in &sc.robots {
+        let Some(other) = frame.robots.get(j) else {
+            continue;
+        };
         if j == i {
             continue;
         }
-        let hit = sees(scen, frame, i, (other.pose.x, other.pose.y), Some(j), None);
+        let hit = sees(scen, fi, i, (other.pose.x, other.pose.y), Some(j), None);
         if let Some(plan) = scen.robots.get(j) {
             range_bearing(&plan.id, ObjectKind::Robot, hit, rng);
         }
     }
-    for m in &scen.world.markers {
-        let hit = sees(scen, frame, i, m.pos, None, None);
+    scen.world
+        .marker_candidates((me.x, me.y), CAMERA_RANGE_M, &mut sc.markers);
+    for m in sc.markers.iter().filter_map(|&k| scen.world.markers.get(k)) {
+        let hit = sees(scen, fi, i, m.pos, None, None);
         range_bearing(&m.id, m.kind, hit, rng);
     }
     out

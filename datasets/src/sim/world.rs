@@ -28,7 +28,11 @@
 //! Larger teams use `M` bands stacked in y (band `m` is shifted by `12·m` metres)
 //! in one tall arena of height `12·M`: the base room, the search room and the task
 //! areas span every band, and each band has its own corridor, box and markers.
+//!
+//! Walls and markers are filed in [`YBuckets`] strips, so line-of-sight and
+//! neighbour queries read the few walls near a point, not all of a fleet's.
 
+use super::buckets::YBuckets;
 use jointplan_schemas::{Area, ObjectKind, TaskMap};
 use std::f64::consts::{PI, TAU};
 
@@ -51,6 +55,9 @@ pub(crate) const LANE_OFFSET_M: f64 = 0.55;
 pub(crate) const BASE_POST_X: f64 = 1.4;
 /// Radius of the posts that carry markers, m.
 pub(crate) const POST_RADIUS_M: f64 = 0.08;
+/// Index queries reach this much beyond the exact range, m, so that rounding in an
+/// exact test can never accept an item the index left out.
+pub(crate) const QUERY_MARGIN_M: f64 = 0.01;
 
 /// The point `a - b`.
 pub(crate) fn sub(a: P2, b: P2) -> P2 {
@@ -196,6 +203,10 @@ pub(crate) struct World {
     pub markers: Vec<Marker>,
     /// The task areas.
     pub task: TaskMap,
+    /// `walls` filed by their y-extent.
+    wall_index: YBuckets,
+    /// `markers` filed by their y.
+    marker_index: YBuckets,
 }
 
 /// The y of the corridor centre line of band `m`.
@@ -203,9 +214,14 @@ pub(crate) fn band_centre_y(m: usize) -> f64 {
     BAND_HEIGHT_M * m as f64 + 0.5 * BAND_HEIGHT_M
 }
 
+/// The height of an arena with `bands` bands (at least one), m.
+pub(crate) fn arena_height(bands: usize) -> f64 {
+    BAND_HEIGHT_M * bands.max(1) as f64
+}
+
 /// The task map of an arena with `bands` bands (see the module docs).
 pub(crate) fn task_map(bands: usize) -> TaskMap {
-    let h = BAND_HEIGHT_M * bands.max(1) as f64;
+    let h = arena_height(bands);
     let area = |name: &str, x_min, y_min, x_max, y_max| Area {
         name: name.to_string(),
         x_min,
@@ -225,7 +241,7 @@ impl World {
     /// The arena with `bands` bands (at least one).
     pub(crate) fn new(bands: usize) -> Self {
         let bands = bands.max(1);
-        let h = BAND_HEIGHT_M * bands as f64;
+        let h = arena_height(bands);
         let w = ARENA_WIDTH_M;
         let mut walls = vec![
             Seg::new((0.0, 0.0), (w, 0.0)),
@@ -278,28 +294,43 @@ impl World {
                 });
             }
         }
+        let spans: Vec<(f64, f64)> = walls
+            .iter()
+            .map(|w| (w.a.1.min(w.b.1), w.a.1.max(w.b.1)))
+            .collect();
+        let wall_index = YBuckets::new(0.0, h, &spans);
+        let marker_index = YBuckets::points(0.0, h, markers.iter().map(|m| m.pos.1));
         Self {
             walls,
             markers,
             task: task_map(bands),
+            wall_index,
+            marker_index,
         }
     }
 
     /// Whether no wall crosses the straight line from `p` to `q`.
     pub(crate) fn line_of_sight(&self, p: P2, q: P2) -> bool {
-        !self.walls.iter().any(|w| w.crosses(p, q))
+        let lo = p.1.min(q.1) - QUERY_MARGIN_M;
+        let hi = p.1.max(q.1) + QUERY_MARGIN_M;
+        !self
+            .wall_index
+            .candidates(lo, hi)
+            .any(|i| self.walls.get(i).is_some_and(|w| w.crosses(p, q)))
     }
 
-    /// Indices of the walls within `radius` of `p`.
+    /// Indices of the walls within `radius` of `p`, ascending.
     pub(crate) fn walls_near(&self, p: P2, radius: f64, out: &mut Vec<usize>) {
-        out.clear();
-        out.extend(
-            self.walls
-                .iter()
-                .enumerate()
-                .filter(|(_, w)| w.distance(p) <= radius)
-                .map(|(i, _)| i),
-        );
+        let reach = radius + QUERY_MARGIN_M;
+        self.wall_index.sorted(p.1 - reach, p.1 + reach, out);
+        out.retain(|&i| self.walls.get(i).is_some_and(|w| w.distance(p) <= radius));
+    }
+
+    /// Indices of markers, ascending, among them every marker within `radius` of
+    /// `p` (the caller applies its own exact test).
+    pub(crate) fn marker_candidates(&self, p: P2, radius: f64, out: &mut Vec<usize>) {
+        let reach = radius + QUERY_MARGIN_M;
+        self.marker_index.sorted(p.1 - reach, p.1 + reach, out);
     }
 
     /// Distance from `p` to the nearest wall.

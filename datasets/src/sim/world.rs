@@ -25,9 +25,14 @@
 //! the corridor (y 4.75..7.25), and the corridor's two side walls. The blocks
 //! between x = 4 and x = 7 outside the corridor are solid.
 //!
-//! Larger teams use `M` bands stacked in y (band `m` is shifted by `12·m` metres)
-//! in one tall arena of height `12·M`: the base room, the search room and the task
-//! areas span every band, and each band has its own corridor, box and markers.
+//! Larger teams use `M` bands stacked in y in one tall arena: the base room, the
+//! search room and the task areas span every band, and each band has its own
+//! corridor, box and markers. Bands are grouped into *sites* of consecutive bands
+//! ([`SITE_PATTERN`]: three, one, two, one and two bands, repeating); the bands of
+//! a site touch (12 m apart, as in the two-robot arena stacked), and between two
+//! sites lies an empty stretch as tall as a band, where the walls at x = 4 and
+//! x = 7 are closed. Band `m` starts at `y = 12·(m + s)` where `s` is its site's
+//! index, so one to three bands are laid out as they always were.
 //!
 //! Walls and markers are filed in [`YBuckets`] strips, so line-of-sight and
 //! neighbour queries read the few walls near a point, not all of a fleet's.
@@ -55,6 +60,8 @@ pub(crate) const LANE_OFFSET_M: f64 = 0.55;
 pub(crate) const BASE_POST_X: f64 = 1.4;
 /// Radius of the posts that carry markers, m.
 pub(crate) const POST_RADIUS_M: f64 = 0.08;
+/// Bands per site, cycled: site 0 holds bands 0..3, site 1 band 3, site 2 bands 4..6, ...
+pub(crate) const SITE_PATTERN: [usize; 5] = [3, 1, 2, 1, 2];
 /// Index queries reach this much beyond the exact range, m, so that rounding in an
 /// exact test can never accept an item the index left out.
 pub(crate) const QUERY_MARGIN_M: f64 = 0.01;
@@ -209,14 +216,31 @@ pub(crate) struct World {
     marker_index: YBuckets,
 }
 
-/// The y of the corridor centre line of band `m`.
+/// The site of band `m` (see [`SITE_PATTERN`]).
+pub(crate) fn site_of(m: usize) -> usize {
+    let per_cycle: usize = SITE_PATTERN.iter().sum();
+    let mut rest = m % per_cycle;
+    let mut site = SITE_PATTERN.len() * (m / per_cycle);
+    for &n in &SITE_PATTERN {
+        if rest < n {
+            break;
+        }
+        rest -= n;
+        site += 1;
+    }
+    site
+}
+
+/// The y of the corridor centre line of band `m`: bands are 12 m tall, and each
+/// site before band `m`'s is followed by 12 m of empty arena.
 pub(crate) fn band_centre_y(m: usize) -> f64 {
-    BAND_HEIGHT_M * m as f64 + 0.5 * BAND_HEIGHT_M
+    BAND_HEIGHT_M * (m + site_of(m)) as f64 + 0.5 * BAND_HEIGHT_M
 }
 
 /// The height of an arena with `bands` bands (at least one), m.
 pub(crate) fn arena_height(bands: usize) -> f64 {
-    BAND_HEIGHT_M * bands.max(1) as f64
+    let last = bands.max(1) - 1;
+    band_centre_y(last) + 0.5 * BAND_HEIGHT_M
 }
 
 /// The task map of an arena with `bands` bands (see the module docs).
@@ -379,8 +403,10 @@ mod tests {
         assert!(t.base.contains(2.2, 7.0) && t.base.contains(2.2, 5.0));
         assert!(t.search.contains(11.0, 9.0));
         assert!(t.destination.contains(18.0, 6.0));
+        // Ten bands in six sites (3, 1, 2, 1, 2, 1) with five 12 m gaps between them.
         let big = task_map(10);
-        assert_eq!(big.bounds.y_max, 120.0);
+        assert_eq!(big.bounds.y_max, 120.0 + 5.0 * 12.0);
+        assert_eq!(big.base.y_max, big.bounds.y_max - 3.0);
     }
 
     #[test]

@@ -1,13 +1,28 @@
 //! `jointplan simulate`: the search-and-rescue demonstration, as MCAP plus ground truth.
 
+use std::collections::BTreeMap;
+use std::io::Write;
 use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 use anyhow::Context;
 use clap::Args as ClapArgs;
 use jointplan_datasets::sim::{simulate, write_truth_csv, SimConfig, Simulation};
 
+/// How a fleet is laid out, for `--help`.
+const FLEET_HELP: &str = "\
+Fleets: each box has its own team, two robots who push it together plus up to two \
+searchers who never push, in its own 12 m band of one long arena (base, corridor, \
+search room, destination, west to east; bands stacked north). Bands are grouped \
+into sites of 3, 1, 2, 1 and 2 bands, repeating, with 12 m of empty arena between \
+sites: teams of one site meet and part at their shared edges, teams of different \
+sites never come within 10 m of each other. Teams push at different times, as \
+their searches take different lengths. One to three boxes give the original \
+layout; `--robots 1000 --boxes 500` is a fleet of 500 pairs in 278 sites.";
+
 /// Simulate a demonstration.
 #[derive(Debug, ClapArgs)]
+#[command(after_help = FLEET_HELP)]
 pub struct Args {
     /// One of the four original trials (1–4: 502, 534, 729, 425 observations per robot).
     #[arg(long, value_parser = clap::value_parser!(u8).range(1..=4))]
@@ -15,10 +30,10 @@ pub struct Args {
     /// Seed for routes, timing, noise and box placement.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Number of robots (pairs per box).
+    /// Number of robots, 2 to 4 per box: the first two of each team push, the rest search.
     #[arg(long, default_value_t = 2)]
     pub robots: usize,
-    /// Number of boxes.
+    /// Number of boxes (1–1000), one team and one band of the arena each.
     #[arg(long, default_value_t = 1)]
     pub boxes: usize,
     /// Output file: `.mcap`, `.arrow` or `.parquet`; the ground truth goes beside it
@@ -26,6 +41,9 @@ pub struct Args {
     #[arg(long, default_value = "trial.mcap")]
     pub out: PathBuf,
 }
+
+/// Robot counts are listed one by one up to this many robots, summarised beyond.
+const LIST_ROBOTS_MAX: usize = 10;
 
 /// The ground-truth path beside an output file: `x.mcap` → `x.truth.csv`.
 pub fn truth_path(out: &Path) -> PathBuf {
@@ -39,6 +57,12 @@ pub fn truth_path(out: &Path) -> PathBuf {
 /// Simulates and writes observations and truth.
 pub fn simulate_to(config: &SimConfig, out: &Path) -> anyhow::Result<Simulation> {
     let sim = simulate(config).context("simulation failed")?;
+    write_simulation(&sim, out)?;
+    Ok(sim)
+}
+
+/// Writes observations (with the task map) to `out` and the truth beside it.
+fn write_simulation(sim: &Simulation, out: &Path) -> anyhow::Result<()> {
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
@@ -49,8 +73,9 @@ pub fn simulate_to(config: &SimConfig, out: &Path) -> anyhow::Result<Simulation>
         .with_context(|| format!("cannot write {}", truth.display()))?;
     let mut w = std::io::BufWriter::new(file);
     write_truth_csv(&mut w, &sim.truth)?;
-    std::io::Write::flush(&mut w)?;
-    Ok(sim)
+    w.flush()
+        .with_context(|| format!("cannot write {}", truth.display()))?;
+    Ok(())
 }
 
 /// Runs `jointplan simulate`.
@@ -62,22 +87,50 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         boxes: args.boxes,
         ..SimConfig::default()
     };
-    let sim = simulate_to(&config, &args.out)?;
-    let mut per_robot: std::collections::BTreeMap<&str, usize> = Default::default();
+    let started = Instant::now();
+    let sim = simulate(&config).context("simulation failed")?;
+    let simulated = started.elapsed();
+    write_simulation(&sim, &args.out)?;
+    let written = started.elapsed().saturating_sub(simulated);
+    let mut per_robot: BTreeMap<&str, usize> = BTreeMap::new();
     for o in &sim.observations {
         *per_robot.entry(o.robot.as_str()).or_default() += 1;
     }
-    println!(
+    let mut out = std::io::stdout().lock();
+    writeln!(
+        out,
         "wrote {} ({} observations)",
         args.out.display(),
         sim.observations.len()
-    );
-    for (robot, n) in per_robot {
-        println!("  {robot}: {n} observations");
+    )?;
+    if per_robot.len() <= LIST_ROBOTS_MAX {
+        for (robot, n) in &per_robot {
+            writeln!(out, "  {robot}: {n} observations")?;
+        }
+    } else {
+        let least = per_robot.values().min().copied().unwrap_or(0);
+        let most = per_robot.values().max().copied().unwrap_or(0);
+        let each = if least == most {
+            format!("{least}")
+        } else {
+            format!("{least} to {most}")
+        };
+        writeln!(
+            out,
+            "  {} robots, {each} observations each",
+            per_robot.len()
+        )?;
     }
-    println!(
+    writeln!(
+        out,
         "wrote {} (ground truth, for evaluation only)",
         truth_path(&args.out).display()
-    );
+    )?;
+    writeln!(
+        out,
+        "simulated in {:.2} s, wrote the files in {:.2} s",
+        simulated.as_secs_f64(),
+        written.as_secs_f64()
+    )?;
     Ok(())
 }

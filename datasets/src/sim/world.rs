@@ -25,10 +25,19 @@
 //! the corridor (y 4.75..7.25), and the corridor's two side walls. The blocks
 //! between x = 4 and x = 7 outside the corridor are solid.
 //!
-//! Larger teams use `M` bands stacked in y (band `m` is shifted by `12·m` metres)
-//! in one tall arena of height `12·M`: the base room, the search room and the task
-//! areas span every band, and each band has its own corridor, box and markers.
+//! Larger teams use `M` bands stacked in y in one tall arena: the base room, the
+//! search room and the task areas span every band, and each band has its own
+//! corridor, box and markers. Bands are grouped into *sites* of consecutive bands
+//! ([`SITE_PATTERN`]: three, one, two, one and two bands, repeating); the bands of
+//! a site touch (12 m apart, as in the two-robot arena stacked), and between two
+//! sites lies an empty stretch as tall as a band, where the walls at x = 4 and
+//! x = 7 are closed. Band `m` starts at `y = 12·(m + s)` where `s` is its site's
+//! index, so one to three bands are laid out as they always were.
+//!
+//! Walls and markers are filed in [`YBuckets`] strips, so line-of-sight and
+//! neighbour queries read the few walls near a point, not all of a fleet's.
 
+use super::buckets::YBuckets;
 use jointplan_schemas::{Area, ObjectKind, TaskMap};
 use std::f64::consts::{PI, TAU};
 
@@ -51,6 +60,11 @@ pub(crate) const LANE_OFFSET_M: f64 = 0.55;
 pub(crate) const BASE_POST_X: f64 = 1.4;
 /// Radius of the posts that carry markers, m.
 pub(crate) const POST_RADIUS_M: f64 = 0.08;
+/// Bands per site, cycled: site 0 holds bands 0..3, site 1 band 3, site 2 bands 4..6, ...
+pub(crate) const SITE_PATTERN: [usize; 5] = [3, 1, 2, 1, 2];
+/// Index queries reach this much beyond the exact range, m, so that rounding in an
+/// exact test can never accept an item the index left out.
+pub(crate) const QUERY_MARGIN_M: f64 = 0.01;
 
 /// The point `a - b`.
 pub(crate) fn sub(a: P2, b: P2) -> P2 {
@@ -196,16 +210,42 @@ pub(crate) struct World {
     pub markers: Vec<Marker>,
     /// The task areas.
     pub task: TaskMap,
+    /// `walls` filed by their y-extent.
+    wall_index: YBuckets,
+    /// `markers` filed by their y.
+    marker_index: YBuckets,
 }
 
-/// The y of the corridor centre line of band `m`.
+/// The site of band `m` (see [`SITE_PATTERN`]).
+pub(crate) fn site_of(m: usize) -> usize {
+    let per_cycle: usize = SITE_PATTERN.iter().sum();
+    let mut rest = m % per_cycle;
+    let mut site = SITE_PATTERN.len() * (m / per_cycle);
+    for &n in &SITE_PATTERN {
+        if rest < n {
+            break;
+        }
+        rest -= n;
+        site += 1;
+    }
+    site
+}
+
+/// The y of the corridor centre line of band `m`: bands are 12 m tall, and each
+/// site before band `m`'s is followed by 12 m of empty arena.
 pub(crate) fn band_centre_y(m: usize) -> f64 {
-    BAND_HEIGHT_M * m as f64 + 0.5 * BAND_HEIGHT_M
+    BAND_HEIGHT_M * (m + site_of(m)) as f64 + 0.5 * BAND_HEIGHT_M
+}
+
+/// The height of an arena with `bands` bands (at least one), m.
+pub(crate) fn arena_height(bands: usize) -> f64 {
+    let last = bands.max(1) - 1;
+    band_centre_y(last) + 0.5 * BAND_HEIGHT_M
 }
 
 /// The task map of an arena with `bands` bands (see the module docs).
 pub(crate) fn task_map(bands: usize) -> TaskMap {
-    let h = BAND_HEIGHT_M * bands.max(1) as f64;
+    let h = arena_height(bands);
     let area = |name: &str, x_min, y_min, x_max, y_max| Area {
         name: name.to_string(),
         x_min,
@@ -225,7 +265,7 @@ impl World {
     /// The arena with `bands` bands (at least one).
     pub(crate) fn new(bands: usize) -> Self {
         let bands = bands.max(1);
-        let h = BAND_HEIGHT_M * bands as f64;
+        let h = arena_height(bands);
         let w = ARENA_WIDTH_M;
         let mut walls = vec![
             Seg::new((0.0, 0.0), (w, 0.0)),
@@ -278,28 +318,43 @@ impl World {
                 });
             }
         }
+        let spans: Vec<(f64, f64)> = walls
+            .iter()
+            .map(|w| (w.a.1.min(w.b.1), w.a.1.max(w.b.1)))
+            .collect();
+        let wall_index = YBuckets::new(0.0, h, &spans);
+        let marker_index = YBuckets::points(0.0, h, markers.iter().map(|m| m.pos.1));
         Self {
             walls,
             markers,
             task: task_map(bands),
+            wall_index,
+            marker_index,
         }
     }
 
     /// Whether no wall crosses the straight line from `p` to `q`.
     pub(crate) fn line_of_sight(&self, p: P2, q: P2) -> bool {
-        !self.walls.iter().any(|w| w.crosses(p, q))
+        let lo = p.1.min(q.1) - QUERY_MARGIN_M;
+        let hi = p.1.max(q.1) + QUERY_MARGIN_M;
+        !self
+            .wall_index
+            .candidates(lo, hi)
+            .any(|i| self.walls.get(i).is_some_and(|w| w.crosses(p, q)))
     }
 
-    /// Indices of the walls within `radius` of `p`.
+    /// Indices of the walls within `radius` of `p`, ascending.
     pub(crate) fn walls_near(&self, p: P2, radius: f64, out: &mut Vec<usize>) {
-        out.clear();
-        out.extend(
-            self.walls
-                .iter()
-                .enumerate()
-                .filter(|(_, w)| w.distance(p) <= radius)
-                .map(|(i, _)| i),
-        );
+        let reach = radius + QUERY_MARGIN_M;
+        self.wall_index.sorted(p.1 - reach, p.1 + reach, out);
+        out.retain(|&i| self.walls.get(i).is_some_and(|w| w.distance(p) <= radius));
+    }
+
+    /// Indices of markers, ascending, among them every marker within `radius` of
+    /// `p` (the caller applies its own exact test).
+    pub(crate) fn marker_candidates(&self, p: P2, radius: f64, out: &mut Vec<usize>) {
+        let reach = radius + QUERY_MARGIN_M;
+        self.marker_index.sorted(p.1 - reach, p.1 + reach, out);
     }
 
     /// Distance from `p` to the nearest wall.
@@ -348,8 +403,10 @@ mod tests {
         assert!(t.base.contains(2.2, 7.0) && t.base.contains(2.2, 5.0));
         assert!(t.search.contains(11.0, 9.0));
         assert!(t.destination.contains(18.0, 6.0));
+        // Ten bands in six sites (3, 1, 2, 1, 2, 1) with five 12 m gaps between them.
         let big = task_map(10);
-        assert_eq!(big.bounds.y_max, 120.0);
+        assert_eq!(big.bounds.y_max, 120.0 + 5.0 * 12.0);
+        assert_eq!(big.base.y_max, big.bounds.y_max - 3.0);
     }
 
     #[test]

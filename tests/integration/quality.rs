@@ -88,3 +88,55 @@ fn plans_match_ground_truth_over_trials_and_seeds() {
     );
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
+
+/// A fleet of 100 robots pushing 50 boxes in teams spread over one arena, some
+/// meeting their neighbours: joint pairs are found frame by frame, no step is joint
+/// with more robots than its true coalition, and robots of teams that never meet
+/// never share a cluster (each window is clustered per interaction group).
+#[test]
+fn a_fleet_of_100_robots_finds_its_coalitions() {
+    let sim = simulate(&SimConfig::team(100, 50, 3)).expect("simulates");
+    let config = Config {
+        task: Some(sim.task.clone()),
+        ..Config::default()
+    };
+    // Only observations go in; `sim.truth` is used below, for scoring.
+    let out = run_with(&sim.observations, &config, 1);
+    let s = score(&out.plan, &sim.truth);
+    eprintln!(
+        "100 robots: accuracy {:.3} joint precision {:.3} (one-sided {:.3}) recall {:.3} \
+         pairs {:?} oversized {} groups {} clusters {}",
+        s.frame_accuracy,
+        s.joint_precision,
+        s.joint_precision_one_sided,
+        s.joint_recall,
+        s.joint_pairs,
+        s.oversized_joint_steps,
+        out.stats.last_groups,
+        out.plan.clusters
+    );
+    assert!(s.joint_precision >= MIN_MEAN_JOINT, "{s:?}");
+    assert!(s.joint_recall >= MIN_MEAN_JOINT, "{s:?}");
+    assert!(s.joint_push_found, "every coalition's push is found");
+    assert_eq!(
+        s.oversized_joint_steps, 0,
+        "steps joint with too many robots"
+    );
+    assert!(s.frame_accuracy >= MIN_MEAN_ACCURACY, "{s:?}");
+    // The largest site holds three teams: six robots.
+    let mut per_cluster: std::collections::BTreeMap<u32, std::collections::BTreeSet<&str>> =
+        Default::default();
+    for step in &out.plan.steps {
+        per_cluster
+            .entry(step.cluster)
+            .or_default()
+            .insert(step.robot.as_str());
+    }
+    let widest = per_cluster.values().map(|r| r.len()).max().unwrap_or(0);
+    assert!(widest <= 6, "a cluster holds {widest} robots");
+    assert!(
+        out.stats.last_groups >= 10,
+        "groups: {}",
+        out.stats.last_groups
+    );
+}

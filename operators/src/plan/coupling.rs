@@ -7,8 +7,10 @@
 //! synchronised, Push is tightly coupled):
 //!
 //! - **at the same object**: for at least `min_fraction` of the paired ticks both
-//!   robots are within `object_reach_m` of the same remembered object (of a kind in
-//!   `object_kinds`); each robot measures the distance to its own estimate of the
+//!   robots act on the same remembered object (of a kind in `object_kinds`): it is
+//!   within `object_reach_m` of the robot and in front of it (within
+//!   `object_bearing_rad` of its heading), as a pushed box is and a box the robot
+//!   turns away from is not. Each robot measures against its own estimate of the
 //!   object, so odometry drift between the robots does not matter; or
 //! - **moving together**: for at least `min_fraction` of the paired ticks the robots
 //!   are within `coupling_distance_m` of each other, both move (speed at least
@@ -42,6 +44,8 @@ pub struct CouplingParams {
     /// A robot within this distance of a remembered object is at it, m. Pushers of a
     /// box stand about half a box and half a robot from its centre.
     pub object_reach_m: f64,
+    /// An object acted on lies within this angle of the robot's heading, rad.
+    pub object_bearing_rad: f64,
     /// Robots moving together stay within this distance of each other, m: about two
     /// robot widths, closer than robots that merely drive the same way.
     pub coupling_distance_m: f64,
@@ -68,6 +72,7 @@ impl Default for CouplingParams {
             same_action: true,
             object_kinds: vec![ObjectKind::Box],
             object_reach_m: 1.2,
+            object_bearing_rad: std::f64::consts::FRAC_PI_2,
             coupling_distance_m: 1.0,
             max_heading_diff_rad: 0.5,
             max_speed_diff: 0.1,
@@ -86,7 +91,7 @@ impl CouplingParams {
         let kinds: Vec<&str> = self.object_kinds.iter().map(|k| k.as_str()).collect();
         format!(
             "joint = same cluster{} + overlap + coupled for {:.0}% of ≥{} paired ticks \
-             (±{} ms): at one {} within {} m, or moving together within {} m (Δheading ≤ {} \
+             (±{} ms): at one {} within {} m and {} rad of heading, or moving together within {} m (Δheading ≤ {} \
              rad, Δspeed ≤ {} m/s, speed ≥ {} m/s, distance sd ≤ {} m)",
             if self.same_action { " + action" } else { "" },
             self.min_fraction * 100.0,
@@ -98,6 +103,7 @@ impl CouplingParams {
                 kinds.join("/")
             },
             self.object_reach_m,
+            self.object_bearing_rad,
             self.coupling_distance_m,
             self.max_heading_diff_rad,
             self.max_speed_diff,
@@ -122,7 +128,8 @@ pub struct Motion {
     pub theta: f64,
     /// Translational speed, m/s.
     pub v: f64,
-    /// The nearest remembered object of a coupling kind within reach, if any.
+    /// The nearest remembered object of a coupling kind within reach and in front of
+    /// the robot, if any.
     pub near: Option<String>,
 }
 
@@ -142,6 +149,10 @@ impl Motion {
             .percepts
             .iter()
             .filter(|o| params.object_kinds.contains(&o.kind))
+            .filter(|o| {
+                let bearing = (o.y - y).atan2(o.x - x);
+                angle_diff(bearing, *theta) <= params.object_bearing_rad
+            })
             .map(|o| ((o.x - x).hypot(o.y - y), o))
             .filter(|(d, _)| *d <= params.object_reach_m)
             .min_by(|a, b| a.0.total_cmp(&b.0).then(a.1.object_id.cmp(&b.1.object_id)))

@@ -636,6 +636,40 @@ impl Plan {
         if !self.steps.is_sorted_by(|a, b| key(a) <= key(b)) {
             self.steps.sort_by(|a, b| key(a).cmp(&key(b)));
         }
+        // A large revision (every robot's current step, in a fleet) is merged in one
+        // pass instead of one removal and insertion at a time.
+        if revision.retracted.len() + revision.added.len() > 16 {
+            let mut gone: Vec<&PlanStep> = revision.retracted.iter().collect();
+            gone.sort_by(|a, b| key(a).cmp(&key(b)).then_with(|| a.cmp(b)));
+            let mut new: Vec<&PlanStep> = revision.added.iter().collect();
+            new.sort_by(|a, b| key(a).cmp(&key(b)));
+            let old = std::mem::take(&mut self.steps);
+            let mut kept: Vec<PlanStep> = Vec::with_capacity(old.len() + new.len());
+            let mut g = 0usize;
+            for s in old {
+                while g < gone.len() && (key(gone[g]), gone[g]) < (key(&s), &s) {
+                    g += 1;
+                }
+                if g < gone.len() && *gone[g] == s {
+                    g += 1;
+                    continue;
+                }
+                kept.push(s);
+            }
+            // Merge the additions in; an added step goes after kept steps of its key.
+            let mut merged: Vec<PlanStep> = Vec::with_capacity(kept.len() + new.len());
+            let mut k = kept.into_iter().peekable();
+            for a in new {
+                while let Some(s) = k.next_if(|s| key(s) <= key(a)) {
+                    merged.push(s);
+                }
+                merged.push(a.clone());
+            }
+            merged.extend(k);
+            self.steps = merged;
+            self.refresh_summary();
+            return;
+        }
         for r in &revision.retracted {
             let from = self.steps.partition_point(|s| key(s) < key(r));
             let to = self.steps.partition_point(|s| key(s) <= key(r));

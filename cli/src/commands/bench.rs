@@ -8,7 +8,8 @@
 //! recomputing it from scratch (a batch run over everything so far) at every tick, and
 //! at every re-clustering boundary. On MRCLAM Dataset 7 (when `../shared` is there):
 //! load time, replay with re-clustering every 5 s of event time on 1 and 2 workers, one
-//! batch plan, and a batch plan from scratch at every 5 s boundary.
+//! batch plan, and a batch plan from scratch at every 5 s boundary. With `--fleets`,
+//! only simulated fleets of the given sizes, replayed with each worker count.
 
 use std::time::{Duration, Instant};
 
@@ -50,6 +51,78 @@ pub struct Args {
     /// Skip the simulated team.
     #[arg(long)]
     pub no_team: bool,
+    /// Fleet sizes to replay (robots; boxes = robots / 2), each once per worker count:
+    /// wall time, event time per wall time, and the process's peak memory so far.
+    #[arg(long, value_delimiter = ',', value_name = "N,...")]
+    pub fleets: Vec<usize>,
+}
+
+/// The process's peak resident memory so far, MiB (Linux `VmHWM`; `None` elsewhere).
+fn peak_rss_mib() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib / 1024.0)
+}
+
+/// Replays simulated fleets of each size in `sizes` with each worker count, once each,
+/// and prints wall time, event time over wall time and the peak memory so far.
+fn bench_fleets(sizes: &[usize], workers: &[usize], seed: u64) -> anyhow::Result<()> {
+    println!("\n-- fleets (boxes = robots / 2; one run each)");
+    let mut walls: Vec<(usize, usize, f64)> = Vec::new();
+    for &n in sizes {
+        let started = Instant::now();
+        let sim = simulate(&SimConfig::team(n, (n / 2).max(1), seed))
+            .with_context(|| format!("simulating {n} robots"))?;
+        let simulated = started.elapsed();
+        let span_s = match (
+            sim.observations.iter().map(|o| o.t_ns).min(),
+            sim.observations.iter().map(|o| o.t_ns).max(),
+        ) {
+            (Some(a), Some(b)) => (b - a) as f64 * 1e-9,
+            _ => 0.0,
+        };
+        let config = Config {
+            task: Some(sim.task.clone()),
+            ..Config::default()
+        };
+        for &w in workers {
+            let started = Instant::now();
+            let out = run_pipeline(source(&sim.observations), options(&config, w))?;
+            let wall = started.elapsed().as_secs_f64();
+            walls.push((n, w, wall));
+            println!(
+                "fleet/{n}_robots/workers_{w:<2} {:>8} records, {span_s:>6.1} s of event time \
+                 (simulated in {:.1} s): replay {wall:>7.2} s = {:>6.1}x real time, \
+                 {} groups, {} clusters, {} coalitions, peak memory so far {}",
+                sim.observations.len(),
+                simulated.as_secs_f64(),
+                span_s / wall.max(1e-9),
+                out.stats.last_groups,
+                out.plan.clusters,
+                out.plan.coalitions.len(),
+                peak_rss_mib().map_or("?".into(), |m| format!("{m:.0} MiB")),
+            );
+        }
+    }
+    let at = |n: usize, w: usize| walls.iter().find(|x| x.0 == n && x.1 == w).map(|x| x.2);
+    for &w in workers {
+        if let (Some(small), Some(big)) = (at(100, w), at(1000, w)) {
+            println!(
+                "fleet: time(1000)/time(100) at {w} worker(s) = {:.1}",
+                big / small
+            );
+        }
+    }
+    for &n in sizes {
+        if let (Some(one), Some(two)) = (at(n, 1), at(n, 2)) {
+            println!(
+                "fleet: {n} robots, 2 workers / 1 worker speed-up = {:.2}x",
+                one / two
+            );
+        }
+    }
+    Ok(())
 }
 
 /// Total wall time of batch plans from scratch over every prefix `obs[..=i]` that ends
@@ -165,6 +238,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         std::thread::available_parallelism().map_or(1, |n| n.get())
     );
     println!("\n-- replay throughput (median of {})", args.repeat);
+    if !args.fleets.is_empty() {
+        return bench_fleets(&args.fleets, &args.workers, args.seed);
+    }
     let mut one_worker = None;
     for &w in &args.workers {
         let d = throughput(

@@ -290,7 +290,6 @@ impl HammerParams {
 
     fn search_target(&self, state: &State<'_>) -> Option<(f64, f64)> {
         let g = state.explored;
-        let cell = g.cell_m;
         let pose = state.pose;
         let (x0, y0, x1, y1) = match state.task {
             Some(t) => (
@@ -307,10 +306,52 @@ impl HammerParams {
             ),
         };
         let (c0, c1) = (g.cell_of(x0, y0), g.cell_of(x1, y1));
+        // Only the task's search area falls back to the closest unexplored cell.
+        let want_closest = state.task.is_some();
+        let horizon = self.search_horizon_m;
+        // Every cell of the ring lies in the horizon's square around the robot: scan
+        // the search area's part of it first, so the cost does not grow with the area.
+        // One cell wider on each side, so rounding at the square's edge loses nothing.
+        let (h0, h1) = (
+            g.cell_of(pose.x - horizon, pose.y - horizon),
+            g.cell_of(pose.x + horizon, pose.y + horizon),
+        );
+        let (h0, h1) = ((h0.0 - 1, h0.1 - 1), (h1.0 + 1, h1.1 + 1));
+        let near = (
+            (c0.0.max(h0.0), c0.1.max(h0.1)),
+            (c1.0.min(h1.0), c1.1.min(h1.1)),
+        );
+        let (sx, sy, n, mut closest) = self.scan_cells(state, near.0, near.1, want_closest);
+        // A cell outside that square is farther than the horizon: the closest cell in
+        // it is the closest of the whole area when it is within the horizon.
+        if n == 0 && want_closest && closest.is_none_or(|(_, d)| d > horizon) {
+            closest = self.scan_cells(state, c0, c1, true).3;
+        }
+        if n > 0 {
+            Some((sx / f64::from(n), sy / f64::from(n)))
+        } else if state.task.is_some() {
+            closest.map(|(p, _)| p)
+        } else {
+            None
+        }
+    }
+
+    /// The search cells from `c0` to `c1` (inclusive): the sum and number of the
+    /// unexplored cell centres in the ring and cone ahead, and, with `want_closest`,
+    /// the closest unexplored cell (the first in scan order among equals).
+    #[allow(clippy::type_complexity)]
+    fn scan_cells(
+        &self,
+        state: &State<'_>,
+        c0: (i32, i32),
+        c1: (i32, i32),
+        want_closest: bool,
+    ) -> (f64, f64, u32, Option<((f64, f64), f64)>) {
+        let g = state.explored;
+        let cell = g.cell_m;
+        let pose = state.pose;
         let (mut sx, mut sy, mut n) = (0.0, 0.0, 0u32);
         let mut closest: Option<((f64, f64), f64)> = None;
-        // Only a task's search area falls back to the closest unexplored cell.
-        let want_closest = state.task.is_some();
         let horizon = self.search_horizon_m;
         // Squared bounds a little wider than the exact ones: cells outside them
         // fail the exact test too, so they skip `hypot`.
@@ -354,13 +395,7 @@ impl HammerParams {
                 }
             }
         }
-        if n > 0 {
-            Some((sx / f64::from(n), sy / f64::from(n)))
-        } else if state.task.is_some() {
-            closest.map(|(p, _)| p)
-        } else {
-            None
-        }
+        (sx, sy, n, closest)
     }
 
     /// The inverse model of a hypothesis: its command, or `None` when its preconditions

@@ -35,7 +35,7 @@
 //! ```
 
 use std::cell::RefCell;
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::rc::Rc;
 use std::time::Instant;
 
@@ -244,6 +244,18 @@ impl PlanState {
 
         // Steps whose partners may have changed: every new step, and every step that
         // overlaps a changed step, old or new, in its cluster.
+        // Only robots with a step in a cluster can overlap a step there: look them up
+        // by cluster, so the cost follows the clusters' sizes, not the fleet's.
+        let mut members: HashMap<u32, Vec<(&str, &RobotPlan)>> = HashMap::new();
+        for (robot, rp) in &self.robots {
+            let mut clusters: Vec<u32> = rp.steps.iter().map(|s| s.cluster).collect();
+            clusters.sort_unstable();
+            clusters.dedup();
+            for c in clusters {
+                members.entry(c).or_default().push((robot.as_str(), rp));
+            }
+        }
+        let in_cluster = |c: u32| members.get(&c).map_or(&[][..], Vec::as_slice);
         let mut affected: BTreeSet<(&str, usize)> = BTreeSet::new();
         for (robot, s, old_tail) in &tails {
             let new_tail = &self.robots[robot].steps[*s..];
@@ -251,9 +263,9 @@ impl PlanState {
                 affected.insert((robot.as_str(), s + i));
             }
             for step in old_tail.iter().chain(new_tail) {
-                for (other, rp) in &self.robots {
+                for &(other, rp) in in_cluster(step.cluster) {
                     for i in overlapping(&rp.steps, step) {
-                        affected.insert((other.as_str(), i));
+                        affected.insert((other, i));
                     }
                 }
             }
@@ -265,10 +277,9 @@ impl PlanState {
         let mut partners: Vec<(String, usize, bool, Vec<JointEvidence>)> = Vec::new();
         for (robot, i) in affected {
             let step = &self.robots[robot].steps[i];
-            let with: Vec<JointEvidence> = self
-                .robots
+            let with: Vec<JointEvidence> = in_cluster(step.cluster)
                 .iter()
-                .filter(|(other, _)| other.as_str() != robot)
+                .filter(|(other, _)| *other != robot)
                 .filter_map(|(other, rp)| self.partner(step, other, &rp.steps))
                 .collect();
             let in_tail = tail_from.get(robot).is_some_and(|&s| i >= s);

@@ -779,10 +779,11 @@ fn joint_evidence(
     object: &ListArray,
     i: usize,
 ) -> Result<Vec<JointEvidence>> {
-    fn items<T: Array + 'static>(list: &ListArray, i: usize, column: &'static str) -> Result<T>
-    where
-        T: Clone,
-    {
+    fn items<T: Array + Clone + 'static>(
+        list: &ListArray,
+        i: usize,
+        column: &'static str,
+    ) -> Result<T> {
         let v = list.value(i);
         v.as_any()
             .downcast_ref::<T>()

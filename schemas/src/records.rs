@@ -750,7 +750,7 @@ fn coalitions(steps: &[PlanStep]) -> Vec<Coalition> {
                 if b.start_ns >= a.end_ns {
                     break;
                 }
-                if b.joint_with.iter().any(|r| *r == a.robot) {
+                if b.joint_with.contains(&a.robot) {
                     edges.push((i, j, a.start_ns.max(b.start_ns), a.end_ns.min(b.end_ns)));
                 }
             }

@@ -44,12 +44,12 @@ pub mod coupling;
 use jointplan_schemas::{Confidence, Hypothesis, JointEvidence, Plan, PlanStep, Revision};
 use timely::dataflow::channels::pact::Exchange;
 use timely::dataflow::operators::generic::Operator;
-use timely::dataflow::operators::Capability;
 use timely::dataflow::StreamVec;
 
 use serde::{Deserialize, Serialize};
 
 use crate::segment::{AssignmentTriple, SegKey};
+use crate::stash::Stash;
 use coupling::{CouplingParams, Motion, Tick};
 
 /// A confidence update as a differential `(data, time, diff)` triple.
@@ -436,19 +436,6 @@ pub enum PlanInput {
 /// The updates of one time: assignments, motions and counts.
 type Batch = (Vec<AssignmentTriple>, Vec<Motion>, Vec<CountTriple>);
 
-/// The batch of time `t` (no earlier than `cap`'s), created with a capability for it.
-fn batch_at<'a>(
-    pending: &'a mut BTreeMap<u64, (Capability<u64>, Batch)>,
-    cap: &Capability<u64>,
-    t: u64,
-) -> &'a mut Batch {
-    let t = t.max(*cap.time());
-    &mut pending
-        .entry(t)
-        .or_insert_with(|| (cap.delayed(&t), Batch::default()))
-        .1
-}
-
 /// Builds revisions from assignment, motion and confidence updates. The latest plan is
 /// kept in `snapshot`, which a reader may clone at any time for a full snapshot.
 pub fn build_plan<'scope>(
@@ -467,7 +454,7 @@ pub fn build_plan<'scope>(
         "BuildPlan",
         move |_cap, _info| {
             let mut state = PlanState::new(coupling);
-            let mut pending: BTreeMap<u64, (Capability<u64>, Batch)> = BTreeMap::new();
+            let mut pending: Stash<Batch> = Stash::default();
             move |(input1, frontier1), (input2, frontier2), output| {
                 // Updates carry their own times, which may be later than their stamp:
                 // each goes to the batch of its own time.
@@ -478,10 +465,10 @@ pub fn build_plan<'scope>(
                     for d in data.flat_map(|d| d.drain(..)) {
                         match d {
                             PlanInput::Assign(u) => {
-                                batch_at(&mut pending, &c, u.1).0.push(u);
+                                pending.entry_at(&c, u.1.max(*c.time())).0.push(u);
                             }
                             PlanInput::Motion(m) => {
-                                batch_at(&mut pending, &c, *c.time()).1.push(m);
+                                pending.entry_at(&c, *c.time()).1.push(m);
                             }
                         }
                     }
@@ -491,16 +478,12 @@ pub fn build_plan<'scope>(
                         return;
                     };
                     for u in data.flat_map(|d| d.drain(..)) {
-                        batch_at(&mut pending, &c, u.1).2.push(u);
+                        pending.entry_at(&c, u.1.max(*c.time())).2.push(u);
                     }
                 });
-                while let Some((&t, _)) = pending.first_key_value() {
-                    if frontier1.less_equal(&t) || frontier2.less_equal(&t) {
-                        break;
-                    }
-                    let Some((_, (cap, (a, m, c)))) = pending.pop_first() else {
-                        break;
-                    };
+                let passed = |t: &u64| !frontier1.less_equal(t) && !frontier2.less_equal(t);
+                while let Some((cap, (a, m, c))) = pending.pop_ready(passed) {
+                    let t = *cap.time();
                     for motion in m {
                         state.moved(motion);
                     }

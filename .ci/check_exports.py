@@ -50,8 +50,10 @@ def check(path, rows):
     if not times:
         fail(f"{path}: no *_ns time stamp column (columns: {table.schema.names})")
     for field in times:
-        if field.type != pa.int64():
-            fail(f"{path}: column {field.name} is {field.type}, expected int64")
+        # A list of nanosecond values (a plan step's joint overlaps) is int64 too.
+        value_type = field.type.value_type if pa.types.is_list(field.type) else field.type
+        if value_type != pa.int64():
+            fail(f"{path}: column {field.name} is {field.type}, expected int64 (or a list of it)")
         if table.column(field.name).null_count:
             fail(f"{path}: column {field.name} has nulls")
     return (f"{rows} rows of {metadata[RECORD_KEY].decode()}, schema version "

@@ -19,6 +19,7 @@
 #![warn(missing_docs)]
 
 pub mod arrow;
+mod coalitions;
 pub mod compact;
 pub mod decode;
 pub mod records;

@@ -10,7 +10,6 @@ mod figures;
 mod foxglove;
 mod output;
 mod progress;
-mod source;
 
 /// Learn multirobot joint action plans from demonstrations.
 ///
@@ -43,6 +42,12 @@ enum Command {
     Eval(commands::eval::Args),
     /// Measure replay throughput, revision cost, and incremental against from-scratch.
     Bench(commands::bench::Args),
+    /// Keep the plan of a fleet streaming over Zenoh now: revisions, progress, snapshots.
+    Serve(commands::live::ServeArgs),
+    /// Play a file or a simulated team onto the network, one Zenoh publisher and token per robot.
+    Publish(commands::live::PublishArgs),
+    /// Follow a fleet's plan from any moment: the snapshot, then every revision.
+    Watch(commands::live::WatchArgs),
 }
 
 fn main() -> ExitCode {
@@ -56,6 +61,9 @@ fn main() -> ExitCode {
         Command::Convert(a) => commands::convert::run(a),
         Command::Eval(a) => commands::eval::run(a),
         Command::Bench(a) => commands::bench::run(a),
+        Command::Serve(a) => commands::live::serve_run(a),
+        Command::Publish(a) => commands::live::publish_run(a),
+        Command::Watch(a) => commands::live::watch_run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

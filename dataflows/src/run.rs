@@ -33,13 +33,29 @@ use crate::config::Config;
 use crate::pipeline::{build, Handles};
 use crate::Error;
 
-/// One item from a source: an observation, or a record the reader already rejected.
+/// One item from a source: an observation, or a record the reader already rejected;
+/// from a live source also the frontier it promises and pauses in its input.
 #[derive(Clone, Debug)]
 pub enum SourceItem {
     /// A decoded observation.
     Observation(Observation),
     /// A record the reader could not accept.
     Rejected(RejectReason),
+    /// Live input ([`RunOptions::live`]): no observation earlier than this time, ns,
+    /// will come; the records buffered up to it enter the dataflow.
+    Frontier(i64),
+    /// Live input: nothing arrived for a moment; the dataflow takes a step, so that
+    /// work in flight (a re-clustering on its thread) reaches the output.
+    Idle,
+}
+
+/// Where a live run sends its output as it is produced, on worker 0.
+pub trait LiveSink: Send + Sync {
+    /// A revision of the plan, in the order the plan operator emits them.
+    fn revision(&self, revision: &Revision);
+    /// The output frontier moved: no revision earlier than `frontier_ms` will come.
+    /// `None`: the run is complete.
+    fn progress(&self, frontier_ms: Option<u64>);
 }
 
 /// Options of a run.
@@ -56,6 +72,16 @@ pub struct RunOptions {
     /// Bring the plan up to date after every input tick, as in live use, and time each
     /// tick (see [`RunOutput::ticks`]).
     pub sync_every_tick: bool,
+    /// A live run: records enter the dataflow when the source's
+    /// [`SourceItem::Frontier`] passes them (not by the allowed lateness), and every
+    /// revision and every move of the output frontier goes to the sink as it happens.
+    pub live: Option<Arc<dyn LiveSink>>,
+}
+
+impl std::fmt::Debug for dyn LiveSink {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("LiveSink")
+    }
 }
 
 /// Intermediate streams, kept when exporting.
@@ -203,8 +229,14 @@ where
         worker.dataflow::<u64, _, _>(|scope| {
             let out = build(input.to_stream(scope), &options.config, &handles);
             let r = Rc::clone(&result);
+            let sink = options.live.clone();
             out.revisions
-                .inspect(move |rev| r.borrow_mut().revisions.push(rev.clone()))
+                .inspect(move |rev| {
+                    if let Some(sink) = &sink {
+                        sink.revision(rev);
+                    }
+                    r.borrow_mut().revisions.push(rev.clone())
+                })
                 .probe_with(&probe);
             // Counts and exports are gathered on worker 0, so that one process holds
             // them all; an accepted record is counted there as a unit, not sent whole.
@@ -263,7 +295,11 @@ where
         if worker.index() == 0 {
             let source = shared.lock().ok().and_then(|mut s| s.take());
             // Paced replay waits on the clock anyway; otherwise read ahead on a thread.
+            // A live source hands over each record as it comes, never in chunks.
             let source: Option<Box<dyn Iterator<Item = SourceItem>>> = match options.speed {
+                _ if options.live.is_some() => {
+                    source.map(|s| s as Box<dyn Iterator<Item = SourceItem>>)
+                }
                 Some(s) if s > 0.0 => source.map(|s| s as Box<dyn Iterator<Item = SourceItem>>),
                 _ => source.map(prefetched),
             };
@@ -327,11 +363,33 @@ where
                     input.send_batch(&mut batch);
                 }
             };
+            let live = options.live.clone();
+            let mut reported: Option<u64> = None;
+            let mut report_progress = |worker: &mut timely::worker::Worker| {
+                if let Some(sink) = &live {
+                    worker.step();
+                    let now = probe.with_frontier(|f| f.first().copied());
+                    if now.is_some() && now != reported {
+                        reported = now;
+                        sink.progress(now);
+                    }
+                }
+            };
             for item in source.into_iter().flatten() {
                 let obs = match item {
                     SourceItem::Observation(o) => o,
                     SourceItem::Rejected(reason) => {
                         reader_counts.reject(&reason);
+                        continue;
+                    }
+                    SourceItem::Frontier(t_ns) => {
+                        let upto = u64::try_from(t_ns / 1_000_000).unwrap_or(0);
+                        release(upto, &mut buffer, &mut input, worker);
+                        report_progress(worker);
+                        continue;
+                    }
+                    SourceItem::Idle => {
+                        report_progress(worker);
                         continue;
                     }
                 };
@@ -372,12 +430,15 @@ where
                 }
                 buffer.entry(t_ms).or_default().push(obs);
                 max_ms = max_ms.max(t_ms);
-                release(
-                    max_ms.saturating_sub(lateness),
-                    &mut buffer,
-                    &mut input,
-                    worker,
-                );
+                // A live source says itself when records may enter.
+                if options.live.is_none() {
+                    release(
+                        max_ms.saturating_sub(lateness),
+                        &mut buffer,
+                        &mut input,
+                        worker,
+                    );
+                }
             }
             release(u64::MAX, &mut buffer, &mut input, worker);
             result.borrow_mut().counts.merge(&reader_counts);
@@ -385,6 +446,9 @@ where
         drop(input);
         while !probe.done() {
             worker.step_or_park(None);
+        }
+        if let Some(sink) = options.live.as_ref().filter(|_| worker.index() == 0) {
+            sink.progress(None);
         }
         let mut r = std::mem::take(&mut *result.borrow_mut());
         for ((entity, t_ns, cluster), m) in std::mem::take(&mut r.assigned) {

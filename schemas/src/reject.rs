@@ -48,6 +48,10 @@ pub enum RejectReason {
         /// What is wrong, e.g. `message too short`.
         what: String,
     },
+    /// A live message came on one robot's key but names another robot.
+    RobotKeyMismatch,
+    /// A live robot sent faster than it could be taken in: its bounded queue was full.
+    QueueFull,
 }
 
 impl fmt::Display for RejectReason {
@@ -63,6 +67,8 @@ impl fmt::Display for RejectReason {
             RejectReason::UnknownChannel { topic } => write!(f, "unknown channel {topic}"),
             RejectReason::Malformed { what } => write!(f, "malformed: {what}"),
             RejectReason::Cdr { what } => write!(f, "CDR {what}"),
+            RejectReason::RobotKeyMismatch => f.write_str("robot key does not match the payload"),
+            RejectReason::QueueFull => f.write_str("input queue full (robot sent too fast)"),
         }
     }
 }

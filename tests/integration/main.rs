@@ -8,6 +8,7 @@
 mod bad_input;
 mod cluster;
 mod incremental;
+mod live;
 mod mrclam;
 mod quality;
 mod real_bags;

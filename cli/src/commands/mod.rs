@@ -6,6 +6,7 @@ pub mod demo;
 pub mod eval;
 pub mod input_args;
 pub mod inspect;
+pub mod live;
 pub mod pipeline_args;
 pub mod replay;
 pub mod report;

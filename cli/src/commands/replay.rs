@@ -11,7 +11,7 @@ use super::input_args::InputArgs;
 use super::pipeline_args::PipelineArgs;
 use crate::output::{output_elsewhere, summary, write_plan_files};
 use crate::progress;
-use crate::source::{FileSource, ReaderReport};
+use jointplan_app::source::{FileSource, ReaderReport};
 
 /// Replay an MCAP, Arrow IPC or Parquet file of observations.
 #[derive(Debug, ClapArgs)]

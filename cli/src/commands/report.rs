@@ -20,7 +20,7 @@ use jointplan_io::ReadOptions;
 use super::pipeline_args::PipelineArgs;
 use super::replay::{replay_input, Replayed};
 use crate::figures::{plan_svg, spacetime_svg, write_figures, FigureInput, Palette};
-use crate::source::ReaderReport;
+use jointplan_app::source::ReaderReport;
 
 /// Replay a file and write an HTML report of the plan.
 #[derive(Debug, ClapArgs)]

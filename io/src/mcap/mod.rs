@@ -21,7 +21,7 @@ mod reader;
 mod writer;
 
 pub use reader::McapObservationReader;
-pub use writer::{McapCompression, McapObservationWriter, McapWriteOptions};
+pub use writer::{task_metadata, McapCompression, McapObservationWriter, McapWriteOptions};
 
 pub(crate) use file::{McapFile, Scan};
 

@@ -54,6 +54,22 @@ impl Default for McapWriteOptions {
     }
 }
 
+/// The metadata record that carries a task map in jointplan's MCAP files (JSON and
+/// its CRC-32), as [`McapObservationWriter`] writes it and the reader checks it.
+pub fn task_metadata(task: &TaskMap) -> serde_json::Result<Metadata> {
+    let json = serde_json::to_string(task)?;
+    Ok(Metadata {
+        name: TASK_METADATA_NAME.to_string(),
+        metadata: BTreeMap::from([
+            (
+                TASK_METADATA_CRC_KEY.to_string(),
+                format!("{:08x}", crc32(json.as_bytes())),
+            ),
+            (TASK_METADATA_KEY.to_string(), json),
+        ]),
+    })
+}
+
 /// Writes [`Observation`]s to an MCAP file.
 ///
 /// Each robot gets a channel `/robots/<id>/observation` (message encoding `json`, schema
@@ -123,23 +139,12 @@ impl McapObservationWriter {
             .create(BufWriter::new(file))
             .map_err(mcap_err)?;
         if let Some(task) = task {
-            let json = serde_json::to_string(task).map_err(|source| Error::Task {
+            let metadata = task_metadata(task).map_err(|source| Error::Task {
                 path: path.clone(),
                 name: TASK_METADATA_NAME.to_string(),
                 source,
             })?;
-            writer
-                .write_metadata(&Metadata {
-                    name: TASK_METADATA_NAME.to_string(),
-                    metadata: BTreeMap::from([
-                        (
-                            TASK_METADATA_CRC_KEY.to_string(),
-                            format!("{:08x}", crc32(json.as_bytes())),
-                        ),
-                        (TASK_METADATA_KEY.to_string(), json),
-                    ]),
-                })
-                .map_err(mcap_err)?;
+            writer.write_metadata(&metadata).map_err(mcap_err)?;
         }
         Ok(Self {
             path,

@@ -88,3 +88,30 @@ impl Iterator for FileSource {
         }
     }
 }
+
+/// Every observation of a file (format by extension), with its task map and the
+/// counts of what was read: for `publish`, which sends them, and `serve --task-from`.
+pub fn load_observations(
+    path: &Path,
+    patterns: &jointplan_io::ros2::TopicPatterns,
+) -> anyhow::Result<(
+    Vec<jointplan_schemas::Observation>,
+    Option<TaskMap>,
+    jointplan_schemas::RejectCounts,
+)> {
+    let mut source = open_observations_with(path, &ReadOptions::all(), patterns)
+        .with_context(|| format!("cannot open {}", path.display()))?;
+    let task = source.task().cloned();
+    let mut counts = jointplan_schemas::RejectCounts::default();
+    let mut observations = Vec::new();
+    for item in source.by_ref() {
+        match item.with_context(|| format!("cannot read {}", path.display()))? {
+            Item::Observation(o) => {
+                counts.accept();
+                observations.push(o);
+            }
+            Item::Rejected { reason, .. } => counts.reject(&reason),
+        }
+    }
+    Ok((observations, task, counts))
+}

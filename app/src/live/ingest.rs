@@ -1,0 +1,391 @@
+//! What the server does with each message before the dataflow sees it: decode,
+//! check, count per robot, follow robots joining and leaving, and move the frontier.
+//!
+//! Pure: every method takes the wall-clock instant it happens at, so tests drive it
+//! without a network. The checks are those of the pipeline's validator (finite
+//! numbers, time moving forward per robot) plus two only the network has (the key
+//! names another robot than the payload; the robot's queue was full) and lateness
+//! against the live frontier; a record that passes them all is accepted downstream
+//! too, so the per-robot ledger here and the run's counts agree.
+
+use std::collections::BTreeMap;
+use std::time::{Duration, Instant};
+
+use jointplan_dataflows::run::SourceItem;
+use jointplan_schemas::decode::{check, observation_from_json};
+use jointplan_schemas::{Observation, RejectCounts, RejectReason};
+
+use super::messages::{Presence, PresenceEvent};
+
+/// What one robot is doing, as far as the server knows.
+#[derive(Clone, Debug)]
+struct RobotState {
+    /// Its liveliness token is present.
+    token: bool,
+    /// It holds the frontier: up and not silent for the idle timeout.
+    active: bool,
+    /// Time stamp of its last accepted observation, ns.
+    last_t_ns: Option<i64>,
+    /// When it last sent or joined.
+    last_wall: Instant,
+}
+
+/// The per-robot ledger and the live frontier.
+#[derive(Debug)]
+pub struct Ingest {
+    idle_timeout: Duration,
+    robots: BTreeMap<String, RobotState>,
+    /// The last frontier handed to the dataflow, ns.
+    frontier_ns: Option<i64>,
+    counts: BTreeMap<String, RejectCounts>,
+    /// Messages whose key names no robot of the fleet (counted, never forwarded).
+    unknown_key: RejectCounts,
+    presence: Vec<PresenceEvent>,
+    last_input: Option<Instant>,
+}
+
+impl Ingest {
+    /// A server that treats a robot silent for `idle_timeout` as gone.
+    pub fn new(idle_timeout: Duration) -> Self {
+        Self {
+            idle_timeout,
+            robots: BTreeMap::new(),
+            frontier_ns: None,
+            counts: BTreeMap::new(),
+            unknown_key: RejectCounts::default(),
+            presence: Vec::new(),
+            last_input: None,
+        }
+    }
+
+    /// One message on `robots/<key_robot>/observation` (`key_robot` is `None` when the
+    /// key names no robot). Appends what the dataflow should see to `out`.
+    pub fn message(
+        &mut self,
+        key_robot: Option<&str>,
+        payload: &[u8],
+        now: Instant,
+        out: &mut Vec<SourceItem>,
+    ) {
+        self.last_input = Some(now);
+        let Some(key_robot) = key_robot else {
+            let reason = RejectReason::Malformed {
+                what: "key names no robot".into(),
+            };
+            self.unknown_key.reject(&reason);
+            out.push(SourceItem::Rejected(reason));
+            return;
+        };
+        match self.check(key_robot, payload) {
+            Ok(obs) => {
+                self.counts
+                    .entry(key_robot.to_string())
+                    .or_default()
+                    .accept();
+                self.seen(key_robot, Some(obs.t_ns), now);
+                out.push(SourceItem::Observation(obs));
+                self.advance(out);
+            }
+            Err(reason) => {
+                self.counts
+                    .entry(key_robot.to_string())
+                    .or_default()
+                    .reject(&reason);
+                out.push(SourceItem::Rejected(reason));
+            }
+        }
+    }
+
+    fn check(&self, key_robot: &str, payload: &[u8]) -> Result<Observation, RejectReason> {
+        let obs = observation_from_json(payload)?;
+        if obs.robot != key_robot {
+            return Err(RejectReason::RobotKeyMismatch);
+        }
+        check(&obs)?;
+        if let Some(last) = self.robots.get(key_robot).and_then(|r| r.last_t_ns) {
+            if obs.t_ns < last {
+                return Err(RejectReason::TimeWentBackwards);
+            }
+            if obs.t_ns == last {
+                return Err(RejectReason::DuplicateTimestamp);
+            }
+        }
+        if obs.t_ns < 0 {
+            return Err(RejectReason::Malformed {
+                what: "negative time stamp".into(),
+            });
+        }
+        // The dataflow's time is milliseconds: a record in the millisecond the frontier
+        // is in may still enter, one before it may not.
+        if let Some(f) = self.frontier_ns {
+            if obs.t_ns / 1_000_000 < f / 1_000_000 {
+                return Err(RejectReason::Late);
+            }
+        }
+        Ok(obs)
+    }
+
+    /// `n` messages of `robot` dropped because its queue was full.
+    pub fn dropped(&mut self, robot: &str, n: u64, out: &mut Vec<SourceItem>) {
+        let counts = self.counts.entry(robot.to_string()).or_default();
+        for _ in 0..n {
+            counts.reject(&RejectReason::QueueFull);
+            out.push(SourceItem::Rejected(RejectReason::QueueFull));
+        }
+    }
+
+    /// `robot`'s token appeared.
+    pub fn join(&mut self, robot: &str, now: Instant, out: &mut Vec<SourceItem>) {
+        self.last_input = Some(now);
+        let state = self.robots.entry(robot.to_string()).or_insert(RobotState {
+            token: false,
+            active: false,
+            last_t_ns: None,
+            last_wall: now,
+        });
+        state.token = true;
+        state.last_wall = now;
+        if !state.active {
+            state.active = true;
+            let t_ns = self.frontier_ns;
+            self.presence.push(PresenceEvent {
+                robot: robot.to_string(),
+                event: Presence::Join,
+                t_ns,
+                cause: None,
+            });
+        }
+        self.advance(out);
+    }
+
+    /// `robot`'s token went away.
+    pub fn leave(&mut self, robot: &str, now: Instant, out: &mut Vec<SourceItem>) {
+        self.last_input = Some(now);
+        if let Some(state) = self.robots.get_mut(robot) {
+            state.token = false;
+            if state.active {
+                state.active = false;
+                let t_ns = state.last_t_ns;
+                self.presence.push(PresenceEvent {
+                    robot: robot.to_string(),
+                    event: Presence::Leave,
+                    t_ns,
+                    cause: Some("token".into()),
+                });
+            }
+        }
+        self.advance(out);
+    }
+
+    /// Time passes: robots silent for the idle timeout stop holding the frontier.
+    pub fn tick(&mut self, now: Instant, out: &mut Vec<SourceItem>) {
+        let mut changed = false;
+        for (robot, state) in &mut self.robots {
+            if state.active && now.duration_since(state.last_wall) >= self.idle_timeout {
+                state.active = false;
+                changed = true;
+                self.presence.push(PresenceEvent {
+                    robot: robot.clone(),
+                    event: Presence::Leave,
+                    t_ns: state.last_t_ns,
+                    cause: Some("idle".into()),
+                });
+            }
+        }
+        if changed {
+            self.advance(out);
+        }
+    }
+
+    /// A robot sent something accepted: it is up (again) and its time moved.
+    fn seen(&mut self, robot: &str, t_ns: Option<i64>, now: Instant) {
+        let state = self.robots.entry(robot.to_string()).or_insert(RobotState {
+            token: false,
+            active: false,
+            last_t_ns: None,
+            last_wall: now,
+        });
+        state.last_wall = now;
+        if t_ns.is_some() {
+            state.last_t_ns = t_ns;
+        }
+        if !state.active {
+            state.active = true;
+            self.presence.push(PresenceEvent {
+                robot: robot.to_string(),
+                event: Presence::Join,
+                t_ns,
+                cause: None,
+            });
+        }
+    }
+
+    /// Moves the frontier to the minimum over active robots of their last time (held
+    /// where it is by an active robot that has sent nothing yet), or, with no robot
+    /// active, to the latest time seen.
+    fn advance(&mut self, out: &mut Vec<SourceItem>) {
+        let mut active = self.robots.values().filter(|r| r.active).peekable();
+        let candidate = if active.peek().is_none() {
+            self.robots.values().filter_map(|r| r.last_t_ns).max()
+        } else {
+            let mut min: Option<i64> = None;
+            let mut held = false;
+            for r in active {
+                match r.last_t_ns {
+                    Some(t) => min = Some(min.map_or(t, |m| m.min(t))),
+                    None => held = true,
+                }
+            }
+            if held {
+                None
+            } else {
+                min
+            }
+        };
+        if let Some(c) = candidate {
+            if self.frontier_ns.is_none_or(|f| c > f) {
+                self.frontier_ns = Some(c);
+                out.push(SourceItem::Frontier(c));
+            }
+        }
+    }
+
+    /// The frontier handed to the dataflow so far, ns.
+    pub fn frontier_ns(&self) -> Option<i64> {
+        self.frontier_ns
+    }
+
+    /// Whether the fleet has gone quiet: some robot was seen, none holds a token, and
+    /// nothing came for `quiet`.
+    pub fn idle_for(&self, quiet: Duration, now: Instant) -> bool {
+        let Some(last) = self.last_input else {
+            return false;
+        };
+        !self.robots.values().any(|r| r.token) && now.duration_since(last) >= quiet
+    }
+
+    /// Robots holding a token now.
+    pub fn up(&self) -> usize {
+        self.robots.values().filter(|r| r.token).count()
+    }
+
+    /// Per robot: read = accepted + rejected, by reason.
+    pub fn counts(&self) -> &BTreeMap<String, RejectCounts> {
+        &self.counts
+    }
+
+    /// Messages on keys that name no robot.
+    pub fn unknown_key(&self) -> &RejectCounts {
+        &self.unknown_key
+    }
+
+    /// Every join and leave so far.
+    pub fn presence(&self) -> &[PresenceEvent] {
+        &self.presence
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use jointplan_schemas::decode::observation_to_json;
+
+    fn obs(robot: &str, t_ns: i64) -> Vec<u8> {
+        observation_to_json(&Observation::new(robot, t_ns))
+    }
+
+    fn frontiers(out: &[SourceItem]) -> Vec<i64> {
+        out.iter()
+            .filter_map(|i| match i {
+                SourceItem::Frontier(f) => Some(*f),
+                _ => None,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_frontier_is_the_slowest_robot_that_is_up() {
+        let t0 = Instant::now();
+        let mut ing = Ingest::new(Duration::from_secs(10));
+        let mut out = Vec::new();
+        ing.join("a", t0, &mut out);
+        ing.join("b", t0, &mut out);
+        ing.message(Some("a"), &obs("a", 5_000_000), t0, &mut out);
+        // b has joined but sent nothing: it holds the frontier.
+        assert!(frontiers(&out).is_empty());
+        ing.message(Some("b"), &obs("b", 2_000_000), t0, &mut out);
+        assert_eq!(frontiers(&out), vec![2_000_000]);
+        out.clear();
+        ing.message(Some("a"), &obs("a", 9_000_000), t0, &mut out);
+        assert!(frontiers(&out).is_empty(), "b is behind and still up");
+        ing.leave("b", t0, &mut out);
+        assert_eq!(frontiers(&out), vec![9_000_000]);
+        // b comes back with a record older than the frontier: late.
+        out.clear();
+        ing.message(Some("b"), &obs("b", 3_000_000), t0, &mut out);
+        assert!(matches!(out[0], SourceItem::Rejected(RejectReason::Late)));
+        let counts = &ing.counts()["b"];
+        assert_eq!(counts.read(), counts.accepted() + counts.rejected());
+        // Joins of a and b, the leave of b; the rejected record is no join.
+        assert_eq!(ing.presence().len(), 3);
+    }
+
+    #[test]
+    fn a_silent_robot_stops_holding_the_frontier() {
+        let t0 = Instant::now();
+        let mut ing = Ingest::new(Duration::from_secs(1));
+        let mut out = Vec::new();
+        ing.message(Some("a"), &obs("a", 1_000_000), t0, &mut out);
+        ing.message(Some("b"), &obs("b", 1_000_000), t0, &mut out);
+        ing.message(
+            Some("a"),
+            &obs("a", 7_000_000),
+            t0 + Duration::from_millis(900),
+            &mut out,
+        );
+        out.clear();
+        ing.tick(t0 + Duration::from_millis(1100), &mut out);
+        assert_eq!(frontiers(&out), vec![7_000_000]);
+        let leave = ing.presence().last().unwrap();
+        assert_eq!((leave.robot.as_str(), leave.event), ("b", Presence::Leave));
+        assert_eq!(leave.cause.as_deref(), Some("idle"));
+    }
+
+    #[test]
+    fn bad_messages_are_counted_per_robot_with_their_reason() {
+        let t0 = Instant::now();
+        let mut ing = Ingest::new(Duration::from_secs(10));
+        let mut out = Vec::new();
+        ing.message(Some("a"), b"{not json", t0, &mut out);
+        ing.message(Some("a"), &obs("b", 1), t0, &mut out);
+        ing.message(Some("a"), &obs("a", 10), t0, &mut out);
+        ing.message(Some("a"), &obs("a", 5), t0, &mut out);
+        ing.message(Some("a"), &obs("a", 10), t0, &mut out);
+        ing.message(
+            Some("a"),
+            br#"{"robot":"a","t_ns":20,"pose":{"x":1e999,"y":0,"theta":0}}"#,
+            t0,
+            &mut out,
+        );
+        ing.message(None, &obs("a", 30), t0, &mut out);
+        ing.dropped("a", 2, &mut out);
+        let a = &ing.counts()["a"];
+        assert_eq!(a.read(), 8);
+        assert_eq!(a.accepted(), 1);
+        assert_eq!(a.read(), a.accepted() + a.rejected());
+        let reasons = a.by_reason();
+        // JSON has no NaN or infinity: 1e999 does not decode.
+        assert_eq!(reasons["decode error"], 2);
+        assert_eq!(reasons["robot key does not match the payload"], 1);
+        assert_eq!(reasons["time went backwards"], 1);
+        assert_eq!(reasons["duplicate time stamp"], 1);
+        assert_eq!(reasons["input queue full (robot sent too fast)"], 2);
+        assert_eq!(a.rejected(), 7);
+        assert_eq!(ing.unknown_key().rejected(), 1);
+        let rejected = out
+            .iter()
+            .filter(|i| matches!(i, SourceItem::Rejected(_)))
+            .count();
+        assert_eq!(rejected, 8);
+    }
+}

@@ -1,0 +1,481 @@
+//! `jointplan serve`: keep the plan of a fleet that is running now.
+//!
+//! Zenoh's callbacks put every message and every token change on one queue (bounded
+//! per robot: a robot that floods it loses messages, counted as rejections);
+//! [`LiveSource`] takes them off on worker 0, runs them through [`Ingest`] and hands
+//! the pipeline its records and frontier; [`Published`] numbers each revision the
+//! plan operator emits, applies it to the plan it serves as the snapshot, and
+//! publishes it. See the module docs of [`crate::live`] for the picture.
+
+use std::collections::{HashMap, VecDeque};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use jointplan_dataflows::run::{run, LiveSink, RunOptions, RunOutput, SourceItem};
+use jointplan_dataflows::Config;
+use jointplan_schemas::{Plan, RejectCounts, Revision};
+use zenoh::pubsub::Publisher;
+use zenoh::qos::CongestionControl;
+use zenoh::sample::SampleKind;
+use zenoh::{Session, Wait};
+
+use super::ingest::Ingest;
+use super::keys::FleetKeys;
+use super::log::{feed, read_log, InputLog, LogEntry};
+use super::messages::{PresenceEvent, ProgressMessage, RevisionMessage, SnapshotMessage};
+use super::session::Endpoints;
+
+/// How `serve` runs.
+#[derive(Clone, Debug)]
+pub struct ServeOptions {
+    /// The fleet's name, the second chunk of every key.
+    pub fleet: String,
+    /// Where to listen or connect.
+    pub endpoints: Endpoints,
+    /// Pipeline parameters; the detailed cadence is `segment.recluster_every_ms`.
+    pub config: Config,
+    /// Timely arguments (`-w`); empty means one worker.
+    pub timely_args: Vec<String>,
+    /// A robot silent this long no longer holds the frontier.
+    pub idle_timeout: Duration,
+    /// Stop once robots were seen and then, this long, none held a token and nothing
+    /// came.
+    pub until_idle: Option<Duration>,
+    /// Messages a robot may have waiting before more of its messages are dropped.
+    pub queue_per_robot: usize,
+    /// Append every input to this MCAP input log.
+    pub log: Option<PathBuf>,
+    /// Rebuild the state from this input log first.
+    pub resume: Option<PathBuf>,
+}
+
+impl ServeOptions {
+    /// Defaults for `fleet` on `endpoints`: 10 s idle timeout, no stop on idle.
+    pub fn new(fleet: &str, endpoints: Endpoints, config: Config) -> Self {
+        Self {
+            fleet: fleet.to_string(),
+            endpoints,
+            config,
+            timely_args: Vec::new(),
+            idle_timeout: Duration::from_secs(10),
+            until_idle: None,
+            queue_per_robot: 10_000,
+            log: None,
+            resume: None,
+        }
+    }
+}
+
+/// What a serve run produced.
+#[derive(Debug)]
+pub struct ServeOutput {
+    /// The pipeline's output: final plan, revisions, counts.
+    pub run: RunOutput,
+    /// The plan as served (every published revision applied); equals `run.plan`.
+    pub served: Plan,
+    /// Revisions published.
+    pub published: u64,
+    /// Per robot: read = accepted + rejected, by reason.
+    pub per_robot: Vec<(String, RejectCounts)>,
+    /// Messages on keys naming no robot.
+    pub unknown_key: RejectCounts,
+    /// Joins and leaves.
+    pub presence: Vec<PresenceEvent>,
+    /// Entries taken from the input log given to `--resume`.
+    pub resumed: u64,
+}
+
+/// What the Zenoh callbacks hand to the dataflow's thread.
+enum Inbound {
+    Message { key: String, payload: Vec<u8> },
+    Join(String),
+    Leave(String),
+}
+
+/// Per-robot queue bound, shared by the callback (which counts up and drops) and
+/// the source (which counts down and reports the drops).
+#[derive(Default)]
+struct Queues {
+    waiting: HashMap<String, usize>,
+    dropped: HashMap<String, u64>,
+}
+
+/// The plan as served: what a snapshot holds.
+struct ServedState {
+    seq: u64,
+    complete: bool,
+    frontier_ns: i64,
+    plan: Plan,
+    presence: Vec<PresenceEvent>,
+}
+
+/// The run's [`LiveSink`]: numbers, applies and publishes revisions and progress.
+pub struct Published {
+    state: Arc<Mutex<ServedState>>,
+    revisions: Publisher<'static>,
+    progress: Publisher<'static>,
+}
+
+impl Published {
+    fn publish(&self, publisher: &Publisher<'static>, body: Vec<u8>) {
+        // A subscriber that cannot keep up makes the server wait rather than miss a
+        // revision; one that misses some anyway sees a gap in `seq` and resyncs.
+        let _ = publisher.put(body).wait();
+    }
+}
+
+impl LiveSink for Published {
+    fn revision(&self, revision: &Revision) {
+        let Ok(mut state) = self.state.lock() else {
+            return;
+        };
+        state.seq += 1;
+        state.plan.apply(revision);
+        state.frontier_ns = state.frontier_ns.max(revision.t_ns);
+        let msg = RevisionMessage {
+            seq: state.seq,
+            frontier_ns: revision.t_ns,
+            t_ns: revision.t_ns,
+            retracted: revision.retracted.clone(),
+            added: revision.added.clone(),
+        };
+        if let Ok(body) = serde_json::to_vec(&msg) {
+            self.publish(&self.revisions, body);
+        }
+    }
+
+    fn progress(&self, frontier_ms: Option<u64>) {
+        let Ok(mut state) = self.state.lock() else {
+            return;
+        };
+        if let Some(ms) = frontier_ms {
+            state.frontier_ns = state
+                .frontier_ns
+                .max(i64::try_from(ms.saturating_mul(1_000_000)).unwrap_or(i64::MAX));
+        }
+        state.complete |= frontier_ms.is_none();
+        let msg = ProgressMessage {
+            seq: state.seq,
+            frontier_ns: state.frontier_ns,
+            complete: state.complete,
+        };
+        if let Ok(body) = serde_json::to_vec(&msg) {
+            self.publish(&self.progress, body);
+        }
+    }
+}
+
+/// The live input as a pipeline source: blocks on the queue, at most a few
+/// milliseconds at a time, so that the dataflow steps while the fleet is quiet.
+struct LiveSource {
+    keys: FleetKeys,
+    rx: Receiver<Inbound>,
+    queues: Arc<Mutex<Queues>>,
+    ingest: Arc<Mutex<Ingest>>,
+    served: Arc<Mutex<ServedState>>,
+    pending: VecDeque<SourceItem>,
+    scratch: Vec<SourceItem>,
+    stop: Arc<AtomicBool>,
+    until_idle: Option<Duration>,
+    log: Option<InputLog>,
+}
+
+/// How long the source waits for a message before it lets the dataflow step.
+const POLL: Duration = Duration::from_millis(5);
+
+impl LiveSource {
+    fn take(&mut self, inbound: Inbound) {
+        let now = Instant::now();
+        let Ok(mut ingest) = self.ingest.lock() else {
+            return;
+        };
+        match inbound {
+            Inbound::Message { key, payload } => {
+                let robot = self.keys.robot_of(&key).map(str::to_string);
+                if let Some(r) = &robot {
+                    if let Ok(mut q) = self.queues.lock() {
+                        if let Some(n) = q.waiting.get_mut(r) {
+                            *n = n.saturating_sub(1);
+                        }
+                    }
+                }
+                let entry = LogEntry::Message { robot, payload };
+                let accepted = feed(&entry, &mut ingest, now, &mut self.scratch);
+                if let Some(log) = &mut self.log {
+                    log.append(&entry, accepted);
+                }
+            }
+            Inbound::Join(robot) => {
+                let entry = LogEntry::Presence { robot, up: true };
+                feed(&entry, &mut ingest, now, &mut self.scratch);
+                if let Some(log) = &mut self.log {
+                    log.append(&entry, None);
+                }
+            }
+            Inbound::Leave(robot) => {
+                let entry = LogEntry::Presence { robot, up: false };
+                feed(&entry, &mut ingest, now, &mut self.scratch);
+                if let Some(log) = &mut self.log {
+                    log.append(&entry, None);
+                }
+            }
+        }
+        self.pending.extend(self.scratch.drain(..));
+    }
+
+    fn housekeeping(&mut self) -> bool {
+        let now = Instant::now();
+        let drops: Vec<(String, u64)> = match self.queues.lock() {
+            Ok(mut q) => q.dropped.drain().collect(),
+            Err(_) => Vec::new(),
+        };
+        let Ok(mut ingest) = self.ingest.lock() else {
+            return true;
+        };
+        for (robot, n) in drops {
+            ingest.dropped(&robot, n, &mut self.scratch);
+        }
+        ingest.tick(now, &mut self.scratch);
+        if let Ok(mut s) = self.served.lock() {
+            s.presence = ingest.presence().to_vec();
+        }
+        if let Some(log) = &mut self.log {
+            log.flush_if_due();
+        }
+        self.pending.extend(self.scratch.drain(..));
+        let idle = self.until_idle.is_some_and(|q| ingest.idle_for(q, now));
+        idle || self.stop.load(Ordering::Relaxed)
+    }
+}
+
+impl Iterator for LiveSource {
+    type Item = SourceItem;
+
+    fn next(&mut self) -> Option<SourceItem> {
+        loop {
+            if let Some(item) = self.pending.pop_front() {
+                return Some(item);
+            }
+            match self.rx.recv_timeout(POLL) {
+                Ok(inbound) => {
+                    self.take(inbound);
+                    // Take whatever else is waiting before the dataflow steps.
+                    while let Ok(more) = self.rx.try_recv() {
+                        self.take(more);
+                    }
+                    if self.housekeeping() {
+                        return self.finish();
+                    }
+                }
+                Err(RecvTimeoutError::Timeout) => {
+                    if self.housekeeping() {
+                        return self.finish();
+                    }
+                    if self.pending.is_empty() {
+                        return Some(SourceItem::Idle);
+                    }
+                }
+                Err(RecvTimeoutError::Disconnected) => return self.finish(),
+            }
+        }
+    }
+}
+
+impl LiveSource {
+    fn finish(&mut self) -> Option<SourceItem> {
+        if let Some(log) = self.log.take() {
+            log.close();
+        }
+        self.pending.pop_front()
+    }
+}
+
+/// Declares the callbacks that feed `tx`: observations (bounded per robot) and
+/// tokens (with history: the robots already up come first).
+fn listen(
+    session: &Session,
+    keys: &FleetKeys,
+    tx: Sender<Inbound>,
+    queues: Arc<Mutex<Queues>>,
+    bound: usize,
+) -> anyhow::Result<(zenoh::pubsub::Subscriber<()>, zenoh::pubsub::Subscriber<()>)> {
+    let obs_tx = tx.clone();
+    let obs_keys = keys.clone();
+    let observations = session
+        .declare_subscriber(keys.observations())
+        .callback(move |sample| {
+            let key = sample.key_expr().as_str().to_string();
+            if let Some(robot) = obs_keys.robot_of(&key) {
+                let Ok(mut q) = queues.lock() else { return };
+                let waiting = q.waiting.entry(robot.to_string()).or_default();
+                if *waiting >= bound {
+                    *q.dropped.entry(robot.to_string()).or_default() += 1;
+                    return;
+                }
+                *waiting += 1;
+            }
+            let _ = obs_tx.send(Inbound::Message {
+                key,
+                payload: sample.payload().to_bytes().into_owned(),
+            });
+        })
+        .wait()
+        .map_err(|e| anyhow::anyhow!("cannot subscribe to {}: {e}", keys.observations()))?;
+    let token_keys = keys.clone();
+    let tokens = session
+        .liveliness()
+        .declare_subscriber(keys.tokens())
+        .history(true)
+        .callback(move |sample| {
+            let Some(robot) = token_keys.robot_of(sample.key_expr().as_str()) else {
+                return;
+            };
+            let robot = robot.to_string();
+            let _ = tx.send(match sample.kind() {
+                SampleKind::Put => Inbound::Join(robot),
+                SampleKind::Delete => Inbound::Leave(robot),
+            });
+        })
+        .wait()
+        .map_err(|e| anyhow::anyhow!("cannot follow the tokens {}: {e}", keys.tokens()))?;
+    Ok((observations, tokens))
+}
+
+/// Runs the service until `stop` is set (SIGINT, SIGTERM) or the fleet has been idle
+/// for `until_idle`, and returns what it produced.
+pub fn serve(options: ServeOptions, stop: Arc<AtomicBool>) -> anyhow::Result<ServeOutput> {
+    let keys = FleetKeys::new(&options.fleet)?;
+    let session = options.endpoints.open()?;
+    let state = Arc::new(Mutex::new(ServedState {
+        seq: 0,
+        complete: false,
+        frontier_ns: 0,
+        plan: Plan::empty(),
+        presence: Vec::new(),
+    }));
+    let declare = |key: String| {
+        session
+            .declare_publisher(key.clone())
+            .congestion_control(CongestionControl::Block)
+            .wait()
+            .map_err(|e| anyhow::anyhow!("cannot publish on {key}: {e}"))
+    };
+    let sink = Arc::new(Published {
+        state: Arc::clone(&state),
+        revisions: declare(keys.revisions())?,
+        progress: declare(keys.progress())?,
+    });
+
+    let ingest = Arc::new(Mutex::new(Ingest::new(options.idle_timeout)));
+    let (tx, rx) = std::sync::mpsc::channel();
+    // A resumed server first takes the log's complete prefix, judging each entry as
+    // the first server did, and writes it again into the new log.
+    let mut log = match &options.log {
+        Some(path) => Some(InputLog::create(path, &keys, options.config.task.as_ref())?),
+        None => None,
+    };
+    let mut pending = VecDeque::new();
+    let mut resumed = 0;
+    if let Some(path) = &options.resume {
+        let prefix = read_log(path)?;
+        resumed = prefix.len() as u64;
+        let mut ing = ingest
+            .lock()
+            .map_err(|_| anyhow::anyhow!("ingest state poisoned"))?;
+        let mut items = Vec::new();
+        let now = Instant::now();
+        for entry in &prefix {
+            let accepted = feed(entry, &mut ing, now, &mut items);
+            if let Some(log) = &mut log {
+                log.append(entry, accepted);
+            }
+        }
+        pending.extend(items);
+    }
+    if let Some(log) = &mut log {
+        log.commit()?;
+    }
+    let queues = Arc::new(Mutex::new(Queues::default()));
+    let (_observations, _tokens) = listen(
+        &session,
+        &keys,
+        tx,
+        Arc::clone(&queues),
+        options.queue_per_robot.max(1),
+    )?;
+    // The snapshot is declared last: a client that gets an answer knows the server
+    // already listens for observations.
+    let snap_state = Arc::clone(&state);
+    let snap_key = keys.snapshot();
+    let _snapshot = session
+        .declare_queryable(keys.snapshot())
+        .callback(move |query| {
+            let body = match snap_state.lock() {
+                Ok(s) => serde_json::to_vec(&SnapshotMessage {
+                    seq: s.seq,
+                    frontier_ns: s.frontier_ns,
+                    complete: s.complete,
+                    plan: s.plan.clone(),
+                    presence: s.presence.clone(),
+                }),
+                Err(_) => return,
+            };
+            if let Ok(body) = body {
+                let _ = query.reply(snap_key.clone(), body).wait();
+            }
+        })
+        .wait()
+        .map_err(|e| anyhow::anyhow!("cannot answer {}: {e}", keys.snapshot()))?;
+
+    let source = LiveSource {
+        keys: keys.clone(),
+        rx,
+        queues,
+        ingest: Arc::clone(&ingest),
+        served: Arc::clone(&state),
+        pending,
+        scratch: Vec::new(),
+        stop,
+        until_idle: options.until_idle,
+        log,
+    };
+    let out = run(
+        source,
+        RunOptions {
+            config: options.config.clone(),
+            timely_args: options.timely_args.clone(),
+            live: Some(sink.clone() as Arc<dyn LiveSink>),
+            ..RunOptions::default()
+        },
+    )
+    .context("the pipeline failed")?;
+    let (served, published) = {
+        let s = state
+            .lock()
+            .map_err(|_| anyhow::anyhow!("served plan poisoned"))?;
+        (s.plan.clone(), s.seq)
+    };
+    let ingest = ingest
+        .lock()
+        .map_err(|_| anyhow::anyhow!("ingest state poisoned"))?;
+    // The last revisions and the final progress marker are on their way out.
+    std::thread::sleep(Duration::from_millis(300));
+    let _ = session.close().wait();
+    Ok(ServeOutput {
+        run: out,
+        served,
+        published,
+        per_robot: ingest
+            .counts()
+            .iter()
+            .map(|(r, c)| (r.clone(), c.clone()))
+            .collect(),
+        unknown_key: ingest.unknown_key().clone(),
+        presence: ingest.presence().to_vec(),
+        resumed,
+    })
+}

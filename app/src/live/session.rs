@@ -1,0 +1,73 @@
+//! Opening a Zenoh session with explicit endpoints: TCP, peer mode, no multicast
+//! scouting unless asked for.
+
+use anyhow::Context;
+use zenoh::{Session, Wait};
+
+/// How a process reaches the Zenoh network.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct Endpoints {
+    /// Endpoints to listen on, e.g. `tcp/127.0.0.1:7447`.
+    pub listen: Vec<String>,
+    /// Endpoints (peers or routers) to connect to.
+    pub connect: Vec<String>,
+    /// Discover peers by multicast scouting too.
+    pub multicast: bool,
+}
+
+impl Endpoints {
+    /// Listen on one endpoint.
+    pub fn listen(endpoint: &str) -> Self {
+        Self {
+            listen: vec![endpoint.to_string()],
+            ..Self::default()
+        }
+    }
+
+    /// Connect to one endpoint.
+    pub fn connect(endpoint: &str) -> Self {
+        Self {
+            connect: vec![endpoint.to_string()],
+            ..Self::default()
+        }
+    }
+
+    /// Opens a session.
+    pub fn open(&self) -> anyhow::Result<Session> {
+        let mut config = zenoh::Config::default();
+        let set = |config: &mut zenoh::Config, key: &str, value: String| {
+            config
+                .insert_json5(key, &value)
+                .map_err(|e| anyhow::anyhow!("zenoh configuration {key} = {value}: {e}"))
+        };
+        set(&mut config, "mode", "\"peer\"".into())?;
+        set(
+            &mut config,
+            "scouting/multicast/enabled",
+            self.multicast.to_string(),
+        )?;
+        set(
+            &mut config,
+            "listen/endpoints",
+            serde_json::to_string(&self.listen)?,
+        )?;
+        set(
+            &mut config,
+            "connect/endpoints",
+            serde_json::to_string(&self.connect)?,
+        )?;
+        // A listener that cannot bind is an error at once, not a retry loop.
+        if !self.listen.is_empty() {
+            set(&mut config, "listen/exit_on_failure", "true".into())?;
+        }
+        zenoh::open(config)
+            .wait()
+            .map_err(|e| anyhow::anyhow!("{e}"))
+            .with_context(|| {
+                format!(
+                    "cannot open a Zenoh session (listen {:?}, connect {:?})",
+                    self.listen, self.connect
+                )
+            })
+    }
+}

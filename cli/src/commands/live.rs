@@ -181,7 +181,7 @@ fn serve_summary(out: &ServeOutput, config: &jointplan_dataflows::Config, worker
     let _ = writeln!(s, "  presence:");
     for p in &out.presence {
         let at = p.t_ns.map_or("before any observation".to_string(), |t| {
-            format!("{:.1} s", (t - out.run.plan.start_ns) as f64 * 1e-9)
+            format!("at {:.1} s", (t - out.run.plan.start_ns) as f64 * 1e-9)
         });
         let what = match p.event {
             Presence::Join => "joined",
@@ -191,7 +191,7 @@ fn serve_summary(out: &ServeOutput, config: &jointplan_dataflows::Config, worker
             .cause
             .as_deref()
             .map_or(String::new(), |c| format!(" ({c})"));
-        let _ = writeln!(s, "    {:<12} {what} at {at}{cause}", p.robot);
+        let _ = writeln!(s, "    {:<12} {what} {at}{cause}", p.robot);
     }
     s
 }

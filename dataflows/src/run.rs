@@ -41,8 +41,9 @@ pub enum SourceItem {
     Observation(Observation),
     /// A record the reader could not accept.
     Rejected(RejectReason),
-    /// Live input ([`RunOptions::live`]): no observation earlier than this time, ns,
-    /// will come; the records buffered up to it enter the dataflow.
+    /// Live input ([`RunOptions::live`]): no observation in this time's millisecond
+    /// (ns) or before will come; the records buffered up to it enter the dataflow, and
+    /// the input moves past its millisecond.
     Frontier(i64),
     /// Live input: nothing arrived for a moment; the dataflow takes a step, so that
     /// work in flight (a re-clustering on its thread) reaches the output.
@@ -383,8 +384,14 @@ where
                         continue;
                     }
                     SourceItem::Frontier(t_ns) => {
+                        // Nothing in the frontier's millisecond or before will come: the
+                        // input moves past it, so that its revisions go out now, not when
+                        // the next record comes.
                         let upto = u64::try_from(t_ns / 1_000_000).unwrap_or(0);
                         release(upto, &mut buffer, &mut input, worker);
+                        if *input.time() <= upto {
+                            input.advance_to(upto + 1);
+                        }
                         report_progress(worker);
                         continue;
                     }

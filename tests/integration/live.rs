@@ -318,7 +318,11 @@ fn a_served_run_resumed_from_its_input_log_rebuilds_the_plan_and_replays_to_it()
     let log = dir.path().join("input.mcap");
     // First part: the server logs the first half of the run, then stops (its session
     // ends as a crash would end it: the robots' tokens are still up).
-    let half = observations.len() / 2;
+    // Split between two ticks: the first server sees whole ticks only.
+    let mut half = observations.len() / 2;
+    while observations[half - 1].t_ns == observations[half].t_ns {
+        half += 1;
+    }
     let at = endpoint();
     let stop = Arc::new(AtomicBool::new(false));
     let first = {

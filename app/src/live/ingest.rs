@@ -31,6 +31,11 @@ struct RobotState {
 }
 
 /// The per-robot ledger and the live frontier.
+///
+/// The frontier promises that nothing in its millisecond or before will come. It is
+/// the minimum over active robots of their last time stamp: each robot's next record
+/// is later than its last, so only a robot sending twice within one millisecond, or
+/// one coming back after the others moved on, can fall behind it (counted as late).
 #[derive(Debug)]
 pub struct Ingest {
     idle_timeout: Duration,
@@ -115,10 +120,11 @@ impl Ingest {
                 what: "negative time stamp".into(),
             });
         }
-        // The dataflow's time is milliseconds: a record in the millisecond the frontier
-        // is in may still enter, one before it may not.
+        // The dataflow's time is milliseconds, and a frontier closes its millisecond: a
+        // record in it or before it is late (a robot that sends twice within one
+        // millisecond loses the second).
         if let Some(f) = self.frontier_ns {
-            if obs.t_ns / 1_000_000 < f / 1_000_000 {
+            if obs.t_ns / 1_000_000 <= f / 1_000_000 {
                 return Err(RejectReason::Late);
             }
         }
@@ -335,8 +341,10 @@ mod tests {
         let t0 = Instant::now();
         let mut ing = Ingest::new(Duration::from_secs(1));
         let mut out = Vec::new();
+        // Without tokens, the first record of a robot makes it join: b's first comes
+        // after a's millisecond has closed.
         ing.message(Some("a"), &obs("a", 1_000_000), t0, &mut out);
-        ing.message(Some("b"), &obs("b", 1_000_000), t0, &mut out);
+        ing.message(Some("b"), &obs("b", 2_000_000), t0, &mut out);
         ing.message(
             Some("a"),
             &obs("a", 7_000_000),

@@ -152,8 +152,15 @@ pub fn publish(
             if s.join {
                 if !tokens.contains_key(&s.robot) {
                     tokens.insert(s.robot.clone(), declare_token(&session, &keys, &s.robot)?);
+                    // A robot's token is up before its first message: the server then
+                    // holds the frontier for it instead of letting the others close
+                    // the millisecond it is about to send in.
+                    std::thread::sleep(Duration::from_millis(100));
                 }
             } else if let Some(token) = tokens.remove(&s.robot) {
+                // Its last messages leave before its token does (Zenoh may deliver
+                // the token's end ahead of data still queued).
+                std::thread::sleep(Duration::from_millis(100));
                 let _ = token.undeclare().wait();
             }
             next += 1;

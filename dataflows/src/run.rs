@@ -160,6 +160,10 @@ const STEP_EVERY_ADVANCES_WITH_CADENCE: u64 = 4;
 type BoxedSource = Box<dyn Iterator<Item = SourceItem> + Send>;
 type SharedSource = Arc<Mutex<Option<BoxedSource>>>;
 
+/// A live run steps the dataflow at most this many times after each input frontier
+/// for its output to catch up.
+const LIVE_CATCH_UP_STEPS: usize = 64;
+
 /// Items per chunk that the reader thread hands to worker 0.
 const PREFETCH_CHUNK: usize = 256;
 
@@ -366,9 +370,18 @@ where
             };
             let live = options.live.clone();
             let mut reported: Option<u64> = None;
-            let mut report_progress = |worker: &mut timely::worker::Worker| {
+            let mut report_progress = |worker: &mut timely::worker::Worker, upto: u64| {
                 if let Some(sink) = &live {
-                    worker.step();
+                    // Progress crosses the pipeline's operators over several steps:
+                    // step until the output has caught up (bounded, since a
+                    // re-clustering on its thread may hold it back; the source's next
+                    // idle poll steps again).
+                    for _ in 0..LIVE_CATCH_UP_STEPS {
+                        worker.step();
+                        if !probe.less_equal(&upto) {
+                            break;
+                        }
+                    }
                     let now = probe.with_frontier(|f| f.first().copied());
                     if now.is_some() && now != reported {
                         reported = now;
@@ -392,11 +405,11 @@ where
                         if *input.time() <= upto {
                             input.advance_to(upto + 1);
                         }
-                        report_progress(worker);
+                        report_progress(worker, *input.time() - 1);
                         continue;
                     }
                     SourceItem::Idle => {
-                        report_progress(worker);
+                        report_progress(worker, input.time().saturating_sub(1));
                         continue;
                     }
                 };

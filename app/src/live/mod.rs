@@ -20,6 +20,7 @@
 //! includes, so a supervisor that takes it and then applies every later revision
 //! holds the plan of one that watched from the start.
 
+pub mod bench;
 pub mod ingest;
 pub mod keys;
 pub mod log;

@@ -69,6 +69,10 @@ pub struct PublishReport {
     pub sent: BTreeMap<String, u64>,
     /// Observations not sent because their robot was away, per robot.
     pub away: BTreeMap<String, u64>,
+    /// Per time stamp sent, ns, when its last observation was sent.
+    pub sent_at: BTreeMap<i64, Instant>,
+    /// Bytes of observations sent.
+    pub bytes: u64,
 }
 
 /// Waits until a `serve` of `keys` answers its snapshot queryable.
@@ -177,10 +181,13 @@ pub fn publish(
             continue;
         }
         if let Some(p) = publishers.get(&obs.robot) {
-            p.put(observation_to_json(obs)).wait().map_err(|e| {
+            let body = observation_to_json(obs);
+            report.bytes += body.len() as u64;
+            p.put(body).wait().map_err(|e| {
                 anyhow::anyhow!("cannot send on {}: {e}", keys.observation(&obs.robot))
             })?;
             *report.sent.entry(obs.robot.clone()).or_default() += 1;
+            report.sent_at.insert(obs.t_ns, Instant::now());
         }
     }
     // Let the last messages leave before the robots do.

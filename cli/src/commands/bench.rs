@@ -55,6 +55,79 @@ pub struct Args {
     /// wall time, event time per wall time, and the process's peak memory so far.
     #[arg(long, value_delimiter = ',', value_name = "N,...")]
     pub fleets: Vec<usize>,
+    /// Live: fleet sizes to play at real time through `serve` and a publisher over
+    /// loopback Zenoh, each with every `--cadences` value: sparse latency p50/p99,
+    /// detailed staleness, bytes per second per channel, CPU.
+    #[arg(long, value_delimiter = ',', value_name = "N,...")]
+    pub live: Vec<usize>,
+    /// Live: detailed cadences to sweep, seconds of event time.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        value_name = "S,...",
+        default_value = "1,2,3,4,5,10"
+    )]
+    pub cadences: Vec<f64>,
+    /// Live: event seconds played per configuration (at real time).
+    #[arg(long, value_name = "S", default_value_t = 30.0)]
+    pub live_seconds: f64,
+}
+
+/// Plays each fleet size with each cadence through `serve` over loopback Zenoh and
+/// prints one row per configuration.
+fn bench_live(sizes: &[usize], cadences: &[f64], seconds: f64, seed: u64) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        seconds.is_finite() && seconds > 0.0,
+        "--live-seconds must be > 0"
+    );
+    println!(
+        "\n-- live: serve + publisher over loopback Zenoh, simulated fleets at real time, {seconds} s each"
+    );
+    println!(
+        "{:>6} {:>8} {:>7} {:>9} {:>9} {:>7} {:>10} {:>11} {:>10} {:>10} {:>5}",
+        "robots",
+        "cadence",
+        "ticks",
+        "p50 ms",
+        "p99 ms",
+        "reclus",
+        "reclus ms",
+        "stale ms",
+        "obs B/s",
+        "rev B/s",
+        "cpu"
+    );
+    for &n in sizes {
+        for &c in cadences {
+            anyhow::ensure!(c.is_finite() && c > 0.0, "--cadences must be > 0");
+            let port = std::net::TcpListener::bind("127.0.0.1:0")
+                .and_then(|l| l.local_addr())
+                .context("no free loopback port")?
+                .port();
+            let row = jointplan_app::live::bench::bench_live(
+                n,
+                c,
+                seconds,
+                seed,
+                &format!("tcp/127.0.0.1:{port}"),
+            )?;
+            println!(
+                "{:>6} {:>7}s {:>7} {:>9.2} {:>9.2} {:>7} {:>10.1} {:>11.0} {:>10.0} {:>10.0} {:>5.2}",
+                row.robots,
+                row.cadence_s,
+                row.ticks,
+                row.sparse_p50_ms,
+                row.sparse_p99_ms,
+                row.reclusterings,
+                row.recluster_mean_ms,
+                row.detailed_staleness_ms,
+                row.observation_bytes_per_s,
+                row.revision_bytes_per_s,
+                row.cpu
+            );
+        }
+    }
+    Ok(())
 }
 
 /// The process's peak resident memory so far, MiB (Linux `VmHWM`; `None` elsewhere).
@@ -221,6 +294,9 @@ fn throughput(
 
 /// Runs `jointplan bench`.
 pub fn run(args: Args) -> anyhow::Result<()> {
+    if !args.live.is_empty() {
+        return bench_live(&args.live, &args.cadences, args.live_seconds, args.seed);
+    }
     let config = Config {
         task: None,
         ..Config::default()

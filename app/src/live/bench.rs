@@ -1,0 +1,198 @@
+//! `jointplan bench --live`: serve and a publisher over loopback Zenoh, in one
+//! process, a simulated fleet played at real time; the sparse latency and what the
+//! detailed cadence costs. Reports; asserts nothing.
+//!
+//! - **Sparse latency** of a tick: from the moment its last observation is sent to
+//!   the moment a progress marker past it arrives at a subscriber (its revisions
+//!   were published before the marker).
+//! - **Detailed staleness**: how old the clustering a supervisor sees is, on
+//!   average: half the cadence (in event time, played at real time) plus the mean
+//!   wall time of one re-clustering.
+//! - Bytes per second on the observation and revision channels, and the process's
+//!   CPU seconds per wall second over the run (server, publisher and subscriber).
+
+use std::sync::atomic::AtomicBool;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use jointplan_dataflows::Config;
+use jointplan_datasets::sim::{simulate, SimConfig};
+use zenoh::Wait;
+
+use super::keys::FleetKeys;
+use super::messages::ProgressMessage;
+use super::publish::{publish, PublishOptions};
+use super::serve::{serve, ServeOptions};
+use super::session::Endpoints;
+
+/// One measured configuration.
+#[derive(Clone, Debug)]
+pub struct LiveBenchRow {
+    /// Robots in the fleet.
+    pub robots: usize,
+    /// Detailed cadence, s of event time.
+    pub cadence_s: f64,
+    /// Event seconds played.
+    pub seconds: f64,
+    /// Observations sent.
+    pub observations: u64,
+    /// Ticks whose latency was measured.
+    pub ticks: usize,
+    /// Sparse latency, ms: median and 99th percentile.
+    pub sparse_p50_ms: f64,
+    /// See `sparse_p50_ms`.
+    pub sparse_p99_ms: f64,
+    /// Re-clusterings run, and their mean wall time, ms.
+    pub reclusterings: u64,
+    /// See `reclusterings`.
+    pub recluster_mean_ms: f64,
+    /// Mean age of the clustering a supervisor sees, ms.
+    pub detailed_staleness_ms: f64,
+    /// Observation channel, bytes per wall second.
+    pub observation_bytes_per_s: f64,
+    /// Revision channel, bytes per wall second.
+    pub revision_bytes_per_s: f64,
+    /// CPU seconds per wall second of the whole process.
+    pub cpu: f64,
+}
+
+/// CPU seconds of this process so far (Linux: `/proc/self/stat`).
+fn cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    let rest = stat.rsplit_once(')')?.1;
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let utime: f64 = fields.get(11)?.parse().ok()?;
+    let stime: f64 = fields.get(12)?.parse().ok()?;
+    Some((utime + stime) / 100.0)
+}
+
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let i = ((sorted.len() - 1) as f64 * p).round() as usize;
+    sorted[i.min(sorted.len() - 1)]
+}
+
+/// Plays `seconds` of a simulated fleet of `robots` at real time through `serve`
+/// with the detailed cadence `cadence_s`, on `endpoint`.
+pub fn bench_live(
+    robots: usize,
+    cadence_s: f64,
+    seconds: f64,
+    seed: u64,
+    endpoint: &str,
+) -> anyhow::Result<LiveBenchRow> {
+    let sim = simulate(&SimConfig::team(robots, (robots / 2).max(1), seed))
+        .with_context(|| format!("simulating {robots} robots"))?;
+    let t0 = sim.observations.first().map_or(0, |o| o.t_ns);
+    let until = t0 + (seconds * 1e9) as i64;
+    let observations: Vec<_> = sim
+        .observations
+        .into_iter()
+        .filter(|o| o.t_ns < until)
+        .collect();
+    let fleet = format!("bench{robots}x{}", (cadence_s * 1000.0) as u64);
+    let keys = FleetKeys::new(&fleet)?;
+    let mut config = Config {
+        task: Some(sim.task),
+        ..Config::default()
+    };
+    config.segment.recluster_every_ms = Some((cadence_s * 1000.0).round() as u64);
+    let mut options = ServeOptions::new(&fleet, Endpoints::listen(endpoint), config);
+    options.until_idle = Some(Duration::from_millis(800));
+    let server = std::thread::spawn(move || serve(options, Arc::new(AtomicBool::new(false))));
+
+    // A subscriber beside the publisher: when each progress marker arrives, and the
+    // bytes of the revisions.
+    let session = Endpoints::connect(endpoint).open()?;
+    let progress: Arc<Mutex<Vec<(Instant, i64)>>> = Arc::default();
+    let revision_bytes: Arc<Mutex<u64>> = Arc::default();
+    let p = Arc::clone(&progress);
+    let _progress = session
+        .declare_subscriber(keys.progress())
+        .callback(move |sample| {
+            let now = Instant::now();
+            if let Ok(m) = serde_json::from_slice::<ProgressMessage>(&sample.payload().to_bytes()) {
+                if let Ok(mut p) = p.lock() {
+                    p.push((now, m.frontier_ns));
+                }
+            }
+        })
+        .wait()
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let b = Arc::clone(&revision_bytes);
+    let _revisions = session
+        .declare_subscriber(keys.revisions())
+        .callback(move |sample| {
+            if let Ok(mut b) = b.lock() {
+                *b += sample.payload().len() as u64;
+            }
+        })
+        .wait()
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+
+    let cpu0 = cpu_seconds();
+    let wall0 = Instant::now();
+    let report = publish(
+        observations,
+        &PublishOptions {
+            fleet: fleet.clone(),
+            endpoints: Endpoints::connect(endpoint),
+            speed: 1.0,
+            script: Vec::new(),
+            wait_for_server: Duration::from_secs(30),
+        },
+        Arc::new(AtomicBool::new(false)),
+    )?;
+    let out = server
+        .join()
+        .map_err(|_| anyhow::anyhow!("the server thread panicked"))??;
+    let wall = wall0.elapsed().as_secs_f64();
+    let cpu = match (cpu0, cpu_seconds()) {
+        (Some(a), Some(b)) => (b - a) / wall,
+        _ => f64::NAN,
+    };
+    let _ = session.close().wait();
+
+    let progress = progress
+        .lock()
+        .map_err(|_| anyhow::anyhow!("progress poisoned"))?
+        .clone();
+    let mut latencies: Vec<f64> = Vec::new();
+    let mut i = 0usize;
+    for (&t_ns, &sent) in &report.sent_at {
+        while i < progress.len() && progress[i].1 <= t_ns {
+            i += 1;
+        }
+        if let Some(&(arrived, _)) = progress.get(i) {
+            latencies.push(arrived.saturating_duration_since(sent).as_secs_f64() * 1e3);
+        }
+    }
+    latencies.sort_by(f64::total_cmp);
+    let reclusterings = out.run.stats.reclusterings;
+    let recluster_mean_ms = if reclusterings > 0 {
+        out.run.stats.recluster_wall_ns as f64 * 1e-6 / reclusterings as f64
+    } else {
+        0.0
+    };
+    let revision_bytes = *revision_bytes
+        .lock()
+        .map_err(|_| anyhow::anyhow!("bytes poisoned"))?;
+    Ok(LiveBenchRow {
+        robots,
+        cadence_s,
+        seconds,
+        observations: report.sent.values().sum(),
+        ticks: latencies.len(),
+        sparse_p50_ms: percentile(&latencies, 0.5),
+        sparse_p99_ms: percentile(&latencies, 0.99),
+        reclusterings,
+        recluster_mean_ms,
+        detailed_staleness_ms: cadence_s * 500.0 + recluster_mean_ms,
+        observation_bytes_per_s: report.bytes as f64 / wall,
+        revision_bytes_per_s: revision_bytes as f64 / wall,
+        cpu,
+    })
+}

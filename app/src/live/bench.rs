@@ -143,6 +143,7 @@ pub fn bench_live(
             speed: 1.0,
             script: Vec::new(),
             wait_for_server: Duration::from_secs(30),
+            hold: Duration::from_secs(5),
         },
         Arc::new(AtomicBool::new(false)),
     )?;

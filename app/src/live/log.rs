@@ -8,8 +8,8 @@
 //! observations skip; token changes go on `/jointplan/presence` (`{"robot", "up"}`).
 //! The file's order is the order of arrival, and [`read_log`] reads it in that order,
 //! so that a resumed server judges every message as the first one did. Messages
-//! dropped because a robot's queue was full never reach the log. Chunks are small and finished at least once a second, so
-//! after a crash the file holds every message up to about a second before it.
+//! dropped because a robot's queue was full never reach the log. Chunks are small and finished every 50 ms, so after a crash
+//! the file holds every message up to about 50 ms before it.
 //! `serve --resume LOG` reads the complete prefix ([`read_log`]), and with
 //! `--log LOG` writes it again, atomically, before it goes on appending.
 
@@ -41,8 +41,9 @@ const REJECTED_PREFIX: &str = "/jointplan/rejected/";
 const PRESENCE_TOPIC: &str = "/jointplan/presence";
 /// Chunks are finished at this size or after [`FLUSH_EVERY`], whichever comes first.
 const CHUNK_BYTES: u64 = 64 * 1024;
-/// The longest a received message stays only in memory.
-const FLUSH_EVERY: Duration = Duration::from_secs(1);
+/// The longest a received message stays only in memory (a chunk is finished at the
+/// first housekeeping pass after this; a small chunk costs tens of bytes).
+const FLUSH_EVERY: Duration = Duration::from_millis(50);
 
 /// One entry of the log.
 #[derive(Clone, Debug, PartialEq, Eq)]

@@ -60,6 +60,9 @@ pub struct PublishOptions {
     pub script: Vec<Scripted>,
     /// How long to wait for `serve` to answer before giving up.
     pub wait_for_server: Duration,
+    /// While no server subscribes (it crashed and is being restarted), a robot holds
+    /// its next message up to this long before sending it anyway.
+    pub hold: Duration,
 }
 
 /// What `publish` sent.
@@ -73,6 +76,8 @@ pub struct PublishReport {
     pub sent_at: BTreeMap<i64, Instant>,
     /// Bytes of observations sent.
     pub bytes: u64,
+    /// Messages held back because no server subscribed.
+    pub held: u64,
 }
 
 /// Waits until a `serve` of `keys` answers its snapshot queryable.
@@ -181,6 +186,16 @@ pub fn publish(
             continue;
         }
         if let Some(p) = publishers.get(&obs.robot) {
+            let since = Instant::now();
+            let mut held = false;
+            while since.elapsed() < options.hold
+                && !p.matching_status().wait().is_ok_and(|m| m.matching())
+                && !stop.load(Ordering::Relaxed)
+            {
+                held = true;
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            report.held += u64::from(held);
             let body = observation_to_json(obs);
             report.bytes += body.len() as u64;
             p.put(body).wait().map_err(|e| {

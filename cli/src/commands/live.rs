@@ -61,7 +61,8 @@ pub struct ServeArgs {
     /// Listen on this endpoint (unless `--connect` is given).
     #[arg(long, value_name = "ENDPOINT", default_value = "tcp/127.0.0.1:7447")]
     pub listen: String,
-    /// Output folder for plan.txt, plan.json and revisions.ndjson, written at exit.
+    /// Output folder for plan.txt, plan.json, revisions.ndjson and presence.json (who
+    /// joined and left when), written at exit.
     #[arg(long, default_value = "out")]
     pub out: PathBuf,
     /// Append every input, accepted or rejected, to this MCAP input log.
@@ -150,6 +151,12 @@ pub fn serve_run(args: ServeArgs) -> anyhow::Result<()> {
     }
     let out = serve(options, stop_on_signals()?)?;
     write_plan_files(&args.out, &out.run, true)?;
+    let presence = args.out.join("presence.json");
+    std::fs::write(
+        &presence,
+        serde_json::to_string_pretty(&out.presence)? + "\n",
+    )
+    .with_context(|| format!("cannot write {}", presence.display()))?;
     if !args.quiet {
         eprint!(
             "{}",
@@ -235,6 +242,10 @@ pub struct PublishArgs {
     /// Seconds to wait for `serve` to answer.
     #[arg(long, value_name = "S", default_value_t = 30.0)]
     pub wait: f64,
+    /// While no server listens (it is being restarted), a robot holds its next message
+    /// up to S seconds, then sends it anyway.
+    #[arg(long, value_name = "S", default_value_t = 30.0)]
+    pub hold: f64,
 }
 
 /// Runs `jointplan publish`.
@@ -286,15 +297,17 @@ pub fn publish_run(args: PublishArgs) -> anyhow::Result<()> {
         speed: args.speed,
         script,
         wait_for_server: seconds("--wait", args.wait)?,
+        hold: seconds("--hold", args.hold)?,
     };
     let started = Instant::now();
     let report = publish(observations, &options, stop_on_signals()?)?;
     let sent: u64 = report.sent.values().sum();
     let away: u64 = report.away.values().sum();
     eprintln!(
-        "published {sent} observations of {} robots in {:.1} s ({away} not sent while their robot was away)",
+        "published {sent} observations of {} robots in {:.1} s ({away} not sent while their robot was away, {} held while no server listened)",
         report.sent.len(),
-        started.elapsed().as_secs_f64()
+        started.elapsed().as_secs_f64(),
+        report.held
     );
     Ok(())
 }

@@ -86,26 +86,7 @@ pub fn wait_for_server(
     keys: &FleetKeys,
     within: Duration,
 ) -> anyhow::Result<()> {
-    let started = Instant::now();
-    while started.elapsed() < within {
-        if let Ok(replies) = session
-            .get(keys.snapshot())
-            .timeout(Duration::from_millis(500))
-            .wait()
-        {
-            while let Ok(reply) = replies.recv() {
-                if reply.result().is_ok() {
-                    return Ok(());
-                }
-            }
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    anyhow::bail!(
-        "no `jointplan serve --fleet {}` answered within {:.0} s",
-        keys.fleet(),
-        within.as_secs_f64()
-    )
+    super::watch::snapshot(session, keys, within).map(|_| ())
 }
 
 /// Plays `observations` (any order; sent in time order, ties in the given order).

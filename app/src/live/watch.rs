@@ -54,7 +54,8 @@ enum Heard {
     Progress(ProgressMessage),
 }
 
-fn snapshot(
+/// Asks `keys`' snapshot queryable until a `serve` answers, for up to `within`.
+pub fn snapshot(
     session: &Session,
     keys: &FleetKeys,
     within: Duration,

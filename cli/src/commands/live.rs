@@ -35,6 +35,21 @@ pub struct NetArgs {
     pub multicast: bool,
 }
 
+impl NetArgs {
+    /// The endpoints of a client: `--connect`, or the default server on loopback.
+    fn connecting(&self) -> Endpoints {
+        Endpoints {
+            listen: Vec::new(),
+            connect: if self.connect.is_empty() {
+                vec!["tcp/127.0.0.1:7447".into()]
+            } else {
+                self.connect.clone()
+            },
+            multicast: self.multicast,
+        }
+    }
+}
+
 fn stop_on_signals() -> anyhow::Result<Arc<AtomicBool>> {
     let stop = Arc::new(AtomicBool::new(false));
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
@@ -282,15 +297,7 @@ pub fn publish_run(args: PublishArgs) -> anyhow::Result<()> {
     for j in &args.join {
         script.push(Scripted::parse(j, true)?);
     }
-    let endpoints = Endpoints {
-        listen: Vec::new(),
-        connect: if args.net.connect.is_empty() {
-            vec!["tcp/127.0.0.1:7447".into()]
-        } else {
-            args.net.connect.clone()
-        },
-        multicast: args.net.multicast,
-    };
+    let endpoints = args.net.connecting();
     let options = PublishOptions {
         fleet: args.net.fleet.clone(),
         endpoints,
@@ -373,15 +380,7 @@ fn view(state: &WatchState) -> String {
 
 /// Runs `jointplan watch`.
 pub fn watch_run(args: WatchArgs) -> anyhow::Result<()> {
-    let endpoints = Endpoints {
-        listen: Vec::new(),
-        connect: if args.net.connect.is_empty() {
-            vec!["tcp/127.0.0.1:7447".into()]
-        } else {
-            args.net.connect.clone()
-        },
-        multicast: args.net.multicast,
-    };
+    let endpoints = args.net.connecting();
     let options = WatchOptions {
         fleet: args.net.fleet.clone(),
         endpoints,

@@ -182,6 +182,8 @@ struct LiveSource {
     stop: Arc<AtomicBool>,
     until_idle: Option<Duration>,
     log: Option<InputLog>,
+    /// Stopping: hand over what is pending, take nothing new.
+    stopping: bool,
 }
 
 /// How long the source waits for a message before it lets the dataflow step.
@@ -260,6 +262,9 @@ impl Iterator for LiveSource {
             if let Some(item) = self.pending.pop_front() {
                 return Some(item);
             }
+            if self.stopping {
+                return None;
+            }
             match self.rx.recv_timeout(POLL) {
                 Ok(inbound) => {
                     self.take(inbound);
@@ -287,6 +292,7 @@ impl Iterator for LiveSource {
 
 impl LiveSource {
     fn finish(&mut self) -> Option<SourceItem> {
+        self.stopping = true;
         if let Some(log) = self.log.take() {
             log.close();
         }
@@ -442,6 +448,7 @@ pub fn serve(options: ServeOptions, stop: Arc<AtomicBool>) -> anyhow::Result<Ser
         stop,
         until_idle: options.until_idle,
         log,
+        stopping: false,
     };
     let out = run(
         source,

@@ -87,7 +87,7 @@ impl Ingest {
                     .entry(key_robot.to_string())
                     .or_default()
                     .accept();
-                self.seen(key_robot, Some(obs.t_ns), now);
+                self.seen(key_robot, obs.t_ns, now);
                 out.push(SourceItem::Observation(obs));
                 self.advance(out);
             }
@@ -143,24 +143,8 @@ impl Ingest {
     /// `robot`'s token appeared.
     pub fn join(&mut self, robot: &str, now: Instant, out: &mut Vec<SourceItem>) {
         self.last_input = Some(now);
-        let state = self.robots.entry(robot.to_string()).or_insert(RobotState {
-            token: false,
-            active: false,
-            last_t_ns: None,
-            last_wall: now,
-        });
-        state.token = true;
-        state.last_wall = now;
-        if !state.active {
-            state.active = true;
-            let t_ns = self.frontier_ns;
-            self.presence.push(PresenceEvent {
-                robot: robot.to_string(),
-                event: Presence::Join,
-                t_ns,
-                cause: None,
-            });
-        }
+        self.state(robot, now).token = true;
+        self.activate(robot, now, self.frontier_ns);
         self.advance(out);
     }
 
@@ -204,23 +188,32 @@ impl Ingest {
     }
 
     /// A robot sent something accepted: it is up (again) and its time moved.
-    fn seen(&mut self, robot: &str, t_ns: Option<i64>, now: Instant) {
-        let state = self.robots.entry(robot.to_string()).or_insert(RobotState {
+    fn seen(&mut self, robot: &str, t_ns: i64, now: Instant) {
+        self.state(robot, now).last_t_ns = Some(t_ns);
+        self.activate(robot, now, Some(t_ns));
+    }
+
+    /// The state of `robot`, new (away, no time yet) if it was never heard of.
+    fn state(&mut self, robot: &str, now: Instant) -> &mut RobotState {
+        self.robots.entry(robot.to_string()).or_insert(RobotState {
             token: false,
             active: false,
             last_t_ns: None,
             last_wall: now,
-        });
+        })
+    }
+
+    /// `robot` is up as of `now`; if it did not hold the frontier, it joins, at
+    /// `join_t_ns`.
+    fn activate(&mut self, robot: &str, now: Instant, join_t_ns: Option<i64>) {
+        let state = self.state(robot, now);
         state.last_wall = now;
-        if t_ns.is_some() {
-            state.last_t_ns = t_ns;
-        }
         if !state.active {
             state.active = true;
             self.presence.push(PresenceEvent {
                 robot: robot.to_string(),
                 event: Presence::Join,
-                t_ns,
+                t_ns: join_t_ns,
                 cause: None,
             });
         }

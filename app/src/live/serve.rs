@@ -91,9 +91,15 @@ pub struct ServeOutput {
 
 /// What the Zenoh callbacks hand to the dataflow's thread.
 enum Inbound {
-    Message { key: String, payload: Vec<u8> },
-    Join(String),
-    Leave(String),
+    Message {
+        key: String,
+        payload: Vec<u8>,
+    },
+    /// A robot's token appeared (`up`) or went away.
+    Presence {
+        robot: String,
+        up: bool,
+    },
 }
 
 /// Per-robot queue bound, shared by the callback (which counts up and drops) and
@@ -211,15 +217,8 @@ impl LiveSource {
                     log.append(&entry, accepted);
                 }
             }
-            Inbound::Join(robot) => {
-                let entry = LogEntry::Presence { robot, up: true };
-                feed(&entry, &mut ingest, now, &mut self.scratch);
-                if let Some(log) = &mut self.log {
-                    log.append(&entry, None);
-                }
-            }
-            Inbound::Leave(robot) => {
-                let entry = LogEntry::Presence { robot, up: false };
+            Inbound::Presence { robot, up } => {
+                let entry = LogEntry::Presence { robot, up };
                 feed(&entry, &mut ingest, now, &mut self.scratch);
                 if let Some(log) = &mut self.log {
                     log.append(&entry, None);
@@ -342,8 +341,8 @@ fn listen(
             };
             let robot = robot.to_string();
             let _ = tx.send(match sample.kind() {
-                SampleKind::Put => Inbound::Join(robot),
-                SampleKind::Delete => Inbound::Leave(robot),
+                SampleKind::Put => Inbound::Presence { robot, up: true },
+                SampleKind::Delete => Inbound::Presence { robot, up: false },
             });
         })
         .wait()

@@ -16,7 +16,7 @@ use jointplan_app::live::session::Endpoints;
 use jointplan_app::live::watch::{watch, WatchOptions, WatchState};
 use jointplan_app::output::{summary, write_plan_files};
 use jointplan_app::source::load_observations;
-use jointplan_datasets::sim::{simulate, SimConfig};
+use jointplan_datasets::sim::simulate;
 
 use super::input_args::InputArgs;
 use super::pipeline_args::PipelineArgs;
@@ -229,21 +229,12 @@ pub struct PublishArgs {
     pub net: NetArgs,
     #[command(flatten)]
     pub read: InputArgs,
-    /// Play a simulated team instead of a file (with `--trial`, `--seed`, `--robots`, `--boxes`).
+    /// Play a simulated team instead of a file (with `--trial`, `--seed`, `--robots`,
+    /// `--boxes`, as `simulate` takes them).
     #[arg(long, conflicts_with = "file")]
     pub simulate: bool,
-    /// Simulated trial (1–4).
-    #[arg(long, value_parser = clap::value_parser!(u8).range(1..=4))]
-    pub trial: Option<u8>,
-    /// Simulation seed.
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-    /// Simulated robots.
-    #[arg(long, default_value_t = 2)]
-    pub robots: usize,
-    /// Simulated boxes.
-    #[arg(long, default_value_t = 1)]
-    pub boxes: usize,
+    #[command(flatten)]
+    pub sim: super::simulate::SimArgs,
     /// Event seconds per wall second (1: real time; 0: as fast as possible).
     #[arg(long, value_name = "X", default_value_t = 1.0)]
     pub speed: f64,
@@ -271,13 +262,7 @@ pub fn publish_run(args: PublishArgs) -> anyhow::Result<()> {
     );
     let observations = match (&args.file, args.simulate) {
         (_, true) => {
-            let config = SimConfig {
-                trial: args.trial,
-                seed: args.seed,
-                robots: args.robots,
-                boxes: args.boxes,
-                ..SimConfig::default()
-            };
+            let config = args.sim.config();
             simulate(&config).context("simulation failed")?.observations
         }
         (Some(path), false) if args.read.is_mrclam() => args.read.load_mrclam(path)?.observations,

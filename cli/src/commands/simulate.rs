@@ -20,10 +20,9 @@ sites never come within 10 m of each other. Teams push at different times, as \
 their searches take different lengths. One to three boxes give the original \
 layout; `--robots 1000 --boxes 500` is a fleet of 500 pairs in 278 sites.";
 
-/// Simulate a demonstration.
-#[derive(Debug, ClapArgs)]
-#[command(after_help = FLEET_HELP)]
-pub struct Args {
+/// The simulator's flags, shared by `simulate` and `publish --simulate`.
+#[derive(Debug, Clone, ClapArgs)]
+pub struct SimArgs {
     /// One of the four original trials (1–4: 502, 534, 729, 425 observations per robot).
     #[arg(long, value_parser = clap::value_parser!(u8).range(1..=4))]
     pub trial: Option<u8>,
@@ -36,6 +35,27 @@ pub struct Args {
     /// Number of boxes (1–1000), one team and one band of the arena each.
     #[arg(long, default_value_t = 1)]
     pub boxes: usize,
+}
+
+impl SimArgs {
+    /// The simulator's configuration.
+    pub fn config(&self) -> SimConfig {
+        SimConfig {
+            trial: self.trial,
+            seed: self.seed,
+            robots: self.robots,
+            boxes: self.boxes,
+            ..SimConfig::default()
+        }
+    }
+}
+
+/// Simulate a demonstration.
+#[derive(Debug, ClapArgs)]
+#[command(after_help = FLEET_HELP)]
+pub struct Args {
+    #[command(flatten)]
+    pub sim: SimArgs,
     /// Output file: `.mcap`, `.arrow` or `.parquet`; the ground truth goes beside it
     /// as `<stem>.truth.csv`.
     #[arg(long, default_value = "trial.mcap")]
@@ -80,13 +100,7 @@ fn write_simulation(sim: &Simulation, out: &Path) -> anyhow::Result<()> {
 
 /// Runs `jointplan simulate`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let config = SimConfig {
-        trial: args.trial,
-        seed: args.seed,
-        robots: args.robots,
-        boxes: args.boxes,
-        ..SimConfig::default()
-    };
+    let config = args.sim.config();
     let started = Instant::now();
     let sim = simulate(&config).context("simulation failed")?;
     let simulated = started.elapsed();

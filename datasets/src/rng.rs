@@ -1,6 +1,7 @@
 //! A tiny deterministic pseudo-random number generator for the simulator.
 //!
-//! [`SplitMix64`] expands seeds; [`Rng`] is xoshiro256** (Blackman & Vigna) seeded
+//! [`SplitMix64`] (jointplan's one seed generator, from `jointplan_schemas::rng`)
+//! expands seeds; [`Rng`] is xoshiro256** (Blackman & Vigna) seeded
 //! from it, with uniform draws and normal draws by the Box–Muller transform. Every
 //! part of the simulation draws from its own stream, derived from the run's seed and
 //! a stream number with [`Rng::stream`], so how much one part draws never shifts the
@@ -18,27 +19,7 @@
 
 use std::f64::consts::TAU;
 
-/// SplitMix64 (Steele, Lea & Flood): a 64-bit generator used to expand seeds.
-#[derive(Clone, Debug)]
-pub struct SplitMix64 {
-    state: u64,
-}
-
-impl SplitMix64 {
-    /// A generator starting from `seed`.
-    pub const fn new(seed: u64) -> Self {
-        Self { state: seed }
-    }
-
-    /// The next 64 random bits.
-    pub fn next_u64(&mut self) -> u64 {
-        self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.state;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-}
+pub use jointplan_schemas::rng::SplitMix64;
 
 /// Mixes a seed and a stream number into one well-scrambled 64-bit seed.
 pub fn mix(seed: u64, stream: u64) -> u64 {
@@ -142,14 +123,6 @@ impl Rng {
 #[allow(clippy::unwrap_used, reason = "tests may unwrap")]
 mod tests {
     use super::*;
-
-    #[test]
-    fn splitmix64_reference_values() {
-        let mut sm = SplitMix64::new(0);
-        assert_eq!(sm.next_u64(), 0xE220_A839_7B1D_CDAF);
-        assert_eq!(sm.next_u64(), 0x6E78_9E6A_A1B9_65F4);
-        assert_eq!(sm.next_u64(), 0x06C4_5D18_8009_454F);
-    }
 
     #[test]
     fn xoshiro_reference_values() {

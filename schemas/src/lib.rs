@@ -24,6 +24,7 @@ pub mod compact;
 pub mod decode;
 pub mod records;
 pub mod reject;
+pub mod rng;
 
 pub use crate::arrow::{ArrowRecord, RECORD_KEY, SCHEMA_VERSION, SCHEMA_VERSION_KEY};
 pub use crate::records::{

@@ -517,7 +517,7 @@ mod tests {
 
     #[test]
     fn cone_test_agrees_with_atan2_everywhere() {
-        let mut rng = crate::spectral::rng::SplitMix64::new(9);
+        let mut rng = jointplan_schemas::rng::SplitMix64::new(9);
         for checked in 0..200_000 {
             let theta = (rng.next_f64() - 0.5) * 20.0;
             let cone = match checked % 4 {

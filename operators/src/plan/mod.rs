@@ -582,7 +582,7 @@ mod tests {
 
     #[test]
     fn joint_partners_of_coupled_robots_match_all_pairs() {
-        let mut rng = crate::spectral::rng::SplitMix64::new(5);
+        let mut rng = jointplan_schemas::rng::SplitMix64::new(5);
         // Every robot always at one box: every same-cluster overlap is coupled.
         let coupling = CouplingParams {
             min_ticks: 1,
@@ -623,7 +623,7 @@ mod tests {
 
     #[test]
     fn revisions_equal_a_fresh_build_after_every_update() {
-        let mut rng = crate::spectral::rng::SplitMix64::new(21);
+        let mut rng = jointplan_schemas::rng::SplitMix64::new(21);
         let mut live = PlanState::default();
         let mut applied = Plan::empty();
         let mut log: Vec<(bool, SegKey, i64, isize)> = Vec::new();

@@ -165,7 +165,7 @@ mod tests {
 
     #[test]
     fn grid_search_equals_all_pairs() {
-        let mut rng = crate::spectral::rng::SplitMix64::new(3);
+        let mut rng = jointplan_schemas::rng::SplitMix64::new(3);
         for _ in 0..20 {
             let n = 12usize;
             let samples: Vec<Sample> = (0..300)

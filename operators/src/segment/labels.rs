@@ -271,7 +271,7 @@ mod tests {
 
     #[test]
     fn merging_runs_equals_merging_one_at_a_time() {
-        let mut rng = crate::spectral::rng::SplitMix64::new(3);
+        let mut rng = jointplan_schemas::rng::SplitMix64::new(3);
         for _ in 0..500 {
             let n = (rng.next_f64() * 60.0) as usize;
             let mut values = Vec::with_capacity(n);

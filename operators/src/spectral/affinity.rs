@@ -854,7 +854,7 @@ pub fn sparse_affinity(
 /// unit of time — a connected graph with a non-trivial spectrum.
 #[cfg(test)]
 pub(crate) fn wandering_samples(seed: u64, n: usize) -> Vec<Sample> {
-    let mut rng = super::rng::SplitMix64::new(seed);
+    let mut rng = jointplan_schemas::rng::SplitMix64::new(seed);
     (0..n)
         .map(|i| {
             let e = (i % 3) as u32;
@@ -949,7 +949,7 @@ mod tests {
 
     #[test]
     fn local_scales_match_brute_force() {
-        let mut rng = crate::spectral::rng::SplitMix64::new(3);
+        let mut rng = jointplan_schemas::rng::SplitMix64::new(3);
         let mut samples: Vec<Sample> = (0..200)
             .map(|i| s(0, rng.next_f64() * 10.0, rng.next_f64(), i as f64))
             .collect();
@@ -981,7 +981,7 @@ mod tests {
 
     #[test]
     fn grid_neighbours_equal_the_sweep_bit_for_bit() {
-        let mut rng = crate::spectral::rng::SplitMix64::new(11);
+        let mut rng = jointplan_schemas::rng::SplitMix64::new(11);
         let mut sets: Vec<Vec<[f64; 2]>> = Vec::new();
         // Uniform, clustered (trajectories crossing), a horizontal line,
         // a vertical line, duplicates, and a long thin strip.
@@ -1081,7 +1081,7 @@ mod tests {
 
     #[test]
     fn sparse_matches_dense_on_band_and_is_symmetric() {
-        let mut rng = crate::spectral::rng::SplitMix64::new(11);
+        let mut rng = jointplan_schemas::rng::SplitMix64::new(11);
         let samples: Vec<Sample> = (0..120)
             .map(|i| {
                 s(

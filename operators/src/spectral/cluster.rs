@@ -60,7 +60,7 @@ pub(crate) fn canonical_labels(samples: &[Sample], raw: &[usize]) -> (Vec<u32>, 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::spectral::rng::SplitMix64;
+    use jointplan_schemas::rng::SplitMix64;
     use proptest::prelude::*;
 
     fn random_samples(seed: u64, n: usize) -> Vec<Sample> {

@@ -33,7 +33,7 @@ use faer::{Col, Mat, MatRef, Par, Side};
 use super::affinity::Affinity;
 use super::error::{Result, SpectralError};
 use super::laplacian::{normalized_laplacian, DegreeNormalization, NormalizedOperator};
-use super::rng::SplitMix64;
+use jointplan_schemas::rng::SplitMix64;
 
 /// Residual tolerance of the partial solver, on an operator of norm ≤ 1.
 pub const PARTIAL_TOLERANCE: f64 = 1e-10;

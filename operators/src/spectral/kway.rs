@@ -27,7 +27,7 @@ use super::cluster::{canonical_labels, Clustering};
 use super::eigen::{smallest_eigenpairs, EigenMethod};
 use super::laplacian::DegreeNormalization;
 use super::params::SpectralParams;
-use super::rng::SplitMix64;
+use jointplan_schemas::rng::SplitMix64;
 
 /// Upper bound on Lloyd iterations.
 pub const KMEANS_MAX_ITER: usize = 100;

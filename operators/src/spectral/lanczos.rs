@@ -34,7 +34,7 @@ use super::affinity::{Affinity, SparseAffinity};
 use super::eigen::EigenPairs;
 use super::error::{Result, SpectralError};
 use super::laplacian::{normalized_affinity, DegreeNormalization};
-use super::rng::SplitMix64;
+use jointplan_schemas::rng::SplitMix64;
 
 /// Ritz residual, relative to the Ritz value, at which the pair is accepted.
 pub const FIEDLER_TOLERANCE: f64 = 1e-6;

@@ -253,7 +253,7 @@ mod tests {
     use crate::spectral::params::SpectralParams;
 
     fn blob_samples(n: usize, seed: u64) -> Vec<Sample> {
-        let mut rng = crate::spectral::rng::SplitMix64::new(seed);
+        let mut rng = jointplan_schemas::rng::SplitMix64::new(seed);
         (0..n)
             .map(|i| Sample {
                 entity: (i % 2) as u32,

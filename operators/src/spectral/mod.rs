@@ -54,7 +54,6 @@ pub mod lanczos;
 pub mod laplacian;
 pub mod ncut;
 mod params;
-pub(crate) mod rng;
 
 pub use affinity::{build_affinity, Affinity, EventLink, Sample, SparseAffinity};
 pub use cluster::{cluster, Clustering};

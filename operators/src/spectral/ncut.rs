@@ -503,7 +503,7 @@ pub fn recursive_ncut(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::spectral::rng::SplitMix64;
+    use jointplan_schemas::rng::SplitMix64;
 
     pub(super) fn noise(rng: &mut SplitMix64, a: f64) -> f64 {
         (rng.next_f64() - 0.5) * 2.0 * a

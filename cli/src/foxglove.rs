@@ -1,19 +1,20 @@
 //! Writes a learned plan next to its input data as an MCAP file that Foxglove opens:
 //! the input's own channels copied unchanged, plus
 //!
-//! | topic | schema (JSON) | one message per |
+//! | topic | schema | one message per |
 //! |---|---|---|
-//! | `/jointplan/scene` | `foxglove.SceneUpdate` | pose time stamp: a sphere and a name per robot, coloured by cluster; sighted boxes as cubes |
-//! | `/jointplan/task` | `foxglove.SceneUpdate` | file (once, at the start): base, search and destination areas as flat cubes |
-//! | `/jointplan/plan` | `foxglove.Log` | plan step, at its start: "r1 Push 60.0–100.0 s, cluster 2, joint with r2" |
-//! | `/jointplan/plan_step` | `jointplan.PlanStep` | plan step, at its start: the step as in `plan.json` |
+//! | `/jointplan/scene` | `foxglove.SceneUpdate` (protobuf) | pose time stamp: a sphere and a name per robot, coloured by cluster; sighted boxes as cubes |
+//! | `/jointplan/task` | `foxglove.SceneUpdate` (protobuf) | file (once, at the start): base, search and destination areas as flat cubes |
+//! | `/jointplan/plan` | `foxglove.Log` (protobuf) | plan step, at its start: "r1 Push 60.0–100.0 s, cluster 2, joint with r2" |
+//! | `/jointplan/plan_step` | `jointplan.PlanStep` (JSON) | plan step, at its start: the step as in `plan.json` |
 //!
 //! The input's metadata records (the `jointplan.task` map) are copied too, so the
 //! result can itself be replayed.
 //!
-//! The Foxglove schemas are given as JSON Schema holding the fields written here (Foxglove
-//! recognises them by name); `jointplan.PlanStep` is documented by its own schema.
-//! Entities are in the frame `world` (the odometry frame), z = 0.
+//! The Foxglove channels carry the `foxglove` crate's own message types, encoded as
+//! protobuf with the official schemas (the encoding Foxglove reads natively);
+//! `jointplan.PlanStep` is JSON with its own JSON Schema. Entities are in the frame
+//! `world` (the odometry frame), z = 0.
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -21,6 +22,11 @@ use std::io::BufWriter;
 use std::path::Path;
 
 use anyhow::Context;
+use foxglove::messages::{
+    log, Color, CubePrimitive, Duration, KeyValuePair, Log, Pose, Quaternion, SceneEntity,
+    SceneUpdate, SpherePrimitive, TextPrimitive, Timestamp, Vector3,
+};
+use foxglove::Encode;
 use jointplan_schemas::{Area, ObjectKind, Plan, PlanStep, TaskMap};
 use mcap::records::MessageHeader;
 use mcap::{WriteOptions, Writer};
@@ -39,135 +45,78 @@ pub const STEP_TOPIC: &str = "/jointplan/plan_step";
 /// Frame id of every entity.
 pub const FRAME: &str = "world";
 
-fn time(t_ns: i64) -> Value {
-    let t = t_ns.max(0);
-    json!({"sec": t / 1_000_000_000, "nsec": t % 1_000_000_000})
+/// A time stamp in ns since the Unix epoch as a Foxglove time (times before the epoch
+/// are the epoch; times past 2106 are the largest time).
+fn time(t_ns: i64) -> Timestamp {
+    let t = u64::try_from(t_ns).unwrap_or(0);
+    let sec = u32::try_from(t / 1_000_000_000).unwrap_or(u32::MAX);
+    // The remainder is below 10^9, which fits.
+    Timestamp::new(sec, (t % 1_000_000_000) as u32)
 }
 
-fn colour(palette: &Palette, cluster: Option<u32>, alpha: f64) -> Value {
+fn rgba(r: f64, g: f64, b: f64, a: f64) -> Option<Color> {
+    Some(Color { r, g, b, a })
+}
+
+fn colour(palette: &Palette, cluster: Option<u32>, alpha: f64) -> Option<Color> {
     match cluster {
         Some(c) => {
             let plotters::style::RGBColor(r, g, b) = palette.colour(c);
-            json!({"r": f64::from(r) / 255.0, "g": f64::from(g) / 255.0, "b": f64::from(b) / 255.0, "a": alpha})
+            rgba(
+                f64::from(r) / 255.0,
+                f64::from(g) / 255.0,
+                f64::from(b) / 255.0,
+                alpha,
+            )
         }
-        None => json!({"r": 0.6, "g": 0.6, "b": 0.6, "a": alpha}),
+        None => rgba(0.6, 0.6, 0.6, alpha),
     }
 }
 
-fn pose(x: f64, y: f64, z: f64, theta: f64) -> Value {
+fn vector(x: f64, y: f64, z: f64) -> Option<Vector3> {
+    Some(Vector3 { x, y, z })
+}
+
+fn pose(x: f64, y: f64, z: f64, theta: f64) -> Option<Pose> {
     let half = 0.5 * theta;
-    json!({
-        "position": {"x": x, "y": y, "z": z},
-        "orientation": {"x": 0.0, "y": 0.0, "z": half.sin(), "w": half.cos()}
+    Some(Pose {
+        position: vector(x, y, z),
+        orientation: Some(Quaternion {
+            x: 0.0,
+            y: 0.0,
+            z: half.sin(),
+            w: half.cos(),
+        }),
     })
 }
 
-/// The primitive arrays of a `foxglove.SceneEntity`; those not drawn are written empty.
-const PRIMITIVES: [&str; 8] = [
-    "arrows",
-    "cubes",
-    "spheres",
-    "cylinders",
-    "lines",
-    "triangles",
-    "texts",
-    "models",
-];
+fn metadata<const N: usize>(pairs: [(&str, &str); N]) -> Vec<KeyValuePair> {
+    pairs
+        .into_iter()
+        .map(|(key, value)| KeyValuePair {
+            key: key.to_string(),
+            value: value.to_string(),
+        })
+        .collect()
+}
 
-/// Adds the primitive arrays an entity lacks, empty.
-fn complete(mut entity: Value) -> Value {
-    if let Some(o) = entity.as_object_mut() {
-        for k in PRIMITIVES {
-            o.entry(k).or_insert_with(|| json!([]));
-        }
+/// An entity of the frame [`FRAME`] that lives until replaced.
+fn entity(t_ns: i64, id: String, metadata: Vec<KeyValuePair>) -> SceneEntity {
+    SceneEntity {
+        timestamp: Some(time(t_ns)),
+        frame_id: FRAME.to_string(),
+        id,
+        lifetime: Some(Duration::new(0, 0)),
+        frame_locked: false,
+        metadata,
+        ..SceneEntity::default()
     }
-    entity
-}
-
-fn number() -> Value {
-    json!({"type": "number"})
-}
-
-fn object(props: Value) -> Value {
-    json!({"type": "object", "properties": props})
-}
-
-fn schema_time() -> Value {
-    object(
-        json!({"sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999}}),
-    )
-}
-
-fn schema_vec3() -> Value {
-    object(json!({"x": number(), "y": number(), "z": number()}))
-}
-
-fn schema_pose() -> Value {
-    object(json!({
-        "position": schema_vec3(),
-        "orientation": object(json!({"x": number(), "y": number(), "z": number(), "w": number()}))
-    }))
-}
-
-fn schema_colour() -> Value {
-    object(json!({"r": number(), "g": number(), "b": number(), "a": number()}))
-}
-
-/// JSON Schema of `foxglove.SceneUpdate`, with the fields this writer uses.
-pub fn scene_update_schema() -> Value {
-    let shape =
-        object(json!({"pose": schema_pose(), "size": schema_vec3(), "color": schema_colour()}));
-    let text = object(json!({
-        "pose": schema_pose(), "billboard": {"type": "boolean"}, "font_size": number(),
-        "scale_invariant": {"type": "boolean"}, "color": schema_colour(), "text": {"type": "string"}
-    }));
-    let kv = object(json!({"key": {"type": "string"}, "value": {"type": "string"}}));
-    let entity = object(json!({
-        "timestamp": schema_time(),
-        "frame_id": {"type": "string"},
-        "id": {"type": "string"},
-        "lifetime": schema_time(),
-        "frame_locked": {"type": "boolean"},
-        "metadata": {"type": "array", "items": kv},
-        "cubes": {"type": "array", "items": shape.clone()},
-        "spheres": {"type": "array", "items": shape},
-        "texts": {"type": "array", "items": text},
-        "arrows": {"type": "array"},
-        "cylinders": {"type": "array"},
-        "lines": {"type": "array"},
-        "triangles": {"type": "array"},
-        "models": {"type": "array"}
-    }));
-    let deletion = object(
-        json!({"timestamp": schema_time(), "type": {"type": "integer"}, "id": {"type": "string"}}),
-    );
-    let mut s = object(json!({
-        "deletions": {"type": "array", "items": deletion},
-        "entities": {"type": "array", "items": entity}
-    }));
-    s["title"] = json!("foxglove.SceneUpdate");
-    s["description"] = json!("An update to the entities displayed in a 3D scene");
-    s
-}
-
-/// JSON Schema of `foxglove.Log`.
-pub fn log_schema() -> Value {
-    let mut s = object(json!({
-        "timestamp": schema_time(),
-        "level": {"type": "integer", "description": "0 unknown, 1 debug, 2 info, 3 warning, 4 error, 5 fatal"},
-        "message": {"type": "string"},
-        "name": {"type": "string"},
-        "file": {"type": "string"},
-        "line": {"type": "integer", "minimum": 0}
-    }));
-    s["title"] = json!("foxglove.Log");
-    s["description"] = json!("A log message");
-    s
 }
 
 /// JSON Schema of `jointplan.PlanStep`: one step as in `plan.json`.
 pub fn plan_step_schema() -> Value {
     let count = json!({"type": "integer", "minimum": 0});
+    let object = |props: Value| json!({"type": "object", "properties": props});
     let mut s = object(json!({
         "robot": {"type": "string", "description": "robot id"},
         "start_ns": {"type": "integer", "description": "start, ns since the Unix epoch (inclusive)"},
@@ -190,43 +139,52 @@ pub fn plan_step_schema() -> Value {
     s
 }
 
-fn area_cube(area: &Area, rgb: (f64, f64, f64)) -> Value {
+fn area_cube(area: &Area, (r, g, b): (f64, f64, f64)) -> CubePrimitive {
     let (cx, cy) = area.centre();
-    json!({
-        "pose": pose(cx, cy, -0.01, 0.0),
-        "size": {"x": (area.x_max - area.x_min).abs(), "y": (area.y_max - area.y_min).abs(), "z": 0.02},
-        "color": {"r": rgb.0, "g": rgb.1, "b": rgb.2, "a": 0.35}
-    })
+    CubePrimitive {
+        pose: pose(cx, cy, -0.01, 0.0),
+        size: vector(
+            (area.x_max - area.x_min).abs(),
+            (area.y_max - area.y_min).abs(),
+            0.02,
+        ),
+        color: rgba(r, g, b, 0.35),
+    }
 }
 
-fn label(x: f64, y: f64, text: String) -> Value {
-    json!({
-        "pose": pose(x, y, 0.45, 0.0), "billboard": true, "font_size": 14.0,
-        "scale_invariant": true, "color": {"r": 1.0, "g": 1.0, "b": 1.0, "a": 1.0}, "text": text
-    })
+fn label(x: f64, y: f64, text: String) -> TextPrimitive {
+    TextPrimitive {
+        pose: pose(x, y, 0.45, 0.0),
+        billboard: true,
+        font_size: 14.0,
+        scale_invariant: true,
+        color: rgba(1.0, 1.0, 1.0, 1.0),
+        text,
+    }
 }
 
 /// The task map as one scene update at `t_ns`.
-pub fn task_scene(task: &TaskMap, t_ns: i64) -> Value {
+pub fn task_scene(task: &TaskMap, t_ns: i64) -> SceneUpdate {
     let areas = [
         ("base", &task.base, (0.45, 0.8, 0.45)),
         ("search", &task.search, (0.55, 0.65, 0.9)),
         ("destination", &task.destination, (0.98, 0.72, 0.4)),
     ];
-    let entities: Vec<Value> = areas
+    let entities = areas
         .iter()
         .map(|(name, a, rgb)| {
             let (cx, cy) = a.centre();
-            complete(json!({
-                "timestamp": time(t_ns), "frame_id": FRAME, "id": format!("area/{name}"),
-                "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": false,
-                "metadata": [{"key": "area", "value": name}],
-                "cubes": [area_cube(a, *rgb)], "spheres": [],
-                "texts": [label(cx, cy, name.to_string())]
-            }))
+            SceneEntity {
+                cubes: vec![area_cube(a, *rgb)],
+                texts: vec![label(cx, cy, name.to_string())],
+                ..entity(t_ns, format!("area/{name}"), metadata([("area", name)]))
+            }
         })
         .collect();
-    json!({"deletions": [], "entities": entities})
+    SceneUpdate {
+        deletions: Vec::new(),
+        entities,
+    }
 }
 
 /// One log line describing a step.
@@ -247,16 +205,28 @@ pub fn step_message(plan: &Plan, step: &PlanStep) -> String {
     )
 }
 
+/// A step as a `foxglove.Log` line at its start, at level info.
+pub fn step_log(plan: &Plan, step: &PlanStep) -> Log {
+    Log {
+        timestamp: Some(time(step.start_ns)),
+        level: log::Level::Info as i32,
+        message: step_message(plan, step),
+        name: format!("jointplan/{}", step.robot),
+        file: String::new(),
+        line: 0,
+    }
+}
+
 /// Scene updates, one per pose time stamp: every robot posed then, and boxes sighted
 /// then. Returned in time order as `(t_ns, message)`.
-pub fn pose_scenes(input: &FigureInput<'_>) -> Vec<(i64, Value)> {
+pub fn pose_scenes(input: &FigureInput<'_>) -> Vec<(i64, SceneUpdate)> {
     let palette = Palette::of_plan(input.plan);
     let clusters: std::collections::HashMap<(&str, i64), u32> = input
         .assignments
         .iter()
         .map(|a| ((a.entity.as_str(), a.t_ns), a.cluster))
         .collect();
-    let mut by_time: BTreeMap<i64, Vec<Value>> = BTreeMap::new();
+    let mut by_time: BTreeMap<i64, Vec<SceneEntity>> = BTreeMap::new();
     for p in input.poses {
         let cluster = clusters
             .get(&(p.robot.as_str(), p.t_ns))
@@ -267,18 +237,24 @@ pub fn pose_scenes(input: &FigureInput<'_>) -> Vec<(i64, Value)> {
             .action_at(&p.robot, p.t_ns)
             .map_or("-", |s| s.action.as_str());
         let cluster_text = cluster.map_or("none".to_string(), |c| c.to_string());
-        by_time.entry(p.t_ns).or_default().push(complete(json!({
-            "timestamp": time(p.t_ns), "frame_id": FRAME, "id": format!("robot/{}", p.robot),
-            "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": false,
-            "metadata": [
-                {"key": "robot", "value": p.robot},
-                {"key": "cluster", "value": cluster_text},
-                {"key": "action", "value": action}
-            ],
-            "cubes": [],
-            "spheres": [{"pose": pose(p.x, p.y, 0.15, p.theta), "size": {"x": 0.3, "y": 0.3, "z": 0.3}, "color": colour(&palette, cluster, 1.0)}],
-            "texts": [label(p.x, p.y, format!("{} {} c{}", p.robot, action, cluster_text))]
-        })));
+        let pairs = [
+            ("robot", p.robot.as_str()),
+            ("cluster", cluster_text.as_str()),
+            ("action", action),
+        ];
+        by_time.entry(p.t_ns).or_default().push(SceneEntity {
+            spheres: vec![SpherePrimitive {
+                pose: pose(p.x, p.y, 0.15, p.theta),
+                size: vector(0.3, 0.3, 0.3),
+                color: colour(&palette, cluster, 1.0),
+            }],
+            texts: vec![label(
+                p.x,
+                p.y,
+                format!("{} {} c{}", p.robot, action, cluster_text),
+            )],
+            ..entity(p.t_ns, format!("robot/{}", p.robot), metadata(pairs))
+        });
     }
     for b in input
         .percepts
@@ -286,16 +262,27 @@ pub fn pose_scenes(input: &FigureInput<'_>) -> Vec<(i64, Value)> {
         .filter(|p| p.kind == ObjectKind::Box && p.in_view)
     {
         let cluster = clusters.get(&(b.object_id.as_str(), b.t_ns)).copied();
-        by_time.entry(b.t_ns).or_default().push(complete(json!({
-            "timestamp": time(b.t_ns), "frame_id": FRAME, "id": format!("box/{}", b.object_id),
-            "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": false,
-            "metadata": [{"key": "box", "value": b.object_id}, {"key": "seen_by", "value": b.robot}],
-            "cubes": [{"pose": pose(b.x, b.y, 0.1, 0.0), "size": {"x": 0.25, "y": 0.25, "z": 0.2}, "color": colour(&palette, cluster, 0.9)}],
-        })));
+        let pairs = [("box", b.object_id.as_str()), ("seen_by", b.robot.as_str())];
+        by_time.entry(b.t_ns).or_default().push(SceneEntity {
+            cubes: vec![CubePrimitive {
+                pose: pose(b.x, b.y, 0.1, 0.0),
+                size: vector(0.25, 0.25, 0.2),
+                color: colour(&palette, cluster, 0.9),
+            }],
+            ..entity(b.t_ns, format!("box/{}", b.object_id), metadata(pairs))
+        });
     }
     by_time
         .into_iter()
-        .map(|(t, entities)| (t, json!({"deletions": [], "entities": entities})))
+        .map(|(t, entities)| {
+            (
+                t,
+                SceneUpdate {
+                    deletions: Vec::new(),
+                    entities,
+                },
+            )
+        })
         .collect()
 }
 
@@ -344,15 +331,17 @@ pub fn write_mcap(
         }
     }
     let err = || format!("cannot write {}", out.display());
-    let json_schema = |w: &mut Writer<BufWriter<File>>, name: &str, schema: Value| {
-        w.add_schema(name, "jsonschema", schema.to_string().as_bytes())
-    };
-    let scene_schema = json_schema(&mut writer, "foxglove.SceneUpdate", scene_update_schema())
+    let scene_schema = add_schema::<SceneUpdate>(&mut writer).with_context(err)?;
+    let log_schema = add_schema::<Log>(&mut writer).with_context(err)?;
+    let step_schema = writer
+        .add_schema(
+            "jointplan.PlanStep",
+            "jsonschema",
+            plan_step_schema().to_string().as_bytes(),
+        )
         .with_context(err)?;
-    let log_schema_id = json_schema(&mut writer, "foxglove.Log", log_schema()).with_context(err)?;
-    let step_schema =
-        json_schema(&mut writer, "jointplan.PlanStep", plan_step_schema()).with_context(err)?;
     let meta = BTreeMap::new();
+    let protobuf = SceneUpdate::get_message_encoding();
     let mut put = |w: &mut Writer<BufWriter<File>>,
                    channel: u16,
                    topic: &str,
@@ -383,29 +372,23 @@ pub fn write_mcap(
         .unwrap_or(plan.start_ns);
     if let Some(task) = figure.task {
         let ch = writer
-            .add_channel(scene_schema, TASK_TOPIC, "json", &meta)
+            .add_channel(scene_schema, TASK_TOPIC, &protobuf, &meta)
             .with_context(err)?;
-        let body = task_scene(task, start_ns).to_string();
-        put(&mut writer, ch, TASK_TOPIC, start_ns, body.as_bytes())?;
+        let body = encode(&task_scene(task, start_ns))?;
+        put(&mut writer, ch, TASK_TOPIC, start_ns, &body)?;
     }
     let scenes = pose_scenes(figure);
     if !scenes.is_empty() {
         let ch = writer
-            .add_channel(scene_schema, SCENE_TOPIC, "json", &meta)
+            .add_channel(scene_schema, SCENE_TOPIC, &protobuf, &meta)
             .with_context(err)?;
         for (t, scene) in scenes {
-            put(
-                &mut writer,
-                ch,
-                SCENE_TOPIC,
-                t,
-                scene.to_string().as_bytes(),
-            )?;
+            put(&mut writer, ch, SCENE_TOPIC, t, &encode(&scene)?)?;
         }
     }
     if !plan.steps.is_empty() {
         let log = writer
-            .add_channel(log_schema_id, LOG_TOPIC, "json", &meta)
+            .add_channel(log_schema, LOG_TOPIC, &protobuf, &meta)
             .with_context(err)?;
         let steps = writer
             .add_channel(step_schema, STEP_TOPIC, "json", &meta)
@@ -413,17 +396,8 @@ pub fn write_mcap(
         let mut ordered: Vec<&PlanStep> = plan.steps.iter().collect();
         ordered.sort_by_key(|s| (s.start_ns, s.robot.clone()));
         for s in ordered {
-            let line = json!({
-                "timestamp": time(s.start_ns), "level": 2, "message": step_message(plan, s),
-                "name": format!("jointplan/{}", s.robot), "file": "", "line": 0
-            });
-            put(
-                &mut writer,
-                log,
-                LOG_TOPIC,
-                s.start_ns,
-                line.to_string().as_bytes(),
-            )?;
+            let line = encode(&step_log(plan, s))?;
+            put(&mut writer, log, LOG_TOPIC, s.start_ns, &line)?;
             let body = serde_json::to_vec(s)?;
             put(&mut writer, steps, STEP_TOPIC, s.start_ns, &body)?;
         }
@@ -437,10 +411,27 @@ pub fn write_mcap(
     Ok(counts)
 }
 
+/// Adds the official schema of a Foxglove message type, as the `foxglove` crate gives
+/// it (a protobuf file descriptor set).
+fn add_schema<M: Encode>(writer: &mut Writer<BufWriter<File>>) -> anyhow::Result<u16> {
+    let schema = M::get_schema().context("the foxglove crate gives no schema")?;
+    Ok(writer.add_schema(&schema.name, &schema.encoding, &schema.data)?)
+}
+
+/// A Foxglove message's bytes in its own encoding.
+fn encode<M: Encode>(message: &M) -> anyhow::Result<Vec<u8>> {
+    let mut body = Vec::with_capacity(message.encoded_len().unwrap_or(256));
+    message
+        .encode(&mut body)
+        .map_err(|e| anyhow::anyhow!("cannot encode a Foxglove message: {e}"))?;
+    Ok(body)
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used, reason = "tests may unwrap")]
 mod tests {
     use super::*;
+    use foxglove::Decode;
     use jointplan_schemas::{Confidence, Hypothesis, PoseRecord};
 
     const T0: i64 = 1_262_304_000_000_000_000;
@@ -516,27 +507,36 @@ mod tests {
         let mut seen: BTreeMap<String, (String, u64)> = BTreeMap::new();
         for m in mcap::MessageStream::new(&bytes).unwrap() {
             let m = m.unwrap();
-            let v: Value = serde_json::from_slice(&m.data).unwrap();
-            let schema = m.channel.schema.as_ref().unwrap().name.clone();
-            if schema == "foxglove.SceneUpdate" && m.channel.topic == SCENE_TOPIC {
-                let e = &v["entities"][0];
-                assert_eq!(e["id"], "robot/r1");
-                for k in PRIMITIVES {
-                    assert!(e[k].is_array(), "{k}");
+            let schema = m.channel.schema.as_ref().unwrap();
+            let name = schema.name.clone();
+            match name.as_str() {
+                "foxglove.SceneUpdate" | "foxglove.Log" => {
+                    assert_eq!(schema.encoding, "protobuf");
+                    assert_eq!(m.channel.message_encoding, "protobuf");
                 }
+                _ => assert_eq!(m.channel.message_encoding, "json"),
+            }
+            if name == "foxglove.SceneUpdate" && m.channel.topic == SCENE_TOPIC {
+                let scene = SceneUpdate::decode(&m.data[..]).unwrap();
+                let e = &scene.entities[0];
+                assert_eq!(e.id, "robot/r1");
+                assert_eq!(e.frame_id, FRAME);
                 assert_eq!(
-                    e["spheres"][0]["color"],
+                    e.spheres[0].color,
                     colour(&Palette::of_plan(&plan), Some(1), 1.0)
                 );
             }
-            if schema == "jointplan.PlanStep" {
-                let s: PlanStep = serde_json::from_value(v.clone()).unwrap();
+            if name == "jointplan.PlanStep" {
+                let s: PlanStep = serde_json::from_slice(&m.data).unwrap();
                 assert_eq!(s, plan.steps[0]);
             }
-            if schema == "foxglove.Log" {
-                assert_eq!(v["message"], "r1 Search 0.0–3.0 s, cluster 1");
+            if name == "foxglove.Log" {
+                let line = Log::decode(&m.data[..]).unwrap();
+                assert_eq!(line.message, "r1 Search 0.0–3.0 s, cluster 1");
+                assert_eq!(line.level, log::Level::Info as i32);
+                assert_eq!(line.timestamp, Some(time(T0)));
             }
-            seen.entry(m.channel.topic.clone()).or_insert((schema, 0)).1 += 1;
+            seen.entry(m.channel.topic.clone()).or_insert((name, 0)).1 += 1;
         }
         assert_eq!(seen[SCENE_TOPIC], ("foxglove.SceneUpdate".into(), 4));
         assert_eq!(seen[TASK_TOPIC], ("foxglove.SceneUpdate".into(), 1));

@@ -36,3 +36,219 @@ pub struct Config {
     /// Records later than this behind the latest time seen are rejected as late, ms.
     pub allowed_lateness_ms: u64,
 }
+
+/// A parameter outside its allowed range: the field (its path in the configuration
+/// file, e.g. `segment.spectral.n_s`), the value found and what is allowed.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Invalid {
+    /// The field's path.
+    pub field: String,
+    /// The value found, as written.
+    pub value: String,
+    /// What is allowed, e.g. `> 0 and finite`.
+    pub allowed: String,
+}
+
+/// Every out-of-range parameter of a configuration, in the order of the fields.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("{}", describe(.0))]
+pub struct InvalidConfig(pub Vec<Invalid>);
+
+fn describe(invalid: &[Invalid]) -> String {
+    let lines: Vec<String> = invalid
+        .iter()
+        .map(|i| format!("{} = {} (allowed: {})", i.field, i.value, i.allowed))
+        .collect();
+    format!("invalid parameter: {}", lines.join("; "))
+}
+
+/// Collects what is out of range.
+#[derive(Default)]
+struct Check(Vec<Invalid>);
+
+impl Check {
+    fn that(&mut self, ok: bool, field: &str, value: impl std::fmt::Debug, allowed: &str) {
+        if !ok {
+            self.0.push(Invalid {
+                field: field.to_string(),
+                value: format!("{value:?}"),
+                allowed: allowed.to_string(),
+            });
+        }
+    }
+
+    /// A length, speed or scale: finite and above zero.
+    fn positive(&mut self, field: &str, x: f64) {
+        self.that(x.is_finite() && x > 0.0, field, x, "> 0 and finite");
+    }
+
+    /// A tolerance or floor that may be zero.
+    fn non_negative(&mut self, field: &str, x: f64) {
+        self.that(x.is_finite() && x >= 0.0, field, x, ">= 0 and finite");
+    }
+
+    /// A half angle or angular tolerance.
+    fn angle(&mut self, field: &str, x: f64) {
+        let ok = x > 0.0 && x <= std::f64::consts::PI;
+        self.that(ok, field, x, "in (0, π] rad");
+    }
+
+    fn at_least(&mut self, field: &str, n: usize, min: usize) {
+        self.that(n >= min, field, n, &format!(">= {min}"));
+    }
+
+    fn area(&mut self, field: &str, a: &jointplan_schemas::Area) {
+        let ok = [a.x_min, a.y_min, a.x_max, a.y_max]
+            .iter()
+            .all(|v| v.is_finite())
+            && a.x_min <= a.x_max
+            && a.y_min <= a.y_max;
+        let value = [a.x_min, a.y_min, a.x_max, a.y_max];
+        self.that(
+            ok,
+            field,
+            value,
+            "finite [x_min, y_min, x_max, y_max] with min <= max",
+        );
+    }
+}
+
+impl Config {
+    /// Checks every parameter against its allowed range: the one check that flags,
+    /// configuration files and the live server all go through. Fields whose type
+    /// already bounds them (counts that may be zero, flags, seeds) have no check.
+    pub fn validate(&self) -> Result<(), InvalidConfig> {
+        let mut c = Check::default();
+        for (robot, p) in &self.odometry.initial_poses {
+            let ok = p.x.is_finite() && p.y.is_finite() && p.theta.is_finite();
+            let field = format!("odometry.initial_poses.{robot}");
+            c.that(ok, &field, [p.x, p.y, p.theta], "finite x, y, theta");
+        }
+        let m = self.memory.memory_ns;
+        c.that(m >= 0, "memory.memory_ns", m, ">= 0");
+        for (i, rule) in self.events.rules.iter().enumerate() {
+            let field = format!("events.rules[{i}].importance");
+            c.non_negative(&field, rule.importance);
+            let field = format!("events.rules[{i}].kind");
+            c.that(
+                !rule.kind.is_empty(),
+                &field,
+                &rule.kind,
+                "a non-empty name",
+            );
+        }
+
+        let h = &self.hammer;
+        c.non_negative("hammer.idle_max_speed", h.idle_max_speed);
+        c.non_negative("hammer.idle_max_turn", h.idle_max_turn);
+        c.non_negative("hammer.move_min_speed", h.move_min_speed);
+        c.angle("hammer.direction_tol_rad", h.direction_tol_rad);
+        c.angle("hammer.heading_tol_rad", h.heading_tol_rad);
+        c.positive("hammer.lookahead_m", h.lookahead_m);
+        c.positive("hammer.omega_max", h.omega_max);
+        for (i, v) in h.cruise_speed.iter().enumerate() {
+            c.positive(&format!("hammer.cruise_speed[{i}]"), *v);
+        }
+        c.non_negative("hammer.approach_stop_m", h.approach_stop_m);
+        c.non_negative("hammer.approach_offset_m", h.approach_offset_m);
+        c.positive("hammer.push_max_distance_m", h.push_max_distance_m);
+        c.angle("hammer.push_max_bearing_rad", h.push_max_bearing_rad);
+        c.positive("hammer.dock_radius_m", h.dock_radius_m);
+        // The exploration grid covers the search area: finer than 1 cm is memory, not
+        // precision.
+        let cell = h.grid_cell_m;
+        let ok = cell.is_finite() && cell >= 0.01;
+        c.that(ok, "hammer.grid_cell_m", cell, ">= 0.01 and finite");
+        c.angle("hammer.explore_fov_rad", h.explore_fov_rad);
+        c.positive("hammer.explore_range_m", h.explore_range_m);
+        c.angle("hammer.search_cone_rad", h.search_cone_rad);
+        c.positive("hammer.search_horizon_m", h.search_horizon_m);
+
+        let s = &self.segment;
+        if let Some(w) = s.window_ms {
+            c.that(
+                w > 0,
+                "segment.window_ms",
+                w,
+                ">= 1, or absent for one window",
+            );
+        }
+        c.at_least("segment.n_t", s.n_t, 2);
+        if let Some(r) = s.interaction_radius_m {
+            c.positive("segment.interaction_radius_m", r);
+        }
+        let threads = s.solve_threads;
+        c.that(
+            (1..=256).contains(&threads),
+            "segment.solve_threads",
+            threads,
+            "1 to 256",
+        );
+        let sp = &s.spectral;
+        c.at_least("segment.spectral.n_s", sp.n_s, 1);
+        c.positive("segment.spectral.sigma_t", sp.sigma_t);
+        if let Some(x) = sp.sigma_s {
+            c.positive("segment.spectral.sigma_s", x);
+        }
+        c.positive("segment.spectral.min_sigma_s", sp.min_sigma_s);
+        let ok = sp.max_ncut > 0.0 && sp.max_ncut <= 2.0;
+        c.that(ok, "segment.spectral.max_ncut", sp.max_ncut, "in (0, 2]");
+        c.at_least("segment.spectral.min_cluster_size", sp.min_cluster_size, 1);
+        c.at_least("segment.spectral.max_clusters", sp.max_clusters, 1);
+        c.at_least("segment.spectral.dense_limit", sp.dense_limit, 2);
+        c.at_least("segment.spectral.knn", sp.knn, 1);
+
+        let k = &self.coupling;
+        c.positive("coupling.object_reach_m", k.object_reach_m);
+        c.angle("coupling.object_bearing_rad", k.object_bearing_rad);
+        c.positive("coupling.coupling_distance_m", k.coupling_distance_m);
+        c.angle("coupling.max_heading_diff_rad", k.max_heading_diff_rad);
+        c.non_negative("coupling.max_speed_diff", k.max_speed_diff);
+        c.non_negative("coupling.min_speed", k.min_speed);
+        c.non_negative("coupling.max_distance_std_m", k.max_distance_std_m);
+        let f = k.min_fraction;
+        c.that(
+            (0.0..=1.0).contains(&f),
+            "coupling.min_fraction",
+            f,
+            "in [0, 1]",
+        );
+        c.at_least("coupling.min_ticks", k.min_ticks, 1);
+
+        if let Some(t) = &self.task {
+            c.area("task.base", &t.base);
+            c.area("task.search", &t.search);
+            c.area("task.destination", &t.destination);
+            c.area("task.bounds", &t.bounds);
+        }
+        if c.0.is_empty() {
+            Ok(())
+        } else {
+            Err(InvalidConfig(c.0))
+        }
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, reason = "tests may unwrap")]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_defaults_are_valid() {
+        assert_eq!(Config::default().validate(), Ok(()));
+    }
+
+    #[test]
+    fn every_problem_is_named_with_its_value_and_range() {
+        let mut config = Config::default();
+        config.segment.n_t = 1;
+        config.hammer.grid_cell_m = f64::NAN;
+        let err = config.validate().unwrap_err();
+        let fields: Vec<&str> = err.0.iter().map(|i| i.field.as_str()).collect();
+        assert_eq!(fields, ["hammer.grid_cell_m", "segment.n_t"]);
+        let text = err.to_string();
+        assert!(text.contains("segment.n_t = 1 (allowed: >= 2)"), "{text}");
+        assert!(text.contains("hammer.grid_cell_m = NaN"), "{text}");
+    }
+}

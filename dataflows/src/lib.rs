@@ -23,7 +23,7 @@ pub mod config;
 pub mod pipeline;
 pub mod run;
 
-pub use config::Config;
+pub use config::{Config, Invalid, InvalidConfig};
 
 /// Errors of running a pipeline.
 #[derive(Debug, thiserror::Error)]
@@ -35,4 +35,7 @@ pub enum Error {
         /// What timely said.
         message: String,
     },
+    /// A parameter is out of its allowed range.
+    #[error(transparent)]
+    Config(#[from] InvalidConfig),
 }

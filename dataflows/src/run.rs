@@ -212,6 +212,7 @@ pub fn run<I>(source: I, options: RunOptions) -> Result<RunOutput, Error>
 where
     I: Iterator<Item = SourceItem> + Send + 'static,
 {
+    options.config.validate()?;
     let started = Instant::now();
     let shared: SharedSource = Arc::new(Mutex::new(Some(Box::new(source))));
     let timely_config = if options.timely_args.is_empty() {

@@ -70,13 +70,18 @@ impl PipelineArgs {
                 let is_json = path.extension().is_some_and(|e| e == "json");
                 // Parsed as a configuration first, for errors that say where; then as
                 // a tree, to lay the fields it sets over `base`.
-                let file: serde_json::Value = if is_json {
-                    serde_json::from_str::<Config>(&text).with_context(invalid)?;
-                    serde_json::from_str(&text).with_context(invalid)?
+                let (parsed, file): (Config, serde_json::Value) = if is_json {
+                    let parsed = serde_json::from_str(&text).with_context(invalid)?;
+                    (parsed, serde_json::from_str(&text).with_context(invalid)?)
                 } else {
-                    toml::from_str::<Config>(&text).with_context(invalid)?;
-                    toml::from_str(&text).with_context(invalid)?
+                    let parsed = toml::from_str(&text).with_context(invalid)?;
+                    (parsed, toml::from_str(&text).with_context(invalid)?)
                 };
+                // The file's own values are checked here, before the tree (JSON) loses
+                // what it cannot hold: NaN and infinities.
+                parsed
+                    .validate()
+                    .map_err(|e| anyhow::anyhow!("{e} (in {})", path.display()))?;
                 let mut tree = serde_json::to_value(&base).context("configuration")?;
                 overlay(&mut tree, file);
                 serde_json::from_value(tree).with_context(invalid)?
@@ -91,19 +96,15 @@ impl PipelineArgs {
             config.segment.window_ms = (s > 0.0).then(|| (s * 1000.0).round() as u64);
         }
         if let Some(n) = self.n_t {
-            anyhow::ensure!(n >= 2, "--n-t must be at least 2");
             config.segment.n_t = n;
         }
         if let Some(n) = self.n_s {
-            anyhow::ensure!(n >= 1, "--n-s must be at least 1");
             config.segment.spectral.n_s = n;
         }
         if let Some(x) = self.sigma_t {
-            anyhow::ensure!(x.is_finite() && x > 0.0, "--sigma-t must be > 0");
             config.segment.spectral.sigma_t = x;
         }
         if let Some(x) = self.sigma_s {
-            anyhow::ensure!(x.is_finite() && x > 0.0, "--sigma-s must be > 0");
             config.segment.spectral.sigma_s = Some(x);
         }
         if let Some(s) = self.memory {
@@ -113,6 +114,11 @@ impl PipelineArgs {
         if let Some(ms) = self.lateness_ms {
             config.allowed_lateness_ms = ms;
         }
+        // One check of every field, whether a default, the file or a flag set it.
+        config.validate().map_err(|e| match &self.config {
+            Some(path) => anyhow::anyhow!("{e} (defaults, {}, then flags)", path.display()),
+            None => anyhow::anyhow!("{e}"),
+        })?;
         Ok(config)
     }
 
@@ -204,5 +210,125 @@ mod tests {
             "{err:#}"
         );
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// Every field of the configuration, as a path, from its JSON form (arrays and maps
+    /// are one field each).
+    fn fields(prefix: &str, v: &serde_json::Value, out: &mut Vec<String>) {
+        match v.as_object() {
+            Some(map) => {
+                for (k, v) in map {
+                    let path = if prefix.is_empty() {
+                        k.clone()
+                    } else {
+                        format!("{prefix}.{k}")
+                    };
+                    fields(&path, v, out);
+                }
+            }
+            None => out.push(prefix.to_string()),
+        }
+    }
+
+    #[test]
+    fn every_field_out_of_range_in_a_file_is_an_error_naming_it() {
+        // (the file's text, the field the error must name)
+        let bad: &[(&str, &str)] = &[
+            ("[odometry.initial_poses.r1]\nx = nan\ny = 0.0\ntheta = 0.0", "odometry.initial_poses.r1"),
+            ("[memory]\nmemory_ns = -1", "memory.memory_ns"),
+            ("[[events.rules]]\nobject = \"box\"\nkind = \"SEESBOX\"\nimportance = -1.0", "events.rules[0].importance"),
+            ("[[events.rules]]\nobject = \"box\"\nkind = \"\"\nimportance = 1.0", "events.rules[0].kind"),
+            ("[hammer]\nidle_max_speed = -0.1", "hammer.idle_max_speed"),
+            ("[hammer]\nidle_max_turn = inf", "hammer.idle_max_turn"),
+            ("[hammer]\nmove_min_speed = -1.0", "hammer.move_min_speed"),
+            ("[hammer]\ndirection_tol_rad = 0.0", "hammer.direction_tol_rad"),
+            ("[hammer]\nheading_tol_rad = 4.0", "hammer.heading_tol_rad"),
+            ("[hammer]\nlookahead_m = 0.0", "hammer.lookahead_m"),
+            ("[hammer]\nomega_max = -1.0", "hammer.omega_max"),
+            ("[hammer]\ncruise_speed = [0.3, 0.0, 0.3, 0.3]", "hammer.cruise_speed[1]"),
+            ("[hammer]\napproach_stop_m = -0.5", "hammer.approach_stop_m"),
+            ("[hammer]\napproach_offset_m = nan", "hammer.approach_offset_m"),
+            ("[hammer]\npush_max_distance_m = 0.0", "hammer.push_max_distance_m"),
+            ("[hammer]\npush_max_bearing_rad = -1.0", "hammer.push_max_bearing_rad"),
+            ("[hammer]\ndock_radius_m = 0.0", "hammer.dock_radius_m"),
+            ("[hammer]\ngrid_cell_m = 0.001", "hammer.grid_cell_m"),
+            ("[hammer]\nexplore_fov_rad = 7.0", "hammer.explore_fov_rad"),
+            ("[hammer]\nexplore_range_m = 0.0", "hammer.explore_range_m"),
+            ("[hammer]\nsearch_cone_rad = 0.0", "hammer.search_cone_rad"),
+            ("[hammer]\nsearch_horizon_m = -2.0", "hammer.search_horizon_m"),
+            ("[segment]\nwindow_ms = 0", "segment.window_ms"),
+            ("[segment]\nn_t = 1", "segment.n_t"),
+            ("[segment]\ninteraction_radius_m = 0.0", "segment.interaction_radius_m"),
+            ("[segment]\nsolve_threads = 0", "segment.solve_threads"),
+            ("[segment.spectral]\nn_s = 0", "segment.spectral.n_s"),
+            ("[segment.spectral]\nsigma_t = 0.0", "segment.spectral.sigma_t"),
+            ("[segment.spectral]\nsigma_s = -1.0", "segment.spectral.sigma_s"),
+            ("[segment.spectral]\nmin_sigma_s = 0.0", "segment.spectral.min_sigma_s"),
+            ("[segment.spectral]\nmax_ncut = 3.0", "segment.spectral.max_ncut"),
+            ("[segment.spectral]\nmin_cluster_size = 0", "segment.spectral.min_cluster_size"),
+            ("[segment.spectral]\nmax_clusters = 0", "segment.spectral.max_clusters"),
+            ("[segment.spectral]\ndense_limit = 1", "segment.spectral.dense_limit"),
+            ("[segment.spectral]\nknn = 0", "segment.spectral.knn"),
+            ("[coupling]\nobject_reach_m = 0.0", "coupling.object_reach_m"),
+            ("[coupling]\nobject_bearing_rad = 0.0", "coupling.object_bearing_rad"),
+            ("[coupling]\ncoupling_distance_m = -1.0", "coupling.coupling_distance_m"),
+            ("[coupling]\nmax_heading_diff_rad = 5.0", "coupling.max_heading_diff_rad"),
+            ("[coupling]\nmax_speed_diff = -0.1", "coupling.max_speed_diff"),
+            ("[coupling]\nmin_speed = nan", "coupling.min_speed"),
+            ("[coupling]\nmax_distance_std_m = -1.0", "coupling.max_distance_std_m"),
+            ("[coupling]\nmin_fraction = 1.5", "coupling.min_fraction"),
+            ("[coupling]\nmin_ticks = 0", "coupling.min_ticks"),
+            (
+                "[task.base]\nname = \"base\"\nx_min = 1.0\ny_min = 0.0\nx_max = 0.0\ny_max = 1.0\n\
+                 [task.search]\nname = \"s\"\nx_min = 0.0\ny_min = 0.0\nx_max = 1.0\ny_max = 1.0\n\
+                 [task.destination]\nname = \"d\"\nx_min = 0.0\ny_min = 0.0\nx_max = 1.0\ny_max = 1.0\n\
+                 [task.bounds]\nname = \"b\"\nx_min = 0.0\ny_min = 0.0\nx_max = 1.0\ny_max = 1.0",
+                "task.base",
+            ),
+        ];
+        // Fields whose type already bounds them: sets of kinds, switches, seeds,
+        // counts and times for which any value means something.
+        let unbounded = [
+            "hammer.approach_kinds",
+            "hammer.push_kinds",
+            "hammer.dock_after_delivery",
+            "segment.recluster_every_ms",
+            "segment.refine_by_behaviour",
+            "segment.behaviour_window_ticks",
+            "segment.min_step_ticks",
+            "segment.object_entities",
+            "segment.spectral.mode",
+            "segment.spectral.seed",
+            "coupling.same_action",
+            "coupling.object_kinds",
+            "coupling.pair_tolerance_ms",
+            "allowed_lateness_ms",
+        ];
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("bad.toml");
+        let cli = Cli::parse_from(["x", "--config", path.to_str().unwrap()]);
+        for (text, field) in bad {
+            std::fs::write(&path, text).unwrap();
+            let err = cli.pipeline.config_over(Config::default()).unwrap_err();
+            let message = format!("{err:#}");
+            assert!(
+                message.contains(&format!("{field} = ")) && message.contains("allowed: "),
+                "{text}: {message}"
+            );
+            assert!(message.contains("bad.toml"), "{message}");
+        }
+        // Every field of the configuration is either checked above or bounded by its
+        // type; a new field has to be put in one list or the other.
+        let mut all = Vec::new();
+        let mut config = Config::default();
+        config.segment.spectral.sigma_s = Some(1.0);
+        fields("", &serde_json::to_value(&config).unwrap(), &mut all);
+        for field in all {
+            let tested = bad.iter().any(|(_, f)| f.starts_with(&field));
+            assert!(
+                tested || unbounded.contains(&field.as_str()),
+                "no out-of-range test for {field}"
+            );
+        }
     }
 }

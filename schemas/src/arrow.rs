@@ -1,22 +1,39 @@
 //! Arrow schemas for every record type, and conversion to and from `RecordBatch`.
 //!
-//! Time stamps are `Int64` nanoseconds since the Unix epoch. Every schema carries
-//! [`SCHEMA_VERSION_KEY`] = [`SCHEMA_VERSION`] and `jointplan.record` = the record name
-//! in its metadata. Observations are one row each; detections are a list of structs.
+//! Each table is described once, by a row type whose serde form is its layout: the record
+//! itself where its serde form is one flat row (poses, percepts, events, coherences,
+//! assignments), a row struct mirroring the file otherwise (observations, whose serde form
+//! is the JSON message; plan steps, whose confidence and joint evidence are columns of
+//! their own). [`serde_arrow`] traces the schema from the row type and converts rows to
+//! and from batches. The files keep these conventions, whatever the tracer's defaults:
+//!
+//! - strings are `Utf8` and sequences `List` (32-bit offsets), with items named `item`;
+//! - enums without data (object kinds, hypotheses, actions) are `Utf8` of their names;
+//! - a column is nullable exactly when its row field is an `Option`;
+//! - time stamps are `Int64` nanoseconds since the Unix epoch.
+//!
+//! Every schema carries [`SCHEMA_VERSION_KEY`] = [`SCHEMA_VERSION`] and [`RECORD_KEY`] =
+//! the record name in its metadata.
+//!
+//! Reading checks the schema version, then that every column is there with its type
+//! (nested field names and nullability aside, so that files of other writers read); these
+//! are errors about the whole batch. A row whose values do not convert (a null where a
+//! value is required, an unknown object kind) is [`Error::Row`]: with
+//! [`ArrowRecord::rows_from_record_batch`] it fails alone and the rest of its batch reads.
 
-use std::collections::HashMap;
-use std::sync::Arc;
+use std::borrow::Cow;
+use std::collections::{BTreeMap, HashMap};
+use std::sync::{Arc, Mutex, PoisonError};
 
-use arrow::array::{
-    Array, ArrayRef, BooleanArray, Float32Array, Float64Array, Int64Array, ListArray, RecordBatch,
-    StringArray, StructArray, UInt32Array, UInt64Array,
-};
-use arrow::buffer::{NullBuffer, OffsetBuffer};
-use arrow::datatypes::{DataType, Field, Fields, Schema, SchemaRef};
+use arrow::array::{Array, RecordBatch};
+use arrow::datatypes::{DataType, Field, FieldRef, Schema, SchemaRef};
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
+use serde_arrow::schema::{SchemaLike, TracingOptions};
 
 use crate::records::{
     Assignment, Coherence, Command, Confidence, Detection, Event, Hypothesis, JointEvidence,
-    Joystick, Measurement, ObjectKind, Observation, Percept, PlanStep, Pose2, PoseRecord,
+    Joystick, Measurement, Observation, Percept, PlanStep, Pose2, PoseRecord,
 };
 use crate::{Error, Result};
 
@@ -35,16 +52,149 @@ pub trait ArrowRecord: Sized {
     fn schema() -> SchemaRef;
     /// Rows to a batch.
     fn to_record_batch(rows: &[Self]) -> Result<RecordBatch>;
-    /// A batch to rows. Checks the schema version.
+    /// A batch to rows. Checks the schema version. A row that does not convert fails the
+    /// batch with [`Error::Row`], naming the first such row.
     fn from_record_batch(batch: &RecordBatch) -> Result<Vec<Self>>;
+
+    /// A batch to rows, each on its own: an error about the whole batch (schema version,
+    /// a missing column, a column of another type) is the outer error; a row that does not
+    /// convert is the error in its place (without the [`Error::Row`] around it), and the
+    /// other rows convert as usual.
+    fn rows_from_record_batch(batch: &RecordBatch) -> Result<Vec<Result<Self>>> {
+        match Self::from_record_batch(batch) {
+            Ok(rows) => Ok(rows.into_iter().map(Ok).collect()),
+            Err(Error::Row { .. }) => Ok((0..batch.num_rows())
+                .map(|i| match Self::from_record_batch(&batch.slice(i, 1)) {
+                    Ok(rows) => {
+                        let mut rows = rows.into_iter();
+                        match (rows.next(), rows.next()) {
+                            (Some(row), None) => Ok(row),
+                            _ => Err(Error::Invalid {
+                                what: "a batch of one row converted to another number of rows",
+                            }),
+                        }
+                    }
+                    Err(Error::Row { error, .. }) => Err(*error),
+                    Err(e) => Err(e),
+                })
+                .collect()),
+            Err(e) => Err(e),
+        }
+    }
 }
 
-fn schema_with(name: &str, fields: Vec<Field>) -> SchemaRef {
-    let metadata = HashMap::from([
-        (SCHEMA_VERSION_KEY.to_string(), SCHEMA_VERSION.to_string()),
-        (RECORD_KEY.to_string(), name.to_string()),
-    ]);
-    Arc::new(Schema::new_with_metadata(fields, metadata))
+/// How a record type is laid out as a table: one row of `Row` per record.
+trait Table: ArrowRecord + 'static {
+    /// One row; when writing, it borrows from the record.
+    type Row<'a>: Serialize + DeserializeOwned;
+    /// Columns that files of an earlier layout lack, all of them; such a file reads
+    /// with the row type's default for them.
+    const ADDED_COLUMNS: &'static [&'static str] = &[];
+    /// The record as a row.
+    fn to_row(&self) -> Self::Row<'_>;
+    /// A row read back as the record.
+    fn from_row(row: Self::Row<'static>) -> Result<Self>;
+    /// Checks what the row type cannot express, before rows are written.
+    fn check(_rows: &[Self]) -> Result<()> {
+        Ok(())
+    }
+}
+
+/// Tracing options that give the file conventions, as far as options can; [`in_file_form`]
+/// does the rest.
+fn tracing_options() -> TracingOptions {
+    TracingOptions::default()
+        .strings_as_large_utf8(false)
+        .sequence_as_large_list(false)
+        .enums_without_data_as_strings(true)
+}
+
+/// A traced field in the file conventions: list items named `item` (the tracer names them
+/// `element`), enums without data as plain `Utf8` (the tracer makes them dictionaries).
+fn in_file_form(field: &Field) -> Field {
+    let data_type = match field.data_type() {
+        DataType::List(item) => DataType::List(Arc::new(in_file_form(item).with_name("item"))),
+        DataType::Struct(children) => {
+            DataType::Struct(children.iter().map(|c| in_file_form(c)).collect())
+        }
+        DataType::Dictionary(_, value) if **value == DataType::Utf8 => DataType::Utf8,
+        other => other.clone(),
+    };
+    field.clone().with_data_type(data_type)
+}
+
+/// The schema of `T`'s table, traced from its row type once and kept.
+///
+/// Tracing depends on the row type alone, never on data; the layout test traces every
+/// table, so a row type that does not trace cannot pass the tests.
+fn schema_of<T: Table>() -> SchemaRef {
+    static SCHEMAS: Mutex<BTreeMap<&'static str, SchemaRef>> = Mutex::new(BTreeMap::new());
+    let mut schemas = SCHEMAS.lock().unwrap_or_else(PoisonError::into_inner);
+    schemas
+        .entry(T::NAME)
+        .or_insert_with(|| {
+            let fields = Vec::<FieldRef>::from_type::<T::Row<'static>>(tracing_options())
+                .unwrap_or_else(|e| panic!("the row type of table `{}` traces: {e}", T::NAME));
+            let metadata = HashMap::from([
+                (SCHEMA_VERSION_KEY.to_string(), SCHEMA_VERSION.to_string()),
+                (RECORD_KEY.to_string(), T::NAME.to_string()),
+            ]);
+            let fields: Vec<Field> = fields.iter().map(|f| in_file_form(f)).collect();
+            Arc::new(Schema::new_with_metadata(fields, metadata))
+        })
+        .clone()
+}
+
+/// Serializes a slice of records as the sequence of their rows.
+struct AsRows<'a, T>(&'a [T]);
+
+impl<T: Table> Serialize for AsRows<'_, T> {
+    fn serialize<S: Serializer>(&self, serializer: S) -> std::result::Result<S::Ok, S::Error> {
+        serializer.collect_seq(self.0.iter().map(T::to_row))
+    }
+}
+
+fn write<T: Table>(rows: &[T]) -> Result<RecordBatch> {
+    T::check(rows)?;
+    let schema = T::schema();
+    let arrays = serde_arrow::to_arrow(schema.fields(), AsRows(rows)).map_err(Error::convert)?;
+    Ok(RecordBatch::try_new(schema, arrays)?)
+}
+
+fn read<T: Table>(batch: &RecordBatch) -> Result<Vec<T>> {
+    check_version(batch)?;
+    let schema = T::schema();
+    let batch = select_columns(batch, &schema, T::ADDED_COLUMNS)?;
+    decode::<T>(&batch, &schema).map_err(|error| {
+        // Name the first row that fails on its own.
+        (0..batch.num_rows())
+            .find_map(|row| {
+                decode::<T>(&batch.slice(row, 1), &schema)
+                    .err()
+                    .map(|error| Error::Row {
+                        row,
+                        error: Box::new(error),
+                    })
+            })
+            .unwrap_or(error)
+    })
+}
+
+/// Converts the rows of a batch whose columns [`select_columns`] checked.
+fn decode<T: Table>(batch: &RecordBatch, schema: &Schema) -> Result<Vec<T>> {
+    for (field, column) in batch.schema().fields().iter().zip(batch.columns()) {
+        let required = schema
+            .field_with_name(field.name())
+            .is_ok_and(|f| !f.is_nullable());
+        if required && column.null_count() > 0 {
+            return Err(Error::NullValue {
+                column: field.name().clone(),
+            });
+        }
+    }
+    let rows: Vec<T::Row<'static>> =
+        serde_arrow::from_record_batch(batch).map_err(Error::convert)?;
+    rows.into_iter().map(T::from_row).collect()
 }
 
 /// Checks the version metadata of a batch's schema, if present.
@@ -58,757 +208,629 @@ fn check_version(batch: &RecordBatch) -> Result<()> {
     }
 }
 
-fn column<'a, T: 'static>(batch: &'a RecordBatch, name: &'static str) -> Result<&'a T> {
-    let col = batch
-        .column_by_name(name)
-        .ok_or(Error::MissingColumn { column: name })?;
-    col.as_any()
-        .downcast_ref::<T>()
-        .ok_or_else(|| Error::WrongType {
-            column: name,
-            found: col.data_type().to_string(),
-        })
+/// The columns of `schema`, in its order, from a batch that may hold them in another order
+/// or hold others too. Each must have the type of the schema, up to nested field names
+/// and nullability; `added` columns may be absent, all together.
+fn select_columns(batch: &RecordBatch, schema: &Schema, added: &[&str]) -> Result<RecordBatch> {
+    let found = batch.schema();
+    let lacks_added = added.iter().all(|c| found.column_with_name(c).is_none());
+    let mut indices = Vec::with_capacity(schema.fields().len());
+    for field in schema.fields() {
+        match found.column_with_name(field.name()) {
+            Some((i, f)) => {
+                check_type(field.name(), field.data_type(), f.data_type())?;
+                indices.push(i);
+            }
+            None if lacks_added && added.contains(&field.name().as_str()) => {}
+            None => {
+                return Err(Error::MissingColumn {
+                    column: field.name().clone(),
+                })
+            }
+        }
+    }
+    Ok(batch.project(&indices)?)
 }
 
-fn non_null<A: Array>(a: &A, column: &'static str, row: usize) -> Result<()> {
-    if a.is_null(row) {
-        Err(Error::NullValue { column, row })
-    } else {
+/// Checks that a column (or a nested field, named by its path) has the expected type: the
+/// same list and struct nesting, struct fields found by name, the same primitive types.
+fn check_type(column: &str, expected: &DataType, found: &DataType) -> Result<()> {
+    match (expected, found) {
+        (DataType::List(e), DataType::List(f)) => check_type(column, e.data_type(), f.data_type()),
+        (DataType::Struct(e), DataType::Struct(f)) => {
+            for child in e {
+                let path = format!("{column}.{}", child.name());
+                match f.find(child.name()) {
+                    Some((_, found)) => check_type(&path, child.data_type(), found.data_type())?,
+                    None => return Err(Error::MissingColumn { column: path }),
+                }
+            }
+            Ok(())
+        }
+        (e, f) if e == f => Ok(()),
+        (e, f) => Err(Error::WrongType {
+            column: column.to_string(),
+            expected: e.to_string(),
+            found: f.to_string(),
+        }),
+    }
+}
+
+macro_rules! arrow_record {
+    ($($record:ty => $name:literal),* $(,)?) => {$(
+        impl ArrowRecord for $record {
+            const NAME: &'static str = $name;
+            fn schema() -> SchemaRef {
+                schema_of::<Self>()
+            }
+            fn to_record_batch(rows: &[Self]) -> Result<RecordBatch> {
+                write(rows)
+            }
+            fn from_record_batch(batch: &RecordBatch) -> Result<Vec<Self>> {
+                read(batch)
+            }
+        }
+    )*};
+}
+
+arrow_record! {
+    Observation => "observation",
+    PoseRecord => "pose",
+    Percept => "percept",
+    Event => "event",
+    Coherence => "coherence",
+    Assignment => "assignment",
+    PlanStep => "plan_step",
+}
+
+/// Records whose own serde form is their row.
+macro_rules! own_row {
+    ($($record:ty),*) => {$(
+        impl Table for $record {
+            type Row<'a> = Cow<'a, $record>;
+            fn to_row(&self) -> Cow<'_, $record> {
+                Cow::Borrowed(self)
+            }
+            fn from_row(row: Cow<'static, $record>) -> Result<Self> {
+                Ok(row.into_owned())
+            }
+        }
+    )*};
+}
+
+own_row!(PoseRecord, Percept, Event, Coherence, Assignment);
+
+/// One observation as a row: pose, command and joystick as nullable columns of their
+/// parts, detections as a list of structs.
+#[derive(Serialize, Deserialize)]
+struct ObservationRow<'a> {
+    robot: Cow<'a, str>,
+    t_ns: i64,
+    pose_x: Option<f64>,
+    pose_y: Option<f64>,
+    pose_theta: Option<f64>,
+    cmd_v: Option<f64>,
+    cmd_omega: Option<f64>,
+    joy_forward: Option<f64>,
+    joy_turn: Option<f64>,
+    detections: Vec<DetectionRow<'a>>,
+    laser: Option<Cow<'a, [f32]>>,
+    sonar: Option<Cow<'a, [f32]>>,
+}
+
+/// One detection: the kind by name, and the parts of either measurement, the other's null.
+#[derive(Serialize, Deserialize)]
+struct DetectionRow<'a> {
+    object_id: Cow<'a, str>,
+    kind: Cow<'a, str>,
+    rel_x: Option<f64>,
+    rel_y: Option<f64>,
+    rel_theta: Option<f64>,
+    range_m: Option<f64>,
+    bearing_rad: Option<f64>,
+}
+
+impl<'a> From<&'a Detection> for DetectionRow<'a> {
+    fn from(d: &'a Detection) -> Self {
+        let (mut rel, mut rb) = ([None; 3], [None; 2]);
+        match d.measurement {
+            Measurement::RelativePose { x, y, theta } => rel = [Some(x), Some(y), Some(theta)],
+            Measurement::RangeBearing {
+                range_m,
+                bearing_rad,
+            } => rb = [Some(range_m), Some(bearing_rad)],
+        }
+        DetectionRow {
+            object_id: Cow::Borrowed(&d.object_id),
+            kind: Cow::Borrowed(d.kind.as_str()),
+            rel_x: rel[0],
+            rel_y: rel[1],
+            rel_theta: rel[2],
+            range_m: rb[0],
+            bearing_rad: rb[1],
+        }
+    }
+}
+
+impl DetectionRow<'_> {
+    /// Range and bearing when both are there, a relative pose otherwise (whose heading
+    /// may be absent: 0).
+    fn into_detection(self) -> Result<Detection> {
+        let required = |v: Option<f64>, column: &str| {
+            v.ok_or_else(|| Error::NullValue {
+                column: format!("detections.{column}"),
+            })
+        };
+        let measurement = match (self.range_m, self.bearing_rad) {
+            (Some(range_m), Some(bearing_rad)) => Measurement::RangeBearing {
+                range_m,
+                bearing_rad,
+            },
+            _ => Measurement::RelativePose {
+                x: required(self.rel_x, "rel_x")?,
+                y: required(self.rel_y, "rel_y")?,
+                theta: self.rel_theta.unwrap_or(0.0),
+            },
+        };
+        Ok(Detection {
+            object_id: self.object_id.into_owned(),
+            kind: self.kind.parse()?,
+            measurement,
+        })
+    }
+}
+
+impl Table for Observation {
+    type Row<'a> = ObservationRow<'a>;
+
+    fn to_row(&self) -> ObservationRow<'_> {
+        ObservationRow {
+            robot: Cow::Borrowed(&self.robot),
+            t_ns: self.t_ns,
+            pose_x: self.pose.map(|p| p.x),
+            pose_y: self.pose.map(|p| p.y),
+            pose_theta: self.pose.map(|p| p.theta),
+            cmd_v: self.command.map(|c| c.v),
+            cmd_omega: self.command.map(|c| c.omega),
+            joy_forward: self.joystick.map(|j| j.forward),
+            joy_turn: self.joystick.map(|j| j.turn),
+            detections: self.detections.iter().map(DetectionRow::from).collect(),
+            laser: self.laser.as_deref().map(Cow::Borrowed),
+            sonar: self.sonar.as_deref().map(Cow::Borrowed),
+        }
+    }
+
+    /// A pose, command or joystick is there when all its parts are.
+    fn from_row(r: ObservationRow<'static>) -> Result<Self> {
+        let pose = match (r.pose_x, r.pose_y, r.pose_theta) {
+            (Some(x), Some(y), Some(theta)) => Some(Pose2 { x, y, theta }),
+            _ => None,
+        };
+        let command = match (r.cmd_v, r.cmd_omega) {
+            (Some(v), Some(omega)) => Some(Command { v, omega }),
+            _ => None,
+        };
+        let joystick = match (r.joy_forward, r.joy_turn) {
+            (Some(forward), Some(turn)) => Some(Joystick { forward, turn }),
+            _ => None,
+        };
+        Ok(Observation {
+            robot: r.robot.into_owned(),
+            t_ns: r.t_ns,
+            pose,
+            command,
+            joystick,
+            detections: r
+                .detections
+                .into_iter()
+                .map(DetectionRow::into_detection)
+                .collect::<Result<_>>()?,
+            laser: r.laser.map(Cow::into_owned),
+            sonar: r.sonar.map(Cow::into_owned),
+        })
+    }
+}
+
+/// A column that files of an earlier layout lack: `None` when the file has no such column.
+/// Its serde form is that of `T`, so it traces, writes and reads as `T`.
+struct Added<T>(Option<T>);
+
+impl<T> Default for Added<T> {
+    fn default() -> Self {
+        Added(None)
+    }
+}
+
+impl<T: Serialize + Default> Serialize for Added<T> {
+    fn serialize<S: Serializer>(&self, serializer: S) -> std::result::Result<S::Ok, S::Error> {
+        match &self.0 {
+            Some(v) => v.serialize(serializer),
+            None => T::default().serialize(serializer),
+        }
+    }
+}
+
+impl<'de, T: Deserialize<'de>> Deserialize<'de> for Added<T> {
+    fn deserialize<D: Deserializer<'de>>(deserializer: D) -> std::result::Result<Self, D::Error> {
+        T::deserialize(deserializer).map(|v| Added(Some(v)))
+    }
+}
+
+/// One plan step as a row: a column per hypothesis's confidence, and the joint evidence
+/// as three lists with one item per robot of `joint_with`, in its order.
+#[derive(Serialize, Deserialize)]
+struct PlanStepRow<'a> {
+    robot: Cow<'a, str>,
+    start_ns: i64,
+    end_ns: i64,
+    action: Hypothesis,
+    cluster: u32,
+    joint_with: Cow<'a, [String]>,
+    #[serde(rename = "confidence_Idle")]
+    confidence_idle: u64,
+    #[serde(rename = "confidence_Search")]
+    confidence_search: u64,
+    #[serde(rename = "confidence_Approach")]
+    confidence_approach: u64,
+    #[serde(rename = "confidence_Push")]
+    confidence_push: u64,
+    #[serde(rename = "confidence_Dock")]
+    confidence_dock: u64,
+    #[serde(default)]
+    joint_overlap_ns: Added<Vec<i64>>,
+    #[serde(default)]
+    joint_mean_distance_mm: Added<Vec<u32>>,
+    #[serde(default)]
+    joint_object: Added<Vec<Option<Cow<'a, str>>>>,
+}
+
+const UNEVEN_EVIDENCE: Error = Error::Invalid {
+    what: "plan step: joint evidence and joint_with differ in length",
+};
+
+impl Table for PlanStep {
+    type Row<'a> = PlanStepRow<'a>;
+    /// Files written before joint evidence existed have none of its columns.
+    const ADDED_COLUMNS: &'static [&'static str] =
+        &["joint_overlap_ns", "joint_mean_distance_mm", "joint_object"];
+
+    fn to_row(&self) -> PlanStepRow<'_> {
+        let c = &self.confidence;
+        PlanStepRow {
+            robot: Cow::Borrowed(&self.robot),
+            start_ns: self.start_ns,
+            end_ns: self.end_ns,
+            action: self.action,
+            cluster: self.cluster,
+            joint_with: Cow::Borrowed(&self.joint_with),
+            confidence_idle: c.idle,
+            confidence_search: c.search,
+            confidence_approach: c.approach,
+            confidence_push: c.push,
+            confidence_dock: c.dock,
+            joint_overlap_ns: Added(Some(self.joint.iter().map(|e| e.overlap_ns).collect())),
+            joint_mean_distance_mm: Added(Some(
+                self.joint.iter().map(|e| e.mean_distance_mm).collect(),
+            )),
+            joint_object: Added(Some(
+                self.joint
+                    .iter()
+                    .map(|e| e.object.as_deref().map(Cow::Borrowed))
+                    .collect(),
+            )),
+        }
+    }
+
+    fn from_row(r: PlanStepRow<'static>) -> Result<Self> {
+        let joint_with = r.joint_with.into_owned();
+        let joint = match (
+            r.joint_overlap_ns.0,
+            r.joint_mean_distance_mm.0,
+            r.joint_object.0,
+        ) {
+            (Some(overlap), Some(distance), Some(object)) => {
+                let n = joint_with.len();
+                if overlap.len() != n || distance.len() != n || object.len() != n {
+                    return Err(UNEVEN_EVIDENCE);
+                }
+                joint_with
+                    .iter()
+                    .zip(overlap)
+                    .zip(distance)
+                    .zip(object)
+                    .map(
+                        |(((robot, overlap_ns), mean_distance_mm), object)| JointEvidence {
+                            robot: robot.clone(),
+                            overlap_ns,
+                            mean_distance_mm,
+                            object: object.map(Cow::into_owned),
+                        },
+                    )
+                    .collect()
+            }
+            _ => Vec::new(),
+        };
+        Ok(PlanStep {
+            robot: r.robot.into_owned(),
+            start_ns: r.start_ns,
+            end_ns: r.end_ns,
+            action: r.action,
+            cluster: r.cluster,
+            joint_with,
+            confidence: Confidence {
+                idle: r.confidence_idle,
+                search: r.confidence_search,
+                approach: r.confidence_approach,
+                push: r.confidence_push,
+                dock: r.confidence_dock,
+            },
+            joint,
+        })
+    }
+
+    fn check(rows: &[Self]) -> Result<()> {
+        if rows.iter().any(|r| r.joint.len() != r.joint_with.len()) {
+            return Err(UNEVEN_EVIDENCE);
+        }
         Ok(())
     }
 }
 
-fn opt_f64(a: &Float64Array, row: usize) -> Option<f64> {
-    (!a.is_null(row)).then(|| a.value(row))
-}
+#[cfg(test)]
+#[allow(clippy::unwrap_used, reason = "tests may unwrap")]
+mod tests {
+    use super::*;
+    use crate::records::ObjectKind;
+    use crate::RejectReason;
+    use arrow::array::{ArrayRef, Int64Array, ListArray, StringArray, StructArray};
 
-fn f64_col(v: impl IntoIterator<Item = f64>) -> ArrayRef {
-    Arc::new(Float64Array::from_iter_values(v))
-}
-fn i64_col(v: impl IntoIterator<Item = i64>) -> ArrayRef {
-    Arc::new(Int64Array::from_iter_values(v))
-}
-fn str_col<'a>(v: impl IntoIterator<Item = &'a str>) -> ArrayRef {
-    Arc::new(StringArray::from_iter_values(v))
-}
-
-fn detection_fields() -> Fields {
-    Fields::from(vec![
-        Field::new("object_id", DataType::Utf8, false),
-        Field::new("kind", DataType::Utf8, false),
-        Field::new("rel_x", DataType::Float64, true),
-        Field::new("rel_y", DataType::Float64, true),
-        Field::new("rel_theta", DataType::Float64, true),
-        Field::new("range_m", DataType::Float64, true),
-        Field::new("bearing_rad", DataType::Float64, true),
-    ])
-}
-
-fn f32_list_field() -> Arc<Field> {
-    Arc::new(Field::new("item", DataType::Float32, false))
-}
-
-fn f32_list(
-    rows: &[Observation],
-    get: impl Fn(&Observation) -> Option<&Vec<f32>>,
-) -> Result<ArrayRef> {
-    let mut lens = Vec::with_capacity(rows.len());
-    let mut valid = Vec::with_capacity(rows.len());
-    let mut values = Vec::new();
-    for r in rows {
-        match get(r) {
-            Some(v) => {
-                lens.push(v.len());
-                valid.push(true);
-                values.extend_from_slice(v);
-            }
-            None => {
-                lens.push(0);
-                valid.push(false);
-            }
-        }
-    }
-    let list = ListArray::try_new(
-        f32_list_field(),
-        OffsetBuffer::from_lengths(lens),
-        Arc::new(Float32Array::from(values)),
-        Some(NullBuffer::from(valid)),
-    )?;
-    Ok(Arc::new(list))
-}
-
-fn read_f32_list(list: &ListArray, row: usize) -> Result<Option<Vec<f32>>> {
-    if list.is_null(row) {
-        return Ok(None);
-    }
-    let v = list.value(row);
-    let v = v
-        .as_any()
-        .downcast_ref::<Float32Array>()
-        .ok_or_else(|| Error::WrongType {
-            column: "laser/sonar item",
-            found: v.data_type().to_string(),
-        })?;
-    Ok(Some(v.values().to_vec()))
-}
-
-impl ArrowRecord for Observation {
-    const NAME: &'static str = "observation";
-
-    fn schema() -> SchemaRef {
-        schema_with(
-            Self::NAME,
-            vec![
-                Field::new("robot", DataType::Utf8, false),
-                Field::new("t_ns", DataType::Int64, false),
-                Field::new("pose_x", DataType::Float64, true),
-                Field::new("pose_y", DataType::Float64, true),
-                Field::new("pose_theta", DataType::Float64, true),
-                Field::new("cmd_v", DataType::Float64, true),
-                Field::new("cmd_omega", DataType::Float64, true),
-                Field::new("joy_forward", DataType::Float64, true),
-                Field::new("joy_turn", DataType::Float64, true),
-                Field::new(
-                    "detections",
-                    DataType::List(Arc::new(Field::new(
-                        "item",
-                        DataType::Struct(detection_fields()),
-                        false,
-                    ))),
-                    false,
-                ),
-                Field::new("laser", DataType::List(f32_list_field()), true),
-                Field::new("sonar", DataType::List(f32_list_field()), true),
-            ],
-        )
-    }
-
-    fn to_record_batch(rows: &[Self]) -> Result<RecordBatch> {
-        let opt = |f: &dyn Fn(&Observation) -> Option<f64>| -> ArrayRef {
-            Arc::new(rows.iter().map(f).collect::<Float64Array>())
-        };
-        let dets: Vec<&Detection> = rows.iter().flat_map(|r| r.detections.iter()).collect();
-        let rel = |f: &dyn Fn(f64, f64, f64) -> f64| -> ArrayRef {
-            Arc::new(
-                dets.iter()
-                    .map(|d| match d.measurement {
-                        Measurement::RelativePose { x, y, theta } => Some(f(x, y, theta)),
-                        Measurement::RangeBearing { .. } => None,
-                    })
-                    .collect::<Float64Array>(),
-            )
-        };
-        let rb = |f: &dyn Fn(f64, f64) -> f64| -> ArrayRef {
-            Arc::new(
-                dets.iter()
-                    .map(|d| match d.measurement {
-                        Measurement::RangeBearing {
-                            range_m,
-                            bearing_rad,
-                        } => Some(f(range_m, bearing_rad)),
-                        Measurement::RelativePose { .. } => None,
-                    })
-                    .collect::<Float64Array>(),
-            )
-        };
-        let det_struct = StructArray::try_new(
-            detection_fields(),
-            vec![
-                str_col(dets.iter().map(|d| d.object_id.as_str())),
-                str_col(dets.iter().map(|d| d.kind.as_str())),
-                rel(&|x, _, _| x),
-                rel(&|_, y, _| y),
-                rel(&|_, _, t| t),
-                rb(&|r, _| r),
-                rb(&|_, b| b),
-            ],
-            None,
-        )?;
-        let det_list = ListArray::try_new(
-            Arc::new(Field::new(
-                "item",
-                DataType::Struct(detection_fields()),
-                false,
-            )),
-            OffsetBuffer::from_lengths(rows.iter().map(|r| r.detections.len())),
-            Arc::new(det_struct),
-            None,
-        )?;
-        let columns: Vec<ArrayRef> = vec![
-            str_col(rows.iter().map(|r| r.robot.as_str())),
-            i64_col(rows.iter().map(|r| r.t_ns)),
-            opt(&|r| r.pose.map(|p| p.x)),
-            opt(&|r| r.pose.map(|p| p.y)),
-            opt(&|r| r.pose.map(|p| p.theta)),
-            opt(&|r| r.command.map(|c| c.v)),
-            opt(&|r| r.command.map(|c| c.omega)),
-            opt(&|r| r.joystick.map(|j| j.forward)),
-            opt(&|r| r.joystick.map(|j| j.turn)),
-            Arc::new(det_list),
-            f32_list(rows, |r| r.laser.as_ref())?,
-            f32_list(rows, |r| r.sonar.as_ref())?,
-        ];
-        Ok(RecordBatch::try_new(Self::schema(), columns)?)
-    }
-
-    fn from_record_batch(batch: &RecordBatch) -> Result<Vec<Self>> {
-        check_version(batch)?;
-        let robot = column::<StringArray>(batch, "robot")?;
-        let t_ns = column::<Int64Array>(batch, "t_ns")?;
-        let px = column::<Float64Array>(batch, "pose_x")?;
-        let py = column::<Float64Array>(batch, "pose_y")?;
-        let pt = column::<Float64Array>(batch, "pose_theta")?;
-        let cv = column::<Float64Array>(batch, "cmd_v")?;
-        let cw = column::<Float64Array>(batch, "cmd_omega")?;
-        let jf = column::<Float64Array>(batch, "joy_forward")?;
-        let jt = column::<Float64Array>(batch, "joy_turn")?;
-        let dets = column::<ListArray>(batch, "detections")?;
-        let laser = column::<ListArray>(batch, "laser")?;
-        let sonar = column::<ListArray>(batch, "sonar")?;
-        let det_values =
-            dets.values()
-                .as_any()
-                .downcast_ref::<StructArray>()
-                .ok_or(Error::WrongType {
-                    column: "detections",
-                    found: dets.values().data_type().to_string(),
-                })?;
-        let dcol = |name: &'static str| -> Result<&ArrayRef> {
-            det_values
-                .column_by_name(name)
-                .ok_or(Error::MissingColumn { column: name })
-        };
-        let down_f = |a: &ArrayRef, name: &'static str| -> Result<Float64Array> {
-            a.as_any()
-                .downcast_ref::<Float64Array>()
-                .cloned()
-                .ok_or_else(|| Error::WrongType {
-                    column: name,
-                    found: a.data_type().to_string(),
-                })
-        };
-        let down_s = |a: &ArrayRef, name: &'static str| -> Result<StringArray> {
-            a.as_any()
-                .downcast_ref::<StringArray>()
-                .cloned()
-                .ok_or_else(|| Error::WrongType {
-                    column: name,
-                    found: a.data_type().to_string(),
-                })
-        };
-        let d_id = down_s(dcol("object_id")?, "object_id")?;
-        let d_kind = down_s(dcol("kind")?, "kind")?;
-        let d_rx = down_f(dcol("rel_x")?, "rel_x")?;
-        let d_ry = down_f(dcol("rel_y")?, "rel_y")?;
-        let d_rt = down_f(dcol("rel_theta")?, "rel_theta")?;
-        let d_r = down_f(dcol("range_m")?, "range_m")?;
-        let d_b = down_f(dcol("bearing_rad")?, "bearing_rad")?;
-        let offsets = dets.value_offsets();
-
-        let mut out = Vec::with_capacity(batch.num_rows());
-        for row in 0..batch.num_rows() {
-            non_null(robot, "robot", row)?;
-            non_null(t_ns, "t_ns", row)?;
-            let pose = match (opt_f64(px, row), opt_f64(py, row), opt_f64(pt, row)) {
-                (Some(x), Some(y), Some(theta)) => Some(Pose2 { x, y, theta }),
-                _ => None,
-            };
-            let command = match (opt_f64(cv, row), opt_f64(cw, row)) {
-                (Some(v), Some(omega)) => Some(Command { v, omega }),
-                _ => None,
-            };
-            let joystick = match (opt_f64(jf, row), opt_f64(jt, row)) {
-                (Some(forward), Some(turn)) => Some(Joystick { forward, turn }),
-                _ => None,
-            };
-            let (lo, hi) = (offsets[row] as usize, offsets[row + 1] as usize);
-            let mut detections = Vec::with_capacity(hi - lo);
-            for i in lo..hi {
-                let measurement = match (opt_f64(&d_r, i), opt_f64(&d_b, i)) {
-                    (Some(range_m), Some(bearing_rad)) => Measurement::RangeBearing {
-                        range_m,
-                        bearing_rad,
+    fn observations() -> Vec<Observation> {
+        (0..4)
+            .map(|i| {
+                let mut o = Observation::new(format!("r{i}"), i * 10);
+                o.pose = Some(Pose2::new(1.0, 2.0, 0.5));
+                o.detections.push(Detection {
+                    object_id: "box1".into(),
+                    kind: ObjectKind::Box,
+                    measurement: Measurement::RangeBearing {
+                        range_m: 1.5,
+                        bearing_rad: 0.25,
                     },
-                    _ => Measurement::RelativePose {
-                        x: opt_f64(&d_rx, i).ok_or(Error::NullValue {
-                            column: "rel_x",
-                            row: i,
-                        })?,
-                        y: opt_f64(&d_ry, i).ok_or(Error::NullValue {
-                            column: "rel_y",
-                            row: i,
-                        })?,
-                        theta: opt_f64(&d_rt, i).unwrap_or(0.0),
-                    },
-                };
-                detections.push(Detection {
-                    object_id: d_id.value(i).to_string(),
-                    kind: d_kind.value(i).parse::<ObjectKind>()?,
-                    measurement,
                 });
-            }
-            out.push(Observation {
-                robot: robot.value(row).to_string(),
-                t_ns: t_ns.value(row),
-                pose,
-                command,
-                joystick,
-                detections,
-                laser: read_f32_list(laser, row)?,
-                sonar: read_f32_list(sonar, row)?,
-            });
-        }
-        Ok(out)
-    }
-}
-
-impl ArrowRecord for PoseRecord {
-    const NAME: &'static str = "pose";
-    fn schema() -> SchemaRef {
-        schema_with(
-            Self::NAME,
-            vec![
-                Field::new("robot", DataType::Utf8, false),
-                Field::new("t_ns", DataType::Int64, false),
-                Field::new("x", DataType::Float64, false),
-                Field::new("y", DataType::Float64, false),
-                Field::new("theta", DataType::Float64, false),
-                Field::new("v", DataType::Float64, false),
-                Field::new("omega", DataType::Float64, false),
-            ],
-        )
-    }
-    fn to_record_batch(rows: &[Self]) -> Result<RecordBatch> {
-        Ok(RecordBatch::try_new(
-            Self::schema(),
-            vec![
-                str_col(rows.iter().map(|r| r.robot.as_str())),
-                i64_col(rows.iter().map(|r| r.t_ns)),
-                f64_col(rows.iter().map(|r| r.x)),
-                f64_col(rows.iter().map(|r| r.y)),
-                f64_col(rows.iter().map(|r| r.theta)),
-                f64_col(rows.iter().map(|r| r.v)),
-                f64_col(rows.iter().map(|r| r.omega)),
-            ],
-        )?)
-    }
-    fn from_record_batch(batch: &RecordBatch) -> Result<Vec<Self>> {
-        check_version(batch)?;
-        let robot = column::<StringArray>(batch, "robot")?;
-        let t = column::<Int64Array>(batch, "t_ns")?;
-        let x = column::<Float64Array>(batch, "x")?;
-        let y = column::<Float64Array>(batch, "y")?;
-        let th = column::<Float64Array>(batch, "theta")?;
-        let v = column::<Float64Array>(batch, "v")?;
-        let w = column::<Float64Array>(batch, "omega")?;
-        Ok((0..batch.num_rows())
-            .map(|i| PoseRecord {
-                robot: robot.value(i).to_string(),
-                t_ns: t.value(i),
-                x: x.value(i),
-                y: y.value(i),
-                theta: th.value(i),
-                v: v.value(i),
-                omega: w.value(i),
-            })
-            .collect())
-    }
-}
-
-impl ArrowRecord for Percept {
-    const NAME: &'static str = "percept";
-    fn schema() -> SchemaRef {
-        schema_with(
-            Self::NAME,
-            vec![
-                Field::new("robot", DataType::Utf8, false),
-                Field::new("t_ns", DataType::Int64, false),
-                Field::new("object_id", DataType::Utf8, false),
-                Field::new("kind", DataType::Utf8, false),
-                Field::new("x", DataType::Float64, false),
-                Field::new("y", DataType::Float64, false),
-                Field::new("last_seen_ns", DataType::Int64, false),
-                Field::new("in_view", DataType::Boolean, false),
-            ],
-        )
-    }
-    fn to_record_batch(rows: &[Self]) -> Result<RecordBatch> {
-        Ok(RecordBatch::try_new(
-            Self::schema(),
-            vec![
-                str_col(rows.iter().map(|r| r.robot.as_str())),
-                i64_col(rows.iter().map(|r| r.t_ns)),
-                str_col(rows.iter().map(|r| r.object_id.as_str())),
-                str_col(rows.iter().map(|r| r.kind.as_str())),
-                f64_col(rows.iter().map(|r| r.x)),
-                f64_col(rows.iter().map(|r| r.y)),
-                i64_col(rows.iter().map(|r| r.last_seen_ns)),
-                Arc::new(BooleanArray::from_iter(
-                    rows.iter().map(|r| Some(r.in_view)),
-                )),
-            ],
-        )?)
-    }
-    fn from_record_batch(batch: &RecordBatch) -> Result<Vec<Self>> {
-        check_version(batch)?;
-        let robot = column::<StringArray>(batch, "robot")?;
-        let t = column::<Int64Array>(batch, "t_ns")?;
-        let id = column::<StringArray>(batch, "object_id")?;
-        let kind = column::<StringArray>(batch, "kind")?;
-        let x = column::<Float64Array>(batch, "x")?;
-        let y = column::<Float64Array>(batch, "y")?;
-        let seen = column::<Int64Array>(batch, "last_seen_ns")?;
-        let in_view = column::<BooleanArray>(batch, "in_view")?;
-        (0..batch.num_rows())
-            .map(|i| {
-                Ok(Percept {
-                    robot: robot.value(i).to_string(),
-                    t_ns: t.value(i),
-                    object_id: id.value(i).to_string(),
-                    kind: kind.value(i).parse()?,
-                    x: x.value(i),
-                    y: y.value(i),
-                    last_seen_ns: seen.value(i),
-                    in_view: in_view.value(i),
-                })
+                o.laser = Some(vec![1.0, f32::INFINITY]);
+                o
             })
             .collect()
     }
-}
 
-impl ArrowRecord for Event {
-    const NAME: &'static str = "event";
-    fn schema() -> SchemaRef {
-        schema_with(
-            Self::NAME,
-            vec![
-                Field::new("t_ns", DataType::Int64, false),
-                Field::new("kind", DataType::Utf8, false),
-                Field::new("observer", DataType::Utf8, false),
-                Field::new("subject", DataType::Utf8, false),
-                Field::new("importance", DataType::Float64, false),
-            ],
-        )
+    /// `batch` with column `name` replaced, its field made nullable.
+    fn replace(batch: &RecordBatch, name: &str, column: ArrayRef) -> RecordBatch {
+        let schema = batch.schema();
+        let (i, _) = schema.column_with_name(name).unwrap();
+        let mut fields: Vec<Field> = schema.fields().iter().map(|f| f.as_ref().clone()).collect();
+        fields[i] = Field::new(name, column.data_type().clone(), true);
+        let mut columns = batch.columns().to_vec();
+        columns[i] = column;
+        let schema = Schema::new_with_metadata(fields, schema.metadata().clone());
+        RecordBatch::try_new(Arc::new(schema), columns).unwrap()
     }
-    fn to_record_batch(rows: &[Self]) -> Result<RecordBatch> {
-        Ok(RecordBatch::try_new(
-            Self::schema(),
-            vec![
-                i64_col(rows.iter().map(|r| r.t_ns)),
-                str_col(rows.iter().map(|r| r.kind.as_str())),
-                str_col(rows.iter().map(|r| r.observer.as_str())),
-                str_col(rows.iter().map(|r| r.subject.as_str())),
-                f64_col(rows.iter().map(|r| r.importance)),
-            ],
-        )?)
-    }
-    fn from_record_batch(batch: &RecordBatch) -> Result<Vec<Self>> {
-        check_version(batch)?;
-        let t = column::<Int64Array>(batch, "t_ns")?;
-        let kind = column::<StringArray>(batch, "kind")?;
-        let obs = column::<StringArray>(batch, "observer")?;
-        let sub = column::<StringArray>(batch, "subject")?;
-        let imp = column::<Float64Array>(batch, "importance")?;
-        Ok((0..batch.num_rows())
-            .map(|i| Event {
-                t_ns: t.value(i),
-                kind: kind.value(i).to_string(),
-                observer: obs.value(i).to_string(),
-                subject: sub.value(i).to_string(),
-                importance: imp.value(i),
-            })
-            .collect())
-    }
-}
 
-impl ArrowRecord for Coherence {
-    const NAME: &'static str = "coherence";
-    fn schema() -> SchemaRef {
-        schema_with(
-            Self::NAME,
-            vec![
-                Field::new("robot", DataType::Utf8, false),
-                Field::new("t_ns", DataType::Int64, false),
-                Field::new("hypothesis", DataType::Utf8, false),
-                Field::new("coherent", DataType::Boolean, false),
-            ],
-        )
+    /// The observations' batch with the detection of row 2 of kind `blob`.
+    fn with_unknown_kind(batch: &RecordBatch) -> RecordBatch {
+        let list = batch
+            .column_by_name("detections")
+            .unwrap()
+            .as_any()
+            .downcast_ref::<ListArray>()
+            .unwrap();
+        let values = list
+            .values()
+            .as_any()
+            .downcast_ref::<StructArray>()
+            .unwrap();
+        let (fields, mut columns, nulls) = values.clone().into_parts();
+        let kinds = ["box", "box", "blob", "box"];
+        columns[1] = Arc::new(StringArray::from_iter_values(kinds));
+        let values = StructArray::try_new(fields, columns, nulls).unwrap();
+        let (field, offsets, _, nulls) = list.clone().into_parts();
+        let list = ListArray::try_new(field, offsets, Arc::new(values), nulls).unwrap();
+        replace(batch, "detections", Arc::new(list))
     }
-    fn to_record_batch(rows: &[Self]) -> Result<RecordBatch> {
-        Ok(RecordBatch::try_new(
-            Self::schema(),
-            vec![
-                str_col(rows.iter().map(|r| r.robot.as_str())),
-                i64_col(rows.iter().map(|r| r.t_ns)),
-                str_col(rows.iter().map(|r| r.hypothesis.as_str())),
-                Arc::new(BooleanArray::from_iter(
-                    rows.iter().map(|r| Some(r.coherent)),
-                )),
-            ],
-        )?)
-    }
-    fn from_record_batch(batch: &RecordBatch) -> Result<Vec<Self>> {
-        check_version(batch)?;
-        let robot = column::<StringArray>(batch, "robot")?;
-        let t = column::<Int64Array>(batch, "t_ns")?;
-        let h = column::<StringArray>(batch, "hypothesis")?;
-        let c = column::<BooleanArray>(batch, "coherent")?;
-        (0..batch.num_rows())
-            .map(|i| {
-                Ok(Coherence {
-                    robot: robot.value(i).to_string(),
-                    t_ns: t.value(i),
-                    hypothesis: h.value(i).parse()?,
-                    coherent: c.value(i),
-                })
-            })
-            .collect()
-    }
-}
 
-impl ArrowRecord for Assignment {
-    const NAME: &'static str = "assignment";
-    fn schema() -> SchemaRef {
-        schema_with(
-            Self::NAME,
-            vec![
-                Field::new("entity", DataType::Utf8, false),
-                Field::new("t_ns", DataType::Int64, false),
-                Field::new("cluster", DataType::UInt32, false),
-            ],
-        )
-    }
-    fn to_record_batch(rows: &[Self]) -> Result<RecordBatch> {
-        Ok(RecordBatch::try_new(
-            Self::schema(),
-            vec![
-                str_col(rows.iter().map(|r| r.entity.as_str())),
-                i64_col(rows.iter().map(|r| r.t_ns)),
-                Arc::new(UInt32Array::from_iter_values(
-                    rows.iter().map(|r| r.cluster),
-                )),
-            ],
-        )?)
-    }
-    fn from_record_batch(batch: &RecordBatch) -> Result<Vec<Self>> {
-        check_version(batch)?;
-        let e = column::<StringArray>(batch, "entity")?;
-        let t = column::<Int64Array>(batch, "t_ns")?;
-        let c = column::<UInt32Array>(batch, "cluster")?;
-        Ok((0..batch.num_rows())
-            .map(|i| Assignment {
-                entity: e.value(i).to_string(),
-                t_ns: t.value(i),
-                cluster: c.value(i),
-            })
-            .collect())
-    }
-}
-
-impl ArrowRecord for PlanStep {
-    const NAME: &'static str = "plan_step";
-    fn schema() -> SchemaRef {
-        let mut fields = vec![
-            Field::new("robot", DataType::Utf8, false),
-            Field::new("start_ns", DataType::Int64, false),
-            Field::new("end_ns", DataType::Int64, false),
-            Field::new("action", DataType::Utf8, false),
-            Field::new("cluster", DataType::UInt32, false),
-            Field::new(
-                "joint_with",
-                DataType::List(Arc::new(Field::new("item", DataType::Utf8, false))),
-                false,
+    #[test]
+    fn a_bad_row_fails_alone() {
+        let rows = observations();
+        let batch = Observation::to_record_batch(&rows).unwrap();
+        let t_ns = Int64Array::from(vec![Some(0), None, Some(20), Some(30)]);
+        for (bad, bad_row, reason) in [
+            (
+                replace(&batch, "t_ns", Arc::new(t_ns)),
+                1,
+                RejectReason::Malformed {
+                    what: "column `t_ns` is null".into(),
+                },
             ),
-        ];
-        for h in Hypothesis::ALL {
-            fields.push(Field::new(
-                format!("confidence_{}", h.as_str()),
-                DataType::UInt64,
-                false,
-            ));
-        }
-        // The joint evidence, one item per robot of `joint_with`, in its order.
-        for (name, item, nullable) in JOINT_EVIDENCE_COLUMNS {
-            fields.push(Field::new(
-                name,
-                DataType::List(Arc::new(Field::new("item", item, nullable))),
-                false,
-            ));
-        }
-        schema_with(Self::NAME, fields)
-    }
-    fn to_record_batch(rows: &[Self]) -> Result<RecordBatch> {
-        let lengths = || rows.iter().map(|r| r.joint.len());
-        let list = |item: DataType, nullable: bool, values: ArrayRef| {
-            ListArray::try_new(
-                Arc::new(Field::new("item", item, nullable)),
-                OffsetBuffer::from_lengths(lengths()),
-                values,
-                None,
-            )
-        };
-        let evidence = || rows.iter().flat_map(|r| r.joint.iter());
-        let overlap = list(
-            DataType::Int64,
-            false,
-            i64_col(evidence().map(|e| e.overlap_ns)),
-        )?;
-        let distance = list(
-            DataType::UInt32,
-            false,
-            Arc::new(UInt32Array::from_iter_values(
-                evidence().map(|e| e.mean_distance_mm),
-            )),
-        )?;
-        let object = list(
-            DataType::Utf8,
-            true,
-            Arc::new(StringArray::from_iter(
-                evidence().map(|e| e.object.as_deref()),
-            )),
-        )?;
-        if rows.iter().any(|r| r.joint.len() != r.joint_with.len()) {
-            return Err(Error::Invalid {
-                what: "plan step: joint evidence and joint_with differ in length",
-            });
-        }
-        let joint = ListArray::try_new(
-            Arc::new(Field::new("item", DataType::Utf8, false)),
-            OffsetBuffer::from_lengths(rows.iter().map(|r| r.joint_with.len())),
-            str_col(
-                rows.iter()
-                    .flat_map(|r| r.joint_with.iter().map(String::as_str)),
+            (
+                with_unknown_kind(&batch),
+                2,
+                RejectReason::UnknownObjectKind {
+                    kind: "blob".into(),
+                },
             ),
-            None,
-        )?;
-        let mut columns: Vec<ArrayRef> = vec![
-            str_col(rows.iter().map(|r| r.robot.as_str())),
-            i64_col(rows.iter().map(|r| r.start_ns)),
-            i64_col(rows.iter().map(|r| r.end_ns)),
-            str_col(rows.iter().map(|r| r.action.as_str())),
-            Arc::new(UInt32Array::from_iter_values(
-                rows.iter().map(|r| r.cluster),
-            )),
-            Arc::new(joint),
-        ];
-        for h in Hypothesis::ALL {
-            columns.push(Arc::new(UInt64Array::from_iter_values(
-                rows.iter().map(|r| r.confidence.counts()[h.index()]),
-            )));
-        }
-        columns.push(Arc::new(overlap));
-        columns.push(Arc::new(distance));
-        columns.push(Arc::new(object));
-        Ok(RecordBatch::try_new(Self::schema(), columns)?)
-    }
-    fn from_record_batch(batch: &RecordBatch) -> Result<Vec<Self>> {
-        check_version(batch)?;
-        let robot = column::<StringArray>(batch, "robot")?;
-        let s = column::<Int64Array>(batch, "start_ns")?;
-        let e = column::<Int64Array>(batch, "end_ns")?;
-        let a = column::<StringArray>(batch, "action")?;
-        let c = column::<UInt32Array>(batch, "cluster")?;
-        let j = column::<ListArray>(batch, "joint_with")?;
-        let names = [
-            "confidence_Idle",
-            "confidence_Search",
-            "confidence_Approach",
-            "confidence_Push",
-            "confidence_Dock",
-        ];
-        let mut conf = Vec::new();
-        for n in names {
-            conf.push(column::<UInt64Array>(batch, n)?);
-        }
-        // Files written before joint evidence existed have none of its columns.
-        let evidence = match batch.column_by_name("joint_overlap_ns") {
-            None => None,
-            Some(_) => Some((
-                column::<ListArray>(batch, "joint_overlap_ns")?,
-                column::<ListArray>(batch, "joint_mean_distance_mm")?,
-                column::<ListArray>(batch, "joint_object")?,
-            )),
-        };
-        (0..batch.num_rows())
-            .map(|i| {
-                let jv = j.value(i);
-                let jv = jv
-                    .as_any()
-                    .downcast_ref::<StringArray>()
-                    .ok_or(Error::WrongType {
-                        column: "joint_with",
-                        found: jv.data_type().to_string(),
-                    })?;
-                let mut counts = [0u64; 5];
-                for (k, col) in conf.iter().enumerate() {
-                    counts[k] = col.value(i);
+        ] {
+            match Observation::from_record_batch(&bad).unwrap_err() {
+                Error::Row { row, error } => {
+                    assert_eq!(row, bad_row);
+                    assert_eq!(error.reject_reason(), reason);
                 }
-                let joint_with: Vec<String> =
-                    (0..jv.len()).map(|k| jv.value(k).to_string()).collect();
-                let joint = match &evidence {
-                    Some((o, d, n)) => joint_evidence(&joint_with, o, d, n, i)?,
-                    None => Vec::new(),
-                };
-                Ok(PlanStep {
-                    robot: robot.value(i).to_string(),
-                    start_ns: s.value(i),
-                    end_ns: e.value(i),
-                    action: a.value(i).parse()?,
-                    cluster: c.value(i),
-                    joint_with,
-                    confidence: Confidence::from_counts(counts),
-                    joint,
+                e => panic!("not about a row: {e}"),
+            }
+            let each = Observation::rows_from_record_batch(&bad).unwrap();
+            assert_eq!(each.len(), rows.len());
+            for (i, (got, want)) in each.iter().zip(&rows).enumerate() {
+                match got {
+                    Ok(obs) => assert_eq!(obs, want),
+                    Err(e) => {
+                        assert_eq!(i, bad_row);
+                        assert!(!matches!(e, Error::Row { .. }), "{e}");
+                        assert_eq!(e.reject_reason(), reason);
+                    }
+                }
+            }
+            assert_eq!(each.iter().filter(|r| r.is_err()).count(), 1);
+        }
+    }
+
+    #[test]
+    fn values_serde_arrow_refuses_are_errors_of_their_row() {
+        // A null laser item: the list allows none.
+        let rows = observations();
+        let batch = Observation::to_record_batch(&rows).unwrap();
+        let laser = ListArray::from_iter_primitive::<arrow::datatypes::Float32Type, _, _>(vec![
+            Some(vec![Some(1.0)]),
+            Some(vec![Some(1.0)]),
+            Some(vec![Some(1.0)]),
+            Some(vec![None]),
+        ]);
+        let bad = replace(&batch, "laser", Arc::new(laser));
+        let err = Observation::from_record_batch(&bad).unwrap_err();
+        let Error::Row { row: 3, error } = &err else {
+            panic!("{err}")
+        };
+        assert!(matches!(**error, Error::Convert { .. }), "{error}");
+        let reason = error.reject_reason();
+        assert!(matches!(reason, RejectReason::Malformed { .. }), "{reason}");
+        // The same reason for the same fault in another row.
+        let each = Observation::rows_from_record_batch(&bad).unwrap();
+        assert_eq!(each[3].as_ref().unwrap_err().reject_reason(), reason);
+    }
+
+    #[test]
+    fn columns_that_do_not_fit_are_errors_of_the_batch() {
+        let batch = Observation::to_record_batch(&observations()).unwrap();
+        let mut lacking = batch.clone();
+        lacking.remove_column(1);
+        for (bad, what) in [
+            (lacking, "column `t_ns` is missing"),
+            (
+                replace(
+                    &batch,
+                    "t_ns",
+                    Arc::new(StringArray::from_iter_values(["a", "b", "c", "d"])),
+                ),
+                "column `t_ns` has type Utf8, expected Int64",
+            ),
+        ] {
+            let err = Observation::from_record_batch(&bad).unwrap_err();
+            assert_eq!(err.to_string(), what);
+            let err = Observation::rows_from_record_batch(&bad).unwrap_err();
+            assert_eq!(err.to_string(), what);
+        }
+        let versioned = Schema::new_with_metadata(
+            batch.schema().fields().clone(),
+            HashMap::from([(SCHEMA_VERSION_KEY.to_string(), "2".to_string())]),
+        );
+        let other = RecordBatch::try_new(Arc::new(versioned), batch.columns().to_vec()).unwrap();
+        let err = Observation::rows_from_record_batch(&other).unwrap_err();
+        assert!(matches!(err, Error::VersionMismatch { .. }), "{err}");
+    }
+
+    #[test]
+    fn other_writers_columns_read_in_any_order_with_extras() {
+        let rows = observations();
+        let batch = Observation::to_record_batch(&rows).unwrap();
+        // Reversed columns, every field nullable, one column more.
+        let schema = batch.schema();
+        let mut fields: Vec<Field> = schema
+            .fields()
+            .iter()
+            .rev()
+            .map(|f| f.as_ref().clone().with_nullable(true))
+            .collect();
+        let mut columns: Vec<ArrayRef> = batch.columns().iter().rev().cloned().collect();
+        fields.push(Field::new("note", DataType::Utf8, true));
+        columns.push(Arc::new(StringArray::from(vec![None::<&str>; 4])));
+        let other = RecordBatch::try_new(Arc::new(Schema::new(fields)), columns).unwrap();
+        assert_eq!(Observation::from_record_batch(&other).unwrap(), rows);
+    }
+
+    fn plan_step(joint_with: &[&str], joint: usize) -> PlanStep {
+        PlanStep {
+            robot: "r1".into(),
+            start_ns: 0,
+            end_ns: 10,
+            action: Hypothesis::Push,
+            cluster: 2,
+            joint_with: joint_with.iter().map(|r| r.to_string()).collect(),
+            confidence: Confidence::from_counts([1, 2, 3, 4, 5]),
+            joint: joint_with[..joint]
+                .iter()
+                .map(|r| JointEvidence {
+                    robot: r.to_string(),
+                    overlap_ns: 5,
+                    mean_distance_mm: 300,
+                    object: None,
                 })
-            })
-            .collect()
+                .collect(),
+        }
     }
-}
 
-/// The plan-step columns of joint evidence: name, item type, nullable items.
-const JOINT_EVIDENCE_COLUMNS: [(&str, DataType, bool); 3] = [
-    ("joint_overlap_ns", DataType::Int64, false),
-    ("joint_mean_distance_mm", DataType::UInt32, false),
-    ("joint_object", DataType::Utf8, true),
-];
+    #[test]
+    fn plan_steps_read_without_joint_evidence_columns_but_not_with_part_of_them() {
+        let steps = vec![plan_step(&["r2", "r3"], 2), plan_step(&[], 0)];
+        let batch = PlanStep::to_record_batch(&steps).unwrap();
+        let mut old = batch.clone();
+        for _ in 0..3 {
+            old.remove_column(old.num_columns() - 1);
+        }
+        let read = PlanStep::from_record_batch(&old).unwrap();
+        assert_eq!(read[0].joint_with, steps[0].joint_with);
+        assert!(read.iter().all(|s| s.joint.is_empty()));
+        let mut partial = batch.clone();
+        partial.remove_column(partial.num_columns() - 1);
+        let err = PlanStep::from_record_batch(&partial).unwrap_err();
+        assert_eq!(err.to_string(), "column `joint_object` is missing");
+    }
 
-/// The evidence of row `i`'s joint steps, from the three evidence list columns.
-fn joint_evidence(
-    joint_with: &[String],
-    overlap: &ListArray,
-    distance: &ListArray,
-    object: &ListArray,
-    i: usize,
-) -> Result<Vec<JointEvidence>> {
-    fn items<T: Array + Clone + 'static>(
-        list: &ListArray,
-        i: usize,
-        column: &'static str,
-    ) -> Result<T> {
-        let v = list.value(i);
-        v.as_any()
-            .downcast_ref::<T>()
-            .cloned()
-            .ok_or_else(|| Error::WrongType {
-                column,
-                found: v.data_type().to_string(),
-            })
+    #[test]
+    fn joint_evidence_must_match_joint_with() {
+        let err = PlanStep::to_record_batch(&[plan_step(&["r2", "r3"], 1)]).unwrap_err();
+        assert!(matches!(err, Error::Invalid { .. }), "{err}");
+        // Evidence lists of another length than joint_with, in a file.
+        let batch = PlanStep::to_record_batch(&[plan_step(&["r2"], 1)]).unwrap();
+        let joint_with = ListArray::from_iter_primitive::<arrow::datatypes::Int64Type, _, _>(vec![
+            Some(vec![Some(1), Some(2)]),
+        ]);
+        let uneven = replace(&batch, "joint_overlap_ns", Arc::new(joint_with));
+        let err = PlanStep::from_record_batch(&uneven).unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "row 0: plan step: joint evidence and joint_with differ in length"
+        );
     }
-    let o = items::<Int64Array>(overlap, i, "joint_overlap_ns")?;
-    let d = items::<UInt32Array>(distance, i, "joint_mean_distance_mm")?;
-    let n = items::<StringArray>(object, i, "joint_object")?;
-    if o.len() != joint_with.len() || d.len() != joint_with.len() || n.len() != joint_with.len() {
-        return Err(Error::Invalid {
-            what: "plan step: joint evidence and joint_with differ in length",
-        });
+
+    #[test]
+    fn enums_are_stored_by_name() {
+        let rows = [Coherence {
+            robot: "r1".into(),
+            t_ns: 1,
+            hypothesis: Hypothesis::Approach,
+            coherent: true,
+        }];
+        let batch = Coherence::to_record_batch(&rows).unwrap();
+        let names = batch
+            .column_by_name("hypothesis")
+            .unwrap()
+            .as_any()
+            .downcast_ref::<StringArray>()
+            .unwrap();
+        assert_eq!(names.value(0), "Approach");
+        let other = replace(
+            &batch,
+            "hypothesis",
+            Arc::new(StringArray::from_iter_values(["Dance"])),
+        );
+        let err = Coherence::from_record_batch(&other).unwrap_err();
+        assert!(err.to_string().contains("Dance"), "{err}");
     }
-    Ok(joint_with
-        .iter()
-        .enumerate()
-        .map(|(k, robot)| JointEvidence {
-            robot: robot.clone(),
-            overlap_ns: o.value(k),
-            mean_distance_mm: d.value(k),
-            object: (!n.is_null(k)).then(|| n.value(k).to_string()),
-        })
-        .collect())
 }

@@ -43,27 +43,27 @@ pub enum Error {
     /// JSON did not parse as the record type.
     #[error("JSON decode failed: {0}")]
     Json(#[from] serde_json::Error),
-    /// A batch lacks a column.
+    /// A batch lacks a column (or a struct column a field, named `column.field`).
     #[error("column `{column}` is missing")]
     MissingColumn {
         /// The column's name.
-        column: &'static str,
+        column: String,
     },
-    /// A column has the wrong Arrow type.
-    #[error("column `{column}` has type {found}")]
+    /// A column has another Arrow type than the schema's.
+    #[error("column `{column}` has type {found}, expected {expected}")]
     WrongType {
-        /// The column's name.
-        column: &'static str,
+        /// The column's name (`column.field` for a field of a struct column).
+        column: String,
+        /// The type of the schema.
+        expected: String,
         /// The type found.
         found: String,
     },
     /// A required value is null.
-    #[error("column `{column}` is null at row {row}")]
+    #[error("column `{column}` is null")]
     NullValue {
-        /// The column's name.
-        column: &'static str,
-        /// The row.
-        row: usize,
+        /// The column's name (`column.field` for a field of a struct column).
+        column: String,
     },
     /// A string names no known variant.
     #[error("unknown {what} `{value}`")]
@@ -79,6 +79,21 @@ pub enum Error {
         /// What is wrong.
         what: &'static str,
     },
+    /// Values that do not convert between Arrow and the row type (what `serde_arrow`
+    /// reports, e.g. a null list item, or a string that names no variant of an enum).
+    #[error("{message}")]
+    Convert {
+        /// What failed, with the column path where known.
+        message: String,
+    },
+    /// One row of a batch does not convert; the batch's other rows may.
+    #[error("row {row}: {error}")]
+    Row {
+        /// The row's index in its batch (or file, where the reader says so).
+        row: usize,
+        /// Why the row does not convert.
+        error: Box<Error>,
+    },
     /// The data was written with another schema version.
     #[error("schema version {found} found, this build reads version {expected}")]
     VersionMismatch {
@@ -87,6 +102,38 @@ pub enum Error {
         /// Version this build reads.
         expected: &'static str,
     },
+}
+
+impl Error {
+    /// A `serde_arrow` error as this crate's.
+    pub(crate) fn convert(e: serde_arrow::Error) -> Self {
+        let message = e.to_string();
+        let message = message.strip_prefix("Error: ").unwrap_or(&message);
+        Error::Convert {
+            message: message.to_string(),
+        }
+    }
+
+    /// The reason to count a record rejected for when this error is about its row alone.
+    /// It names no row, so that every row that fails the same way counts under one reason.
+    pub fn reject_reason(&self) -> RejectReason {
+        match self {
+            Error::Row { error, .. } => error.reject_reason(),
+            Error::UnknownVariant {
+                what: "object kind",
+                value,
+            } => RejectReason::UnknownObjectKind {
+                kind: value.clone(),
+            },
+            Error::NullValue { .. }
+            | Error::UnknownVariant { .. }
+            | Error::Invalid { .. }
+            | Error::Convert { .. } => RejectReason::Malformed {
+                what: self.to_string(),
+            },
+            _ => RejectReason::Decode,
+        }
+    }
 }
 
 /// Result with this crate's [`Error`].

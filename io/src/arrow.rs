@@ -163,11 +163,17 @@ fn collect<T: ArrowRecord>(batches: BatchReader<T>) -> Result<Vec<T>> {
 type BatchIter = Box<dyn Iterator<Item = std::result::Result<RecordBatch, ArrowError>> + Send>;
 
 /// Reads a file one batch at a time, converting each to rows of `T`.
+///
+/// As an iterator, each item is one batch's rows, and a row that does not convert fails
+/// its batch (and ends the iteration) with an error naming the row. [`BatchReader::rows`]
+/// reads row by row instead, and a row that does not convert is a [`BadRow`] of its own.
 pub struct BatchReader<T> {
     path: PathBuf,
     schema: SchemaRef,
     inner: BatchIter,
     failed: bool,
+    /// Rows in the batches read so far.
+    rows_read: usize,
     rows: PhantomData<fn() -> T>,
 }
 
@@ -187,6 +193,7 @@ impl<T: ArrowRecord> BatchReader<T> {
             schema,
             inner,
             failed: false,
+            rows_read: 0,
             rows: PhantomData,
         })
     }
@@ -200,43 +207,124 @@ impl<T: ArrowRecord> BatchReader<T> {
     pub fn metadata(&self) -> &Metadata {
         self.schema.metadata()
     }
+
+    /// The rows one at a time. A row that does not convert is a [`BadRow`], and the rows
+    /// after it still come; an error about the file or a whole batch (a missing column, a
+    /// column of another type, another schema version) ends the iteration.
+    pub fn rows(self) -> Rows<T> {
+        Rows {
+            batch: RecordBatch::new_empty(self.schema.clone()),
+            batches: self,
+            first_row: 0,
+            pending: Vec::new().into_iter().enumerate(),
+        }
+    }
+
+    /// The next batch, with the file's metadata, and the index of its first row.
+    fn next_batch(&mut self) -> Option<Result<(RecordBatch, usize)>> {
+        if self.failed {
+            return None;
+        }
+        let arrow_error = |reader: &mut Self, source| {
+            reader.failed = true;
+            Err(Error::Arrow {
+                path: reader.path.clone(),
+                source,
+            })
+        };
+        let batch = match self.inner.next()? {
+            Ok(b) => b,
+            Err(source) => return Some(arrow_error(self, source)),
+        };
+        // Batches read back may lack the file-level metadata, where the version lives.
+        let batch = if batch.schema().metadata().is_empty() {
+            match batch.with_schema(self.schema.clone()) {
+                Ok(b) => b,
+                Err(source) => return Some(arrow_error(self, source)),
+            }
+        } else {
+            batch
+        };
+        let first_row = self.rows_read;
+        self.rows_read += batch.num_rows();
+        Some(Ok((batch, first_row)))
+    }
+
+    /// A conversion error as this crate's, with a row index counted in the file.
+    fn schema_error(&mut self, source: jointplan_schemas::Error, first_row: usize) -> Error {
+        self.failed = true;
+        let source = match source {
+            jointplan_schemas::Error::Row { row, error } => jointplan_schemas::Error::Row {
+                row: first_row + row,
+                error,
+            },
+            other => other,
+        };
+        Error::Schema {
+            path: self.path.clone(),
+            source,
+        }
+    }
 }
 
 impl<T: ArrowRecord> Iterator for BatchReader<T> {
     type Item = Result<Vec<T>>;
 
     fn next(&mut self) -> Option<Self::Item> {
-        if self.failed {
-            return None;
-        }
-        let batch = match self.inner.next()? {
+        let (batch, first_row) = match self.next_batch()? {
             Ok(b) => b,
-            Err(source) => {
-                self.failed = true;
-                return Some(Err(Error::Arrow {
-                    path: self.path.clone(),
-                    source,
-                }));
-            }
+            Err(e) => return Some(Err(e)),
         };
-        // Batches read back may lack the file-level metadata, where the version lives.
-        let batch = if batch.schema().metadata().is_empty() {
-            match batch.with_schema(self.schema.clone()) {
+        Some(T::from_record_batch(&batch).map_err(|e| self.schema_error(e, first_row)))
+    }
+}
+
+/// A row of a file that does not convert to its record type.
+#[derive(Debug)]
+pub struct BadRow {
+    /// The row's index in the file.
+    pub row: usize,
+    /// The row, as a batch of one row, for whatever of it can be read.
+    pub batch: RecordBatch,
+    /// Why it does not convert.
+    pub error: jointplan_schemas::Error,
+}
+
+/// The rows of a file one at a time ([`BatchReader::rows`]): each the record, or the
+/// [`BadRow`] that did not convert.
+pub struct Rows<T> {
+    batches: BatchReader<T>,
+    /// The batch the pending rows come from.
+    batch: RecordBatch,
+    first_row: usize,
+    pending: std::iter::Enumerate<std::vec::IntoIter<jointplan_schemas::Result<T>>>,
+}
+
+impl<T: ArrowRecord> Iterator for Rows<T> {
+    type Item = Result<std::result::Result<T, BadRow>>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        loop {
+            if let Some((i, row)) = self.pending.next() {
+                return Some(Ok(row.map_err(|error| BadRow {
+                    row: self.first_row + i,
+                    batch: self.batch.slice(i, 1),
+                    error,
+                })));
+            }
+            let (batch, first_row) = match self.batches.next_batch()? {
                 Ok(b) => b,
-                Err(source) => {
-                    self.failed = true;
-                    return Some(Err(Error::Arrow {
-                        path: self.path.clone(),
-                        source,
-                    }));
+                Err(e) => return Some(Err(e)),
+            };
+            match T::rows_from_record_batch(&batch) {
+                Ok(rows) => {
+                    self.pending = rows.into_iter().enumerate();
+                    self.batch = batch;
+                    self.first_row = first_row;
                 }
+                Err(e) => return Some(Err(self.batches.schema_error(e, first_row))),
             }
-        } else {
-            batch
-        };
-        let rows = T::from_record_batch(&batch).map_err(schema_err(&self.path));
-        self.failed = rows.is_err();
-        Some(rows)
+        }
     }
 }
 

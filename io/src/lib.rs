@@ -88,7 +88,10 @@ impl Format {
 /// MCAP files come out in log-time order; Arrow IPC and Parquet rows in file order (files
 /// written by [`write_observations`] keep the caller's order). Every Arrow or Parquet row is
 /// checked like a decoded message (`jointplan_schemas::decode::check`); failures become
-/// [`Item::Rejected`]. After an error the iterator ends.
+/// [`Item::Rejected`], and so does a row that does not convert to an observation (a null
+/// where a value is required, an unknown object kind), while the rows around it are read.
+/// A file whose columns do not fit (a missing column, a column of another type, another
+/// schema version) is an error. After an error the iterator ends.
 pub struct ObservationSource {
     format: Format,
     task: Option<TaskMap>,
@@ -182,16 +185,12 @@ pub fn open_observations_with(
                 })?),
             };
             let options = *options;
-            let rows = batches
-                .flat_map(|batch| match batch {
-                    Ok(rows) => RowsOrError::Rows(rows.into_iter()),
-                    Err(e) => RowsOrError::Error(Some(e)),
-                })
-                .filter_map(move |row| match row {
-                    Ok(obs) if !options.contains_ns(obs.t_ns) => None,
-                    Ok(obs) => Some(Ok(check_row(obs))),
-                    Err(e) => Some(Err(e)),
-                });
+            let rows = batches.rows().filter_map(move |row| match row {
+                Ok(Ok(obs)) if !options.contains_ns(obs.t_ns) => None,
+                Ok(Ok(obs)) => Some(Ok(check_row(obs))),
+                Ok(Err(bad)) => rejected_row(&bad, &options).map(Ok),
+                Err(e) => Some(Err(e)),
+            });
             Ok(ObservationSource {
                 format,
                 task,
@@ -201,21 +200,27 @@ pub fn open_observations_with(
     }
 }
 
-/// A batch's rows, or the error that replaced it.
-enum RowsOrError {
-    Rows(std::vec::IntoIter<Observation>),
-    Error(Option<Error>),
-}
-
-impl Iterator for RowsOrError {
-    type Item = Result<Observation>;
-
-    fn next(&mut self) -> Option<Self::Item> {
-        match self {
-            RowsOrError::Rows(rows) => rows.next().map(Ok),
-            RowsOrError::Error(e) => e.take().map(Err),
-        }
+/// A row that does not convert, as a rejection: on its robot's topic and at its time when
+/// its `robot` and `t_ns` can be read (the topic is empty otherwise, the time 0), or
+/// nothing when its time is outside the window read.
+fn rejected_row(bad: &arrow::BadRow, options: &ReadOptions) -> Option<Item> {
+    use ::arrow::array::{Array, Int64Array, StringArray};
+    let value = |name: &str| bad.batch.column_by_name(name).filter(|c| c.is_valid(0));
+    let robot = value("robot").and_then(|c| {
+        let c = c.as_any().downcast_ref::<StringArray>()?;
+        Some(c.value(0).to_string())
+    });
+    let t_ns = value("t_ns").and_then(|c| Some(c.as_any().downcast_ref::<Int64Array>()?.value(0)));
+    if t_ns.is_some_and(|t| !options.contains_ns(t)) {
+        return None;
     }
+    Some(Item::Rejected {
+        reason: bad.error.reject_reason(),
+        topic: robot
+            .map(|r| crate::mcap::observation_topic(&r))
+            .unwrap_or_default(),
+        log_time_ns: t_ns.map_or(0, |t| u64::try_from(t).unwrap_or(0)),
+    })
 }
 
 fn check_row(obs: Observation) -> Item {
@@ -270,7 +275,9 @@ pub fn write_observations(
 mod tests {
     use super::*;
     use crate::test_support::{demo, task};
-    use jointplan_schemas::{Pose2, RejectReason};
+    use ::arrow::array::{Int64Array, RecordBatch, StringArray};
+    use jointplan_schemas::{ArrowRecord, Pose2, RejectReason};
+    use std::sync::Arc;
 
     fn drain(mut source: ObservationSource) -> (Vec<Item>, Option<TaskMap>) {
         let items = source.by_ref().collect::<Result<Vec<_>>>().unwrap();
@@ -331,6 +338,175 @@ mod tests {
         // MCAP refuses to write it at all.
         let err = write_observations(dir.path().join("bad.mcap"), &rows, None).unwrap_err();
         assert!(matches!(err, Error::InvalidObservation { .. }), "{err}");
+    }
+
+    /// `batch` with the value of `column` (`robot` or `t_ns`) at `row` null, the column's
+    /// field nullable as another writer may declare it.
+    fn with_null(batch: &RecordBatch, column: &str, row: usize) -> RecordBatch {
+        use ::arrow::array::{ArrayRef, AsArray};
+        use ::arrow::datatypes::{Field, Int64Type, Schema};
+        let schema = batch.schema();
+        let (i, field) = schema.column_with_name(column).unwrap();
+        let field = field.clone().with_nullable(true);
+        let keep = |k: usize| k != row;
+        let nulled: ArrayRef = match column {
+            "robot" => Arc::new(
+                batch
+                    .column(i)
+                    .as_string::<i32>()
+                    .iter()
+                    .enumerate()
+                    .map(|(k, v)| v.filter(|_| keep(k)))
+                    .collect::<StringArray>(),
+            ),
+            _ => Arc::new(
+                batch
+                    .column(i)
+                    .as_primitive::<Int64Type>()
+                    .iter()
+                    .enumerate()
+                    .map(|(k, v)| v.filter(|_| keep(k)))
+                    .collect::<Int64Array>(),
+            ),
+        };
+        let mut fields: Vec<Field> = schema.fields().iter().map(|f| f.as_ref().clone()).collect();
+        fields[i] = field;
+        let mut columns = batch.columns().to_vec();
+        columns[i] = nulled;
+        let schema = Schema::new_with_metadata(fields, schema.metadata().clone());
+        RecordBatch::try_new(Arc::new(schema), columns).unwrap()
+    }
+
+    /// Writes batches as one Arrow IPC or Parquet file, by extension.
+    fn write_batches(path: &Path, batches: &[RecordBatch]) {
+        let schema = batches[0].schema();
+        let file = std::fs::File::create(path).unwrap();
+        if path.extension().is_some_and(|e| e == "parquet") {
+            let mut w = parquet::arrow::ArrowWriter::try_new(file, schema, None).unwrap();
+            for b in batches {
+                w.write(b).unwrap();
+            }
+            w.close().unwrap();
+        } else {
+            let mut w = ::arrow::ipc::writer::FileWriter::try_new(file, &schema).unwrap();
+            for b in batches {
+                w.write(b).unwrap();
+            }
+            w.finish().unwrap();
+        }
+    }
+
+    #[test]
+    fn a_row_that_does_not_convert_is_one_counted_rejection() {
+        use jointplan_schemas::RejectCounts;
+        let dir = tempfile::tempdir().unwrap();
+        let rows = demo(2, 5);
+        let batch = Observation::to_record_batch(&rows).unwrap();
+        let null = RejectReason::Malformed {
+            what: "column `t_ns` is null".into(),
+        };
+        // No time stamp in row 3: the robot's topic, time 0. No robot in row 6: no topic.
+        let cases = [
+            ("t_ns", 3, "/robots/r2/observation", 0),
+            ("robot", 6, "", u64::try_from(rows[6].t_ns).unwrap()),
+        ];
+        for (column, bad, topic, log_time_ns) in cases {
+            let reason = if column == "t_ns" {
+                null.clone()
+            } else {
+                RejectReason::Malformed {
+                    what: "column `robot` is null".into(),
+                }
+            };
+            for ext in ["arrow", "parquet"] {
+                let path = dir.path().join(format!("bad-{column}.{ext}"));
+                write_batches(&path, &[with_null(&batch, column, bad)]);
+                let (items, _) = drain(open_observations(&path, &ReadOptions::all()).unwrap());
+                let mut counts = RejectCounts::default();
+                for item in &items {
+                    match item {
+                        Item::Observation(_) => counts.accept(),
+                        Item::Rejected { reason, .. } => counts.reject(reason),
+                    }
+                }
+                assert_eq!(counts.read(), rows.len() as u64, "{ext}");
+                assert_eq!(counts.rejected(), 1, "{ext}");
+                let mut expect: Vec<Item> = rows.iter().cloned().map(Item::Observation).collect();
+                expect[bad] = Item::Rejected {
+                    reason: reason.clone(),
+                    topic: topic.into(),
+                    log_time_ns,
+                };
+                assert_eq!(items, expect, "{column} {ext}");
+                // Reading whole batches, the bad row fails the file and is named.
+                let err = if ext == "arrow" {
+                    arrow::read_ipc::<Observation>(&path).unwrap_err()
+                } else {
+                    arrow::read_parquet::<Observation>(&path).unwrap_err()
+                };
+                let text = err.to_string();
+                assert!(
+                    text.contains(&format!("bad-{column}.{ext}: row {bad}: ")),
+                    "{text}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn rows_are_counted_in_the_file_across_batches() {
+        let rows: Vec<Observation> = (0..arrow::BATCH_ROWS + 10)
+            .map(|i| Observation::new("r1", i as i64))
+            .collect();
+        let bad = arrow::BATCH_ROWS + 4;
+        let first = Observation::to_record_batch(&rows[..arrow::BATCH_ROWS]).unwrap();
+        let second = Observation::to_record_batch(&rows[arrow::BATCH_ROWS..]).unwrap();
+        let second = with_null(&second, "t_ns", bad - arrow::BATCH_ROWS);
+        // No null in the first batch, only the same (nullable) field as the second's.
+        let first = with_null(&first, "t_ns", usize::MAX);
+        let dir = tempfile::tempdir().unwrap();
+        for name in ["two.arrow", "two.parquet"] {
+            let path = dir.path().join(name);
+            write_batches(&path, &[first.clone(), second.clone()]);
+            let reader = if name.ends_with("arrow") {
+                arrow::ipc_batches::<Observation>(&path).unwrap()
+            } else {
+                arrow::parquet_batches::<Observation>(&path).unwrap()
+            };
+            let read: Vec<_> = reader.rows().map(|r| r.unwrap()).collect();
+            assert_eq!(read.len(), rows.len(), "{name}");
+            let bad_rows: Vec<usize> = read
+                .iter()
+                .filter_map(|r| r.as_ref().err().map(|b| b.row))
+                .collect();
+            assert_eq!(bad_rows, [bad], "{name}");
+            let err = if name.ends_with("arrow") {
+                arrow::read_ipc::<Observation>(&path).unwrap_err()
+            } else {
+                arrow::read_parquet::<Observation>(&path).unwrap_err()
+            };
+            assert!(err.to_string().contains(&format!("row {bad}: ")), "{err}");
+        }
+    }
+
+    #[test]
+    fn columns_that_do_not_fit_are_errors_that_name_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut batch = Observation::to_record_batch(&demo(1, 3)).unwrap();
+        batch.remove_column(1);
+        for name in ["no-time.arrow", "no-time.parquet"] {
+            let path = dir.path().join(name);
+            write_batches(&path, &[batch.clone()]);
+            let mut source = open_observations(&path, &ReadOptions::all()).unwrap();
+            let err = source.next().unwrap().unwrap_err();
+            assert!(matches!(err, Error::Schema { .. }), "{err}");
+            assert_eq!(err.path(), Some(path.as_path()));
+            assert!(
+                err.to_string().contains("column `t_ns` is missing"),
+                "{err}"
+            );
+            assert!(source.next().is_none());
+        }
     }
 
     #[test]

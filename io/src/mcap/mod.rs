@@ -164,9 +164,10 @@ pub enum Item {
     Rejected {
         /// Why it was rejected.
         reason: RejectReason,
-        /// The channel's topic (for Arrow and Parquet rows: the robot's observation topic).
+        /// The channel's topic (for Arrow and Parquet rows: the robot's observation topic,
+        /// empty if the row's robot cannot be read).
         topic: String,
-        /// The record's log time, ns (for rows: `t_ns`, or 0 if negative).
+        /// The record's log time, ns (for rows: `t_ns`, or 0 if negative or unreadable).
         log_time_ns: u64,
     },
 }

@@ -41,11 +41,24 @@ fn observations() -> Vec<Observation> {
         .collect()
 }
 
-fn timed<T>(what: &str, f: impl FnOnce() -> T) -> T {
-    let start = Instant::now();
-    let out = f();
-    println!("{what:<32} {:>8.1} ms", start.elapsed().as_secs_f64() * 1e3);
-    out
+/// Runs `f` `RUNS` times and prints the fastest and the median time: the machine may be
+/// busy with other work, and the fastest run is the least disturbed.
+fn timed<T>(what: &str, mut f: impl FnMut() -> T) -> T {
+    const RUNS: usize = 5;
+    let mut times = Vec::with_capacity(RUNS);
+    let mut out = None;
+    for _ in 0..RUNS {
+        let start = Instant::now();
+        out = Some(f());
+        times.push(start.elapsed().as_secs_f64() * 1e3);
+    }
+    times.sort_by(f64::total_cmp);
+    println!(
+        "{what:<36} fastest {:>7.1} ms, median {:>7.1} ms",
+        times[0],
+        times[RUNS / 2]
+    );
+    out.unwrap()
 }
 
 #[test]
@@ -64,11 +77,11 @@ fn observations_through_arrow_and_parquet() {
             .flat_map(|b| Observation::from_record_batch(b).unwrap())
             .collect::<Vec<_>>()
     });
-    assert_eq!(back.len(), rows.len());
+    assert!(back == rows);
     let pq = dir.path().join("o.parquet");
     timed("write_parquet", || write_parquet(&pq, &rows).unwrap());
     let read = timed("read_parquet", || read_parquet::<Observation>(&pq).unwrap());
-    assert_eq!(read.len(), rows.len());
+    assert!(read == rows);
     let ipc = dir.path().join("o.arrow");
     timed("write_ipc", || write_ipc(&ipc, &rows).unwrap());
     let read = timed("read_ipc", || read_ipc::<Observation>(&ipc).unwrap());

@@ -5,7 +5,8 @@
 //! assignments), a row struct mirroring the file otherwise (observations, whose serde form
 //! is the JSON message; plan steps, whose confidence and joint evidence are columns of
 //! their own). [`serde_arrow`] traces the schema from the row type and converts rows to
-//! and from batches. The files keep these conventions, whatever the tracer's defaults:
+//! and from batches, except an observation's laser and sonar scans, which are copied in
+//! bulk (see `F32List`). The files keep these conventions, whatever the tracer's defaults:
 //!
 //! - strings are `Utf8` and sequences `List` (32-bit offsets), with items named `item`;
 //! - enums without data (object kinds, hypotheses, actions) are `Utf8` of their names;
@@ -25,7 +26,8 @@ use std::borrow::Cow;
 use std::collections::{BTreeMap, HashMap};
 use std::sync::{Arc, Mutex, PoisonError};
 
-use arrow::array::{Array, RecordBatch};
+use arrow::array::{Array, ArrayRef, Float32Array, ListArray, RecordBatch};
+use arrow::buffer::{NullBuffer, OffsetBuffer};
 use arrow::datatypes::{DataType, Field, FieldRef, Schema, SchemaRef};
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
@@ -90,6 +92,8 @@ trait Table: ArrowRecord + 'static {
     /// Columns that files of an earlier layout lack, all of them; such a file reads
     /// with the row type's default for them.
     const ADDED_COLUMNS: &'static [&'static str] = &[];
+    /// Columns of `f32` lists converted in bulk (see [`F32List`]).
+    const F32_LISTS: &'static [F32List<Self>] = &[];
     /// The record as a row.
     fn to_row(&self) -> Self::Row<'_>;
     /// A row read back as the record.
@@ -98,6 +102,98 @@ trait Table: ArrowRecord + 'static {
     fn check(_rows: &[Self]) -> Result<()> {
         Ok(())
     }
+}
+
+/// A column of `f32` lists that is converted in bulk, not value by value through serde.
+///
+/// The scans of an observation (181 laser ranges, 16 sonar ranges) are most of its values,
+/// and a serde call per value would make them most of its conversion time. The row type still
+/// holds the column, so that the schema is traced from it, but serde_arrow is given the
+/// other columns only (it skips row fields it has no column for, and reads an `Option`
+/// without a column as `None`); these functions convert this one.
+struct F32List<T> {
+    /// The column.
+    column: &'static str,
+    /// The record's list.
+    get: fn(&T) -> Option<&[f32]>,
+    /// Puts a list read back into the record.
+    set: fn(&mut T, Option<Vec<f32>>),
+}
+
+impl<T: Table> F32List<T> {
+    /// The column of `rows`, of the list type of `field`.
+    fn write(&self, field: &Field, rows: &[T]) -> Result<ArrayRef> {
+        let DataType::List(item) = field.data_type() else {
+            return Err(Error::Invalid {
+                what: "a column of f32 lists is not a list",
+            });
+        };
+        let mut lengths = Vec::with_capacity(rows.len());
+        let mut valid = Vec::with_capacity(rows.len());
+        let mut values = Vec::new();
+        for list in rows.iter().map(self.get) {
+            lengths.push(list.map_or(0, <[f32]>::len));
+            valid.push(list.is_some());
+            values.extend_from_slice(list.unwrap_or_default());
+        }
+        let list = ListArray::try_new(
+            item.clone(),
+            OffsetBuffer::from_lengths(lengths),
+            Arc::new(Float32Array::from(values)),
+            Some(NullBuffer::from(valid)),
+        )?;
+        Ok(Arc::new(list))
+    }
+
+    /// The column's lists, one per row of `batch`, checked like serde_arrow would: a
+    /// list may be null, an item may not.
+    fn read(&self, batch: &RecordBatch) -> Result<Vec<Option<Vec<f32>>>> {
+        let Some(column) = batch.column_by_name(self.column) else {
+            return Ok(vec![None; batch.num_rows()]);
+        };
+        let wrong_type = || Error::WrongType {
+            column: self.column.to_string(),
+            expected: "List(Float32)".to_string(),
+            found: column.data_type().to_string(),
+        };
+        let list = column
+            .as_any()
+            .downcast_ref::<ListArray>()
+            .ok_or_else(wrong_type)?;
+        let items = list
+            .values()
+            .as_any()
+            .downcast_ref::<Float32Array>()
+            .ok_or_else(wrong_type)?;
+        let offset = |o: i32| usize::try_from(o).unwrap_or(usize::MAX);
+        list.value_offsets()
+            .windows(2)
+            .enumerate()
+            .map(|(row, w)| {
+                if list.is_null(row) {
+                    return Ok(None);
+                }
+                let range = offset(w[0])..offset(w[1]);
+                let values = items.values().get(range.clone()).ok_or(Error::Invalid {
+                    what: "a list's offsets point outside its items",
+                })?;
+                if items
+                    .nulls()
+                    .is_some_and(|n| range.into_iter().any(|i| n.is_null(i)))
+                {
+                    return Err(Error::NullValue {
+                        column: format!("{}.item", self.column),
+                    });
+                }
+                Ok(Some(values.to_vec()))
+            })
+            .collect()
+    }
+}
+
+/// Whether serde_arrow converts a column of `T`'s table (or [`F32List`] does).
+fn by_serde<T: Table>(column: &str) -> bool {
+    T::F32_LISTS.iter().all(|l| l.column != column)
 }
 
 /// Tracing options that give the file conventions, as far as options can; [`in_file_form`]
@@ -157,8 +253,26 @@ impl<T: Table> Serialize for AsRows<'_, T> {
 fn write<T: Table>(rows: &[T]) -> Result<RecordBatch> {
     T::check(rows)?;
     let schema = T::schema();
-    let arrays = serde_arrow::to_arrow(schema.fields(), AsRows(rows)).map_err(Error::convert)?;
-    Ok(RecordBatch::try_new(schema, arrays)?)
+    let fields: Vec<FieldRef> = schema
+        .fields()
+        .iter()
+        .filter(|f| by_serde::<T>(f.name()))
+        .cloned()
+        .collect();
+    let mut arrays = serde_arrow::to_arrow(&fields, AsRows(rows))
+        .map_err(Error::convert)?
+        .into_iter();
+    let mut columns = Vec::with_capacity(schema.fields().len());
+    for field in schema.fields() {
+        let column = match T::F32_LISTS.iter().find(|l| l.column == field.name()) {
+            Some(list) => list.write(field, rows)?,
+            None => arrays.next().ok_or(Error::Invalid {
+                what: "serde_arrow gave fewer columns than asked for",
+            })?,
+        };
+        columns.push(column);
+    }
+    Ok(RecordBatch::try_new(schema, columns)?)
 }
 
 fn read<T: Table>(batch: &RecordBatch) -> Result<Vec<T>> {
@@ -192,9 +306,22 @@ fn decode<T: Table>(batch: &RecordBatch, schema: &Schema) -> Result<Vec<T>> {
             });
         }
     }
+    let serde_columns: Vec<usize> = (0..batch.num_columns())
+        .filter(|&i| by_serde::<T>(batch.schema_ref().field(i).name()))
+        .collect();
+    let serde_batch = batch.project(&serde_columns)?;
     let rows: Vec<T::Row<'static>> =
-        serde_arrow::from_record_batch(batch).map_err(Error::convert)?;
-    rows.into_iter().map(T::from_row).collect()
+        serde_arrow::from_record_batch(&serde_batch).map_err(Error::convert)?;
+    let mut records = rows
+        .into_iter()
+        .map(T::from_row)
+        .collect::<Result<Vec<T>>>()?;
+    for list in T::F32_LISTS {
+        for (record, values) in records.iter_mut().zip(list.read(batch)?) {
+            (list.set)(record, values);
+        }
+    }
+    Ok(records)
 }
 
 /// Checks the version metadata of a batch's schema, if present.
@@ -301,7 +428,8 @@ macro_rules! own_row {
 own_row!(PoseRecord, Percept, Event, Coherence, Assignment);
 
 /// One observation as a row: pose, command and joystick as nullable columns of their
-/// parts, detections as a list of structs.
+/// parts, detections as a list of structs, laser and sonar as nullable lists (converted
+/// by [`F32List`]).
 #[derive(Serialize, Deserialize)]
 struct ObservationRow<'a> {
     robot: Cow<'a, str>,
@@ -382,6 +510,18 @@ impl DetectionRow<'_> {
 
 impl Table for Observation {
     type Row<'a> = ObservationRow<'a>;
+    const F32_LISTS: &'static [F32List<Self>] = &[
+        F32List {
+            column: "laser",
+            get: |o| o.laser.as_deref(),
+            set: |o, v| o.laser = v,
+        },
+        F32List {
+            column: "sonar",
+            get: |o| o.sonar.as_deref(),
+            set: |o, v| o.sonar = v,
+        },
+    ];
 
     fn to_row(&self) -> ObservationRow<'_> {
         ObservationRow {
@@ -582,7 +722,7 @@ mod tests {
     use super::*;
     use crate::records::ObjectKind;
     use crate::RejectReason;
-    use arrow::array::{ArrayRef, Int64Array, ListArray, StringArray, StructArray};
+    use arrow::array::{Int64Array, StringArray, StructArray};
 
     fn observations() -> Vec<Observation> {
         (0..4)
@@ -615,26 +755,36 @@ mod tests {
         RecordBatch::try_new(Arc::new(schema), columns).unwrap()
     }
 
-    /// The observations' batch with the detection of row 2 of kind `blob`.
-    fn with_unknown_kind(batch: &RecordBatch) -> RecordBatch {
+    /// The observations' batch with field `child` of the detections (one per row)
+    /// replaced.
+    fn with_detections(batch: &RecordBatch, child: usize, values: StringArray) -> RecordBatch {
         let list = batch
             .column_by_name("detections")
             .unwrap()
             .as_any()
             .downcast_ref::<ListArray>()
             .unwrap();
-        let values = list
+        let detections = list
             .values()
             .as_any()
             .downcast_ref::<StructArray>()
             .unwrap();
-        let (fields, mut columns, nulls) = values.clone().into_parts();
-        let kinds = ["box", "box", "blob", "box"];
-        columns[1] = Arc::new(StringArray::from_iter_values(kinds));
-        let values = StructArray::try_new(fields, columns, nulls).unwrap();
-        let (field, offsets, _, nulls) = list.clone().into_parts();
-        let list = ListArray::try_new(field, offsets, Arc::new(values), nulls).unwrap();
+        let (mut fields, mut columns, nulls) = detections.clone().into_parts();
+        let mut children: Vec<Field> = fields.iter().map(|f| f.as_ref().clone()).collect();
+        children[child] = children[child].clone().with_nullable(true);
+        fields = children.into();
+        columns[child] = Arc::new(values);
+        let detections = StructArray::try_new(fields.clone(), columns, nulls).unwrap();
+        let (_, offsets, _, nulls) = list.clone().into_parts();
+        let item = Arc::new(Field::new("item", DataType::Struct(fields), false));
+        let list = ListArray::try_new(item, offsets, Arc::new(detections), nulls).unwrap();
         replace(batch, "detections", Arc::new(list))
+    }
+
+    /// The observations' batch with the detection of row 2 of kind `blob`.
+    fn with_unknown_kind(batch: &RecordBatch) -> RecordBatch {
+        let kinds = ["box", "box", "blob", "box"];
+        with_detections(batch, 1, StringArray::from_iter_values(kinds))
     }
 
     #[test]
@@ -683,26 +833,50 @@ mod tests {
 
     #[test]
     fn values_serde_arrow_refuses_are_errors_of_their_row() {
-        // A null laser item: the list allows none.
+        // A detection of row 3 without an object id.
         let rows = observations();
         let batch = Observation::to_record_batch(&rows).unwrap();
-        let laser = ListArray::from_iter_primitive::<arrow::datatypes::Float32Type, _, _>(vec![
-            Some(vec![Some(1.0)]),
-            Some(vec![Some(1.0)]),
-            Some(vec![Some(1.0)]),
-            Some(vec![None]),
-        ]);
-        let bad = replace(&batch, "laser", Arc::new(laser));
+        let ids = StringArray::from(vec![Some("box1"), Some("box1"), Some("box1"), None]);
+        let bad = with_detections(&batch, 0, ids);
         let err = Observation::from_record_batch(&bad).unwrap_err();
         let Error::Row { row: 3, error } = &err else {
             panic!("{err}")
         };
         assert!(matches!(**error, Error::Convert { .. }), "{error}");
+        assert!(
+            error.to_string().contains("detections.item.object_id"),
+            "{error}"
+        );
         let reason = error.reject_reason();
         assert!(matches!(reason, RejectReason::Malformed { .. }), "{reason}");
         // The same reason for the same fault in another row.
-        let each = Observation::rows_from_record_batch(&bad).unwrap();
-        assert_eq!(each[3].as_ref().unwrap_err().reject_reason(), reason);
+        let ids = StringArray::from(vec![None, Some("box1"), Some("box1"), Some("box1")]);
+        let each = Observation::rows_from_record_batch(&with_detections(&batch, 0, ids)).unwrap();
+        assert_eq!(each[0].as_ref().unwrap_err().reject_reason(), reason);
+    }
+
+    #[test]
+    fn scans_are_lists_without_null_items() {
+        let rows = observations();
+        let batch = Observation::to_record_batch(&rows).unwrap();
+        let laser = ListArray::from_iter_primitive::<arrow::datatypes::Float32Type, _, _>(vec![
+            None,
+            Some(vec![]),
+            Some(vec![Some(1.0), Some(f32::INFINITY)]),
+            Some(vec![Some(1.0), None]),
+        ]);
+        let other = replace(&batch, "laser", Arc::new(laser));
+        let each = Observation::rows_from_record_batch(&other).unwrap();
+        let laser: Vec<_> = each[..3]
+            .iter()
+            .map(|r| r.as_ref().unwrap().laser.clone())
+            .collect();
+        assert_eq!(laser, [None, Some(vec![]), Some(vec![1.0, f32::INFINITY])]);
+        let err = each[3].as_ref().unwrap_err();
+        assert_eq!(err.to_string(), "column `laser.item` is null");
+        // A sliced batch reads its own rows' lists.
+        let sliced = Observation::from_record_batch(&batch.slice(2, 2)).unwrap();
+        assert_eq!(sliced, rows[2..]);
     }
 
     #[test]

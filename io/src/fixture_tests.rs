@@ -13,8 +13,8 @@ use std::fmt::Debug;
 use std::fs::File;
 use std::path::{Path, PathBuf};
 
-use arrow::array::RecordBatch;
 use crate::arrow::{read_ipc, read_parquet, write_ipc, write_parquet};
+use arrow::array::RecordBatch;
 use jointplan_schemas::{
     ArrowRecord, Assignment, Coherence, Command, Confidence, Detection, Event, Hypothesis,
     JointEvidence, Joystick, Measurement, ObjectKind, Observation, Percept, PlanStep, Pose2,

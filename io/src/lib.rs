@@ -34,14 +34,14 @@
 #![warn(missing_docs)]
 
 pub mod arrow;
+#[cfg(test)]
+mod arrow_speed;
 pub mod error;
+#[cfg(test)]
+mod fixture_tests;
 pub mod inspect;
 pub mod mcap;
 pub mod ros2;
-#[cfg(test)]
-mod arrow_speed;
-#[cfg(test)]
-mod fixture_tests;
 #[cfg(test)]
 #[allow(clippy::unwrap_used, reason = "tests may unwrap")]
 mod test_support;

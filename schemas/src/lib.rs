@@ -19,6 +19,8 @@
 #![warn(missing_docs)]
 
 pub mod arrow;
+#[cfg(test)]
+mod arrow_layout;
 mod coalitions;
 pub mod compact;
 pub mod decode;

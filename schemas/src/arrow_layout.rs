@@ -7,7 +7,7 @@ use std::fmt::Write;
 
 use arrow::datatypes::{DataType, Field};
 
-use jointplan_schemas::{
+use crate::{
     ArrowRecord, Assignment, Coherence, Event, Observation, Percept, PlanStep, PoseRecord,
 };
 
@@ -70,7 +70,7 @@ fn layout() -> String {
 
 #[test]
 fn every_table_keeps_its_layout() {
-    let expected = include_str!("data/arrow_layout.txt");
+    let expected = include_str!("../tests/data/arrow_layout.txt");
     let found = layout();
     if found != expected {
         for (i, (f, e)) in found.lines().zip(expected.lines()).enumerate() {

@@ -97,6 +97,15 @@ impl Check {
         self.that(n >= min, field, n, &format!(">= {min}"));
     }
 
+    fn within(&mut self, field: &str, n: usize, min: usize, max: usize) {
+        self.that(
+            (min..=max).contains(&n),
+            field,
+            n,
+            &format!("{min} to {max}"),
+        );
+    }
+
     fn area(&mut self, field: &str, a: &jointplan_schemas::Area) {
         let ok = [a.x_min, a.y_min, a.x_max, a.y_max]
             .iter()
@@ -164,16 +173,26 @@ impl Config {
         c.angle("hammer.search_cone_rad", h.search_cone_rad);
         c.positive("hammer.search_horizon_m", h.search_horizon_m);
 
+        // Upper bounds keep a typo from sizing an allocation or a loop beyond any use:
+        // each is at least a hundred times the default.
         let s = &self.segment;
-        if let Some(w) = s.window_ms {
+        if let Some(r) = s.recluster_every_ms {
             c.that(
-                w > 0,
-                "segment.window_ms",
-                w,
-                ">= 1, or absent for one window",
+                r >= 10,
+                "segment.recluster_every_ms",
+                r,
+                ">= 10, or absent for batch",
             );
         }
-        c.at_least("segment.n_t", s.n_t, 2);
+        if let Some(w) = s.window_ms {
+            c.that(
+                w >= 1000,
+                "segment.window_ms",
+                w,
+                ">= 1000, or absent for one window",
+            );
+        }
+        c.within("segment.n_t", s.n_t, 2, 10_000);
         if let Some(r) = s.interaction_radius_m {
             c.positive("segment.interaction_radius_m", r);
         }
@@ -185,7 +204,7 @@ impl Config {
             "1 to 256",
         );
         let sp = &s.spectral;
-        c.at_least("segment.spectral.n_s", sp.n_s, 1);
+        c.within("segment.spectral.n_s", sp.n_s, 1, 1024);
         c.positive("segment.spectral.sigma_t", sp.sigma_t);
         if let Some(x) = sp.sigma_s {
             c.positive("segment.spectral.sigma_s", x);
@@ -194,9 +213,10 @@ impl Config {
         let ok = sp.max_ncut > 0.0 && sp.max_ncut <= 2.0;
         c.that(ok, "segment.spectral.max_ncut", sp.max_ncut, "in (0, 2]");
         c.at_least("segment.spectral.min_cluster_size", sp.min_cluster_size, 1);
-        c.at_least("segment.spectral.max_clusters", sp.max_clusters, 1);
-        c.at_least("segment.spectral.dense_limit", sp.dense_limit, 2);
-        c.at_least("segment.spectral.knn", sp.knn, 1);
+        c.within("segment.spectral.max_clusters", sp.max_clusters, 1, 4096);
+        // A dense solve of n samples holds n² numbers: 5000 is 200 MB.
+        c.within("segment.spectral.dense_limit", sp.dense_limit, 2, 5000);
+        c.within("segment.spectral.knn", sp.knn, 1, 1024);
 
         let k = &self.coupling;
         c.positive("coupling.object_reach_m", k.object_reach_m);
@@ -229,6 +249,94 @@ impl Config {
     }
 }
 
+/// The syntax of a configuration file.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ConfigFormat {
+    /// TOML (any file not named `.json`).
+    Toml,
+    /// JSON.
+    Json,
+}
+
+impl ConfigFormat {
+    /// The format of a file, by its extension: `.json` is JSON, anything else TOML.
+    pub fn of_path(path: &std::path::Path) -> Self {
+        if path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("json"))
+        {
+            ConfigFormat::Json
+        } else {
+            ConfigFormat::Toml
+        }
+    }
+}
+
+/// Why the text of a configuration file gives no configuration.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum ConfigTextError {
+    /// Not TOML or JSON of a configuration; the parser's message says where.
+    #[error("not a valid configuration: {message}")]
+    Syntax {
+        /// What the parser said, with line and column.
+        message: String,
+    },
+    /// A value the file sets is out of its range.
+    #[error(transparent)]
+    Invalid(#[from] InvalidConfig),
+}
+
+impl Config {
+    /// The configuration of a file's text: `base`, with the fields the text sets laid
+    /// over it (a field the text leaves out keeps its value in `base`). The values the
+    /// text sets are checked with [`Config::validate`] on their own, before anything of
+    /// `base` is mixed in; the caller checks the result once more after its own
+    /// overrides.
+    pub fn from_text(
+        text: &str,
+        format: ConfigFormat,
+        base: Config,
+    ) -> Result<Config, ConfigTextError> {
+        let syntax = |message: String| ConfigTextError::Syntax { message };
+        // Parsed as a configuration first, for errors that say where; then as a tree,
+        // to lay the fields it sets over `base`.
+        let (parsed, file): (Config, serde_json::Value) = match format {
+            ConfigFormat::Json => (
+                serde_json::from_str(text).map_err(|e| syntax(e.to_string()))?,
+                serde_json::from_str(text).map_err(|e| syntax(e.to_string()))?,
+            ),
+            ConfigFormat::Toml => (
+                toml::from_str(text).map_err(|e| syntax(e.to_string()))?,
+                toml::from_str(text).map_err(|e| syntax(e.to_string()))?,
+            ),
+        };
+        // The file's own values are checked here, before the tree (JSON) loses what
+        // it cannot hold: NaN and infinities.
+        parsed.validate()?;
+        let mut tree = serde_json::to_value(&base).map_err(|e| syntax(e.to_string()))?;
+        overlay(&mut tree, file);
+        serde_json::from_value(tree).map_err(|e| syntax(e.to_string()))
+    }
+}
+
+/// Lays `top` over `base`: objects field by field, anything else replaced.
+fn overlay(base: &mut serde_json::Value, top: serde_json::Value) {
+    match (base, top) {
+        (serde_json::Value::Object(base), serde_json::Value::Object(top)) => {
+            for (key, value) in top {
+                match base.get_mut(&key) {
+                    Some(slot) => overlay(slot, value),
+                    None => {
+                        base.insert(key, value);
+                    }
+                }
+            }
+        }
+        (base, top) => *base = top,
+    }
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used, reason = "tests may unwrap")]
 mod tests {
@@ -248,7 +356,10 @@ mod tests {
         let fields: Vec<&str> = err.0.iter().map(|i| i.field.as_str()).collect();
         assert_eq!(fields, ["hammer.grid_cell_m", "segment.n_t"]);
         let text = err.to_string();
-        assert!(text.contains("segment.n_t = 1 (allowed: >= 2)"), "{text}");
+        assert!(
+            text.contains("segment.n_t = 1 (allowed: 2 to 10000)"),
+            "{text}"
+        );
         assert!(text.contains("hammer.grid_cell_m = NaN"), "{text}");
     }
 }

@@ -19,7 +19,9 @@
 //! ```
 #![warn(missing_docs)]
 
+pub mod cluster;
 pub mod config;
+pub mod ingest;
 pub mod pipeline;
 pub mod run;
 
@@ -29,10 +31,27 @@ pub use config::{Config, Invalid, InvalidConfig};
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum Error {
-    /// Timely could not start or a worker failed.
-    #[error("timely: {message}")]
-    Timely {
+    /// Timely's cluster flags are wrong (a hostfile that cannot be read, too few
+    /// addresses in it, `-p` outside the cluster).
+    #[error("{message}")]
+    Cluster {
+        /// What is wrong, naming the flag or file.
+        message: String,
+    },
+    /// This process could not set up its connections (its address cannot be bound).
+    #[error("{process} could not start: {message}")]
+    Start {
+        /// `process P of N (ADDRESS)`, or `timely` outside a cluster.
+        process: String,
         /// What timely said.
+        message: String,
+    },
+    /// A worker failed.
+    #[error("worker {worker} failed: {message}")]
+    Worker {
+        /// The worker's index in the whole cluster.
+        worker: usize,
+        /// Its panic message.
         message: String,
     },
     /// A parameter is out of its allowed range.

@@ -60,7 +60,7 @@ pub trait LiveSink: Send + Sync {
 }
 
 /// Options of a run.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug)]
 pub struct RunOptions {
     /// Pipeline parameters.
     pub config: Config,
@@ -77,7 +77,27 @@ pub struct RunOptions {
     /// [`SourceItem::Frontier`] passes them (not by the allowed lateness), and every
     /// revision and every move of the output frontier goes to the sink as it happens.
     pub live: Option<Arc<dyn LiveSink>>,
+    /// In a cluster, how long this process waits for every peer to connect before it
+    /// gives up with one line naming them (timely alone would retry for ever).
+    pub connect_timeout: Duration,
 }
+
+impl Default for RunOptions {
+    fn default() -> Self {
+        Self {
+            config: Config::default(),
+            timely_args: Vec::new(),
+            export: false,
+            speed: None,
+            sync_every_tick: false,
+            live: None,
+            connect_timeout: DEFAULT_CONNECT_TIMEOUT,
+        }
+    }
+}
+
+/// How long a process of a cluster waits for its peers by default.
+pub const DEFAULT_CONNECT_TIMEOUT: Duration = Duration::from_secs(120);
 
 impl std::fmt::Debug for dyn LiveSink {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -215,12 +235,19 @@ where
     options.config.validate()?;
     let started = Instant::now();
     let shared: SharedSource = Arc::new(Mutex::new(Some(Box::new(source))));
-    let timely_config = if options.timely_args.is_empty() {
-        timely::Config::thread()
-    } else {
-        timely::Config::from_args(options.timely_args.clone().into_iter())
-            .map_err(|message| Error::Timely { message })?
+    let (timely_config, cluster) = crate::cluster::timely_config(&options.timely_args)?;
+    let threads = match &timely_config.communication {
+        timely::CommunicationConfig::Cluster { threads, .. } => *threads,
+        timely::CommunicationConfig::Process(n) | timely::CommunicationConfig::ProcessBinary(n) => {
+            *n
+        }
+        timely::CommunicationConfig::Thread => 1,
     };
+    let connecting = cluster.as_ref().map(|c| {
+        crate::cluster::watch_connections(c);
+        crate::cluster::ConnectGuard::arm(c, options.connect_timeout)
+    });
+    let first_worker = cluster.as_ref().map_or(0, |c| c.process * threads);
     let export_requested = options.export;
     let options = Arc::new(options);
     let guards = timely::execute(timely_config, move |worker| {
@@ -487,7 +514,14 @@ where
         }
         (r.plan, r.revisions, r.counts, r.stats, r.exports, r.ticks)
     })
-    .map_err(|message| Error::Timely { message })?;
+    .map_err(|message| Error::Start {
+        process: cluster
+            .as_ref()
+            .map_or_else(|| "timely".to_string(), |c| c.describe(c.process)),
+        message,
+    })?;
+    // Every connection is up: timely returns from `execute` only then.
+    drop(connecting);
 
     let mut out = RunOutput {
         plan: Plan::empty(),
@@ -500,9 +534,12 @@ where
         primary: false,
     };
     let mut exports = Exports::default();
-    for result in guards.join() {
+    for (index, result) in guards.join().into_iter().enumerate() {
         let (plan, revisions, counts, stats, ex, ticks) =
-            result.map_err(|message| Error::Timely { message })?;
+            result.map_err(|message| Error::Worker {
+                worker: first_worker + index,
+                message,
+            })?;
         out.ticks.extend(ticks);
         // Only worker 0 returns a plan (see the module docs).
         if let Some(p) = plan {

@@ -331,7 +331,8 @@ impl<T: ArrowRecord> Iterator for Rows<T> {
 /// Opens an Arrow IPC file for reading batch by batch.
 pub fn ipc_batches<T: ArrowRecord>(path: impl AsRef<Path>) -> Result<BatchReader<T>> {
     let path = path.as_ref();
-    let file = File::open(path).map_err(io_err(path))?;
+    let mut file = File::open(path).map_err(io_err(path))?;
+    check_ipc_blocks(&mut file).map_err(arrow_err(path))?;
     let reader = FileReader::try_new(BufReader::new(file), None).map_err(arrow_err(path))?;
     let schema = reader.schema();
     BatchReader::new(path, schema, Box::new(reader))
@@ -341,13 +342,93 @@ pub fn ipc_batches<T: ArrowRecord>(path: impl AsRef<Path>) -> Result<BatchReader
 pub fn parquet_batches<T: ArrowRecord>(path: impl AsRef<Path>) -> Result<BatchReader<T>> {
     let path = path.as_ref();
     let file = File::open(path).map_err(io_err(path))?;
+    let len = file.metadata().map_err(io_err(path))?.len();
     let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(parquet_err(path))?;
+    check_parquet_chunks(builder.metadata(), len).map_err(parquet_err(path))?;
     let schema = builder.schema().clone();
     let reader = builder
         .with_batch_size(BATCH_ROWS)
         .build()
         .map_err(parquet_err(path))?;
     BatchReader::new(path, schema, Box::new(reader))
+}
+
+/// Checks that every record batch and dictionary an IPC file's footer lists lies
+/// within the file. Arrow's reader trusts the footer: it allocates what a block
+/// declares before reading it (a few damaged bytes can ask for gigabytes), and panics on
+/// a negative length or a message too short for its own prefix.
+fn check_ipc_blocks(file: &mut File) -> std::result::Result<(), ArrowError> {
+    use std::io::{Read, Seek, SeekFrom};
+    let len = file.seek(SeekFrom::End(0))?;
+    let mut tail = [0u8; 10];
+    if len < tail.len() as u64 {
+        return Err(ArrowError::ParseError(format!(
+            "{len} bytes are too few for an Arrow IPC file"
+        )));
+    }
+    file.seek(SeekFrom::End(-(tail.len() as i64)))?;
+    file.read_exact(&mut tail)?;
+    let footer_len = arrow::ipc::reader::read_footer_length(tail)? as u64;
+    if footer_len > len - tail.len() as u64 {
+        return Err(ArrowError::ParseError(format!(
+            "the footer declares {footer_len} bytes, more than the file's {len}"
+        )));
+    }
+    let footer_start = len - tail.len() as u64 - footer_len;
+    file.seek(SeekFrom::Start(footer_start))?;
+    let mut footer = vec![0u8; footer_len as usize];
+    file.read_exact(&mut footer)?;
+    let footer = arrow::ipc::root_as_footer(&footer)
+        .map_err(|e| ArrowError::ParseError(format!("the footer does not decode: {e}")))?;
+    let blocks = [
+        ("record batch", footer.recordBatches()),
+        ("dictionary", footer.dictionaries()),
+    ];
+    for (what, list) in blocks {
+        for (i, block) in list.iter().flat_map(|l| l.iter()).enumerate() {
+            let (offset, meta, body) = (block.offset(), block.metaDataLength(), block.bodyLength());
+            let end = u64::try_from(offset).ok().and_then(|o| {
+                let meta = u64::try_from(meta).ok()?;
+                o.checked_add(meta)?.checked_add(u64::try_from(body).ok()?)
+            });
+            // A message starts with a continuation marker and its length: 8 bytes.
+            if meta < 8 || end.is_none_or(|end| end > footer_start) {
+                return Err(ArrowError::IpcError(format!(
+                    "{what} {i} at offset {offset} declares {meta} + {body} bytes, \
+                     beyond the data of the file ({footer_start} bytes)"
+                )));
+            }
+        }
+    }
+    file.seek(SeekFrom::Start(0))?;
+    Ok(())
+}
+
+/// Checks that every column chunk a Parquet footer lists lies within the file: the
+/// reader panics on a negative offset or size.
+fn check_parquet_chunks(
+    metadata: &parquet::file::metadata::ParquetMetaData,
+    len: u64,
+) -> std::result::Result<(), parquet::errors::ParquetError> {
+    for (g, group) in metadata.row_groups().iter().enumerate() {
+        for (c, column) in group.columns().iter().enumerate() {
+            let start = column
+                .dictionary_page_offset()
+                .unwrap_or(column.data_page_offset());
+            let size = column.compressed_size();
+            let end = u64::try_from(start)
+                .ok()
+                .and_then(|s| s.checked_add(u64::try_from(size).ok()?));
+            if end.is_none_or(|end| end > len) {
+                return Err(parquet::errors::ParquetError::General(format!(
+                    "row group {g}, column {c} ({}) declares {size} bytes at offset {start}, \
+                     outside the file ({len} bytes)",
+                    column.column_path()
+                )));
+            }
+        }
+    }
+    Ok(())
 }
 
 #[cfg(test)]

@@ -24,6 +24,7 @@ mod arrow_layout;
 mod coalitions;
 pub mod compact;
 pub mod decode;
+pub mod live;
 pub mod records;
 pub mod reject;
 pub mod rng;

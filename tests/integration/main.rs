@@ -7,6 +7,7 @@
 
 mod bad_input;
 mod cluster;
+mod fuzz;
 mod incremental;
 mod live;
 mod mrclam;

@@ -21,11 +21,15 @@
 //! holds the plan of one that watched from the start.
 
 pub mod bench;
-pub mod ingest;
 pub mod keys;
 pub mod log;
-pub mod messages;
 pub mod publish;
 pub mod serve;
 pub mod session;
 pub mod watch;
+
+/// The per-robot ledger and frontier of the server (a pure state machine, in
+/// `jointplan-dataflows` so it can be tested and fuzzed without a network).
+pub use jointplan_dataflows::ingest;
+/// The JSON messages of the plan channels.
+pub use jointplan_schemas::live as messages;

@@ -40,6 +40,8 @@ pub struct ServeOptions {
     pub config: Config,
     /// Timely arguments (`-w`); empty means one worker.
     pub timely_args: Vec<String>,
+    /// In a cluster, how long to wait for every peer to connect.
+    pub connect_timeout: std::time::Duration,
     /// A robot silent this long no longer holds the frontier.
     pub idle_timeout: Duration,
     /// Stop once robots were seen and then, this long, none held a token and nothing
@@ -61,6 +63,7 @@ impl ServeOptions {
             endpoints,
             config,
             timely_args: Vec::new(),
+            connect_timeout: jointplan_dataflows::run::DEFAULT_CONNECT_TIMEOUT,
             idle_timeout: Duration::from_secs(10),
             until_idle: None,
             queue_per_robot: 10_000,
@@ -454,6 +457,7 @@ pub fn serve(options: ServeOptions, stop: Arc<AtomicBool>) -> anyhow::Result<Ser
         RunOptions {
             config: options.config.clone(),
             timely_args: options.timely_args.clone(),
+            connect_timeout: options.connect_timeout,
             live: Some(sink.clone() as Arc<dyn LiveSink>),
             ..RunOptions::default()
         },

@@ -143,6 +143,7 @@ pub fn serve_run(args: ServeArgs) -> anyhow::Result<()> {
     };
     let mut options = ServeOptions::new(&args.net.fleet, endpoints.clone(), config.clone());
     options.timely_args = args.pipeline.timely_args();
+    options.connect_timeout = args.pipeline.connect_timeout()?;
     options.idle_timeout = seconds("--idle-timeout", args.idle_timeout)?;
     options.until_idle = args
         .until_idle

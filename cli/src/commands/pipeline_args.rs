@@ -4,6 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::Args;
+use jointplan_dataflows::config::{ConfigFormat, ConfigTextError};
 use jointplan_dataflows::Config;
 
 /// Pipeline parameters and timely's cluster flags.
@@ -50,6 +51,10 @@ pub struct PipelineArgs {
     /// Hostfile with one `host:port` per process (timely `-h`).
     #[arg(short = 'h', long, value_name = "FILE")]
     pub hostfile: Option<PathBuf>,
+    /// With `-n` > 1: give up, naming the peers, if not every process has connected
+    /// within this many seconds.
+    #[arg(long, value_name = "SECONDS", default_value_t = 120.0)]
+    pub connect_timeout: f64,
 }
 
 impl PipelineArgs {
@@ -66,25 +71,14 @@ impl PipelineArgs {
             Some(path) => {
                 let text = std::fs::read_to_string(path)
                     .with_context(|| format!("cannot read {}", path.display()))?;
-                let invalid = || format!("{} is not a valid configuration", path.display());
-                let is_json = path.extension().is_some_and(|e| e == "json");
-                // Parsed as a configuration first, for errors that say where; then as
-                // a tree, to lay the fields it sets over `base`.
-                let (parsed, file): (Config, serde_json::Value) = if is_json {
-                    let parsed = serde_json::from_str(&text).with_context(invalid)?;
-                    (parsed, serde_json::from_str(&text).with_context(invalid)?)
-                } else {
-                    let parsed = toml::from_str(&text).with_context(invalid)?;
-                    (parsed, toml::from_str(&text).with_context(invalid)?)
-                };
-                // The file's own values are checked here, before the tree (JSON) loses
-                // what it cannot hold: NaN and infinities.
-                parsed
-                    .validate()
-                    .map_err(|e| anyhow::anyhow!("{e} (in {})", path.display()))?;
-                let mut tree = serde_json::to_value(&base).context("configuration")?;
-                overlay(&mut tree, file);
-                serde_json::from_value(tree).with_context(invalid)?
+                Config::from_text(&text, ConfigFormat::of_path(path), base).map_err(
+                    |e| match e {
+                        ConfigTextError::Invalid(e) => {
+                            anyhow::anyhow!("{e} (in {})", path.display())
+                        }
+                        e => anyhow::anyhow!("{} is {e}", path.display()),
+                    },
+                )?
             }
         };
         if let Some(s) = self.recluster_every {
@@ -142,6 +136,14 @@ impl PipelineArgs {
         args
     }
 
+    /// How long a process of a cluster waits for its peers.
+    pub fn connect_timeout(&self) -> anyhow::Result<std::time::Duration> {
+        std::time::Duration::try_from_secs_f64(self.connect_timeout)
+            .ok()
+            .filter(|d| !d.is_zero())
+            .ok_or_else(|| anyhow::anyhow!("--connect-timeout must be > 0 seconds"))
+    }
+
     /// `"W threads × N processes"` for summaries.
     pub fn describe(&self) -> String {
         format!(
@@ -149,23 +151,6 @@ impl PipelineArgs {
             self.workers.max(1),
             self.processes.max(1)
         )
-    }
-}
-
-/// Lays `top` over `base`: objects field by field, anything else replaced.
-fn overlay(base: &mut serde_json::Value, top: serde_json::Value) {
-    match (base, top) {
-        (serde_json::Value::Object(base), serde_json::Value::Object(top)) => {
-            for (key, value) in top {
-                match base.get_mut(&key) {
-                    Some(slot) => overlay(slot, value),
-                    None => {
-                        base.insert(key, value);
-                    }
-                }
-            }
-        }
-        (base, top) => *base = top,
     }
 }
 
@@ -257,6 +242,9 @@ mod tests {
             ("[hammer]\nsearch_cone_rad = 0.0", "hammer.search_cone_rad"),
             ("[hammer]\nsearch_horizon_m = -2.0", "hammer.search_horizon_m"),
             ("[segment]\nwindow_ms = 0", "segment.window_ms"),
+            ("[segment]\nrecluster_every_ms = 1", "segment.recluster_every_ms"),
+            ("[segment]\nn_t = 390000000", "segment.n_t"),
+            ("[segment.spectral]\ndense_limit = 100000", "segment.spectral.dense_limit"),
             ("[segment]\nn_t = 1", "segment.n_t"),
             ("[segment]\ninteraction_radius_m = 0.0", "segment.interaction_radius_m"),
             ("[segment]\nsolve_threads = 0", "segment.solve_threads"),
@@ -292,7 +280,6 @@ mod tests {
             "hammer.approach_kinds",
             "hammer.push_kinds",
             "hammer.dock_after_delivery",
-            "segment.recluster_every_ms",
             "segment.refine_by_behaviour",
             "segment.behaviour_window_ticks",
             "segment.min_step_ticks",

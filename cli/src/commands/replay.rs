@@ -85,6 +85,7 @@ pub fn replay_file(
         RunOptions {
             config: config.clone(),
             timely_args: pipeline.timely_args(),
+            connect_timeout: pipeline.connect_timeout()?,
             export,
             speed,
             ..RunOptions::default()
@@ -156,6 +157,7 @@ pub fn replay_mrclam(
         RunOptions {
             config: config.clone(),
             timely_args: pipeline.timely_args(),
+            connect_timeout: pipeline.connect_timeout()?,
             export,
             ..RunOptions::default()
         },

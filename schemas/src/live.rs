@@ -1,6 +1,6 @@
-//! The JSON messages of the plan channels.
+//! The JSON messages of the live service's plan channels (`jointplan/<fleet>/plan/…`).
 
-use jointplan_schemas::{Plan, PlanStep};
+use crate::{Plan, PlanStep};
 use serde::{Deserialize, Serialize};
 
 /// One revision on `plan/revisions`.

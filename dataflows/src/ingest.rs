@@ -11,11 +11,11 @@
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
-use jointplan_dataflows::run::SourceItem;
+use crate::run::SourceItem;
 use jointplan_schemas::decode::{check, observation_from_json};
 use jointplan_schemas::{Observation, RejectCounts, RejectReason};
 
-use super::messages::{Presence, PresenceEvent};
+use jointplan_schemas::live::{Presence, PresenceEvent};
 
 /// What one robot is doing, as far as the server knows.
 #[derive(Clone, Debug)]

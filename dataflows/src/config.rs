@@ -16,7 +16,7 @@ use jointplan_schemas::TaskMap;
 use serde::{Deserialize, Serialize};
 
 /// The pipeline's parameters.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct Config {
     /// Odometry.
@@ -35,6 +35,25 @@ pub struct Config {
     pub task: Option<TaskMap>,
     /// Records later than this behind the latest time seen are rejected as late, ms.
     pub allowed_lateness_ms: u64,
+    /// No plan step spans a silence of its robot longer than this, ms: the robot left
+    /// (or its stream stopped) and came back.
+    pub max_step_gap_ms: u64,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Self {
+            odometry: OdometryParams::default(),
+            memory: MemoryParams::default(),
+            events: EventTable::default(),
+            hammer: HammerParams::default(),
+            segment: SegmentParams::default(),
+            coupling: CouplingParams::default(),
+            task: None,
+            allowed_lateness_ms: 0,
+            max_step_gap_ms: jointplan_operators::plan::DEFAULT_MAX_GAP_MS,
+        }
+    }
 }
 
 /// A parameter outside its allowed range: the field (its path in the configuration
@@ -234,6 +253,9 @@ impl Config {
             "in [0, 1]",
         );
         c.at_least("coupling.min_ticks", k.min_ticks, 1);
+
+        let g = self.max_step_gap_ms;
+        c.that(g >= 100, "max_step_gap_ms", g, ">= 100");
 
         if let Some(t) = &self.task {
             c.area("task.base", &t.base);

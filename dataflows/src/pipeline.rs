@@ -163,6 +163,7 @@ pub fn build<'scope>(
         assignment_updates.map(PlanInput::Assign).concat(motions),
         counts.inner,
         config.coupling.clone(),
+        config.max_step_gap_ms,
         Rc::clone(&handles.snapshot),
         handles.started,
     );

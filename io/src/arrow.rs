@@ -232,9 +232,12 @@ impl<T: ArrowRecord> BatchReader<T> {
                 source,
             })
         };
-        let batch = match self.inner.next()? {
-            Ok(b) => b,
-            Err(source) => return Some(arrow_error(self, source)),
+        let batch = match crate::guard::decode(|| self.inner.next()) {
+            Ok(next) => match next? {
+                Ok(b) => b,
+                Err(source) => return Some(arrow_error(self, source)),
+            },
+            Err(message) => return Some(arrow_error(self, ArrowError::ParseError(message))),
         };
         // Batches read back may lack the file-level metadata, where the version lives.
         let batch = if batch.schema().metadata().is_empty() {
@@ -333,7 +336,10 @@ pub fn ipc_batches<T: ArrowRecord>(path: impl AsRef<Path>) -> Result<BatchReader
     let path = path.as_ref();
     let mut file = File::open(path).map_err(io_err(path))?;
     check_ipc_blocks(&mut file).map_err(arrow_err(path))?;
-    let reader = FileReader::try_new(BufReader::new(file), None).map_err(arrow_err(path))?;
+    let reader = crate::guard::decode(|| FileReader::try_new(BufReader::new(file), None))
+        .map_err(ArrowError::ParseError)
+        .and_then(|r| r)
+        .map_err(arrow_err(path))?;
     let schema = reader.schema();
     BatchReader::new(path, schema, Box::new(reader))
 }
@@ -343,12 +349,16 @@ pub fn parquet_batches<T: ArrowRecord>(path: impl AsRef<Path>) -> Result<BatchRe
     let path = path.as_ref();
     let file = File::open(path).map_err(io_err(path))?;
     let len = file.metadata().map_err(io_err(path))?.len();
-    let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(parquet_err(path))?;
+    let general = parquet::errors::ParquetError::General;
+    let builder = crate::guard::decode(|| ParquetRecordBatchReaderBuilder::try_new(file))
+        .map_err(general)
+        .and_then(|b| b)
+        .map_err(parquet_err(path))?;
     check_parquet_chunks(builder.metadata(), len).map_err(parquet_err(path))?;
     let schema = builder.schema().clone();
-    let reader = builder
-        .with_batch_size(BATCH_ROWS)
-        .build()
+    let reader = crate::guard::decode(|| builder.with_batch_size(BATCH_ROWS).build())
+        .map_err(general)
+        .and_then(|r| r)
         .map_err(parquet_err(path))?;
     BatchReader::new(path, schema, Box::new(reader))
 }

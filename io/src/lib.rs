@@ -39,6 +39,7 @@ mod arrow_speed;
 pub mod error;
 #[cfg(test)]
 mod fixture_tests;
+mod guard;
 pub mod inspect;
 pub mod mcap;
 pub mod ros2;

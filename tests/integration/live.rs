@@ -219,6 +219,37 @@ fn robots_leave_and_come_back_and_the_plan_is_that_of_what_they_sent() {
         &run_with(&sent, &config, 1).plan,
         "live vs replay of what was sent",
     );
+    // No step of r2 spans the time it was away: the one before ends at its last
+    // observation before leaving.
+    let last_before = sent
+        .iter()
+        .filter(|o| o.robot == "r2" && o.t_ns < t0 + 20_000_000_000)
+        .map(|o| o.t_ns)
+        .max()
+        .expect("r2 sent before leaving");
+    let first_after = sent
+        .iter()
+        .filter(|o| o.robot == "r2" && o.t_ns >= t0 + 32_000_000_000)
+        .map(|o| o.t_ns)
+        .min()
+        .expect("r2 sent after coming back");
+    let r2_steps: Vec<_> = out
+        .run
+        .plan
+        .steps
+        .iter()
+        .filter(|s| s.robot == "r2")
+        .collect();
+    assert!(
+        r2_steps
+            .iter()
+            .all(|s| s.end_ns <= last_before || s.start_ns >= first_after),
+        "a step of r2 spans its absence: {r2_steps:?}"
+    );
+    assert!(
+        r2_steps.iter().any(|s| s.end_ns == last_before),
+        "{r2_steps:?}"
+    );
     let r2: Vec<(Presence, Option<String>)> = out
         .presence
         .iter()

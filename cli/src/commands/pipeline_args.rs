@@ -266,6 +266,7 @@ mod tests {
             ("[coupling]\nmax_distance_std_m = -1.0", "coupling.max_distance_std_m"),
             ("[coupling]\nmin_fraction = 1.5", "coupling.min_fraction"),
             ("[coupling]\nmin_ticks = 0", "coupling.min_ticks"),
+            ("max_step_gap_ms = 0", "max_step_gap_ms"),
             (
                 "[task.base]\nname = \"base\"\nx_min = 1.0\ny_min = 0.0\nx_max = 0.0\ny_max = 1.0\n\
                  [task.search]\nname = \"s\"\nx_min = 0.0\ny_min = 0.0\nx_max = 1.0\ny_max = 1.0\n\

@@ -11,7 +11,9 @@
 //!
 //! Plan rules: per robot, steps are its segments in time order; a step ends where the
 //! next begins (the last ends at the robot's last observation), so steps never overlap
-//! and cover the robot's observed span. Each step's action is the hypothesis with the
+//! and cover the robot's observed span, except where the robot was silent for longer
+//! than the plan's maximum gap (it left and came back): there the step before ends at
+//! its last observation, and no step spans the silence. Each step's action is the hypothesis with the
 //! highest confidence; consecutive steps of one robot with the same action and
 //! cluster are one step. Steps of different robots in one cluster that overlap in
 //! time are joint actions (`joint_with`, with their [`JointEvidence`]) when the robots
@@ -62,7 +64,7 @@ pub type CountTriple = (((SegKey, Hypothesis), isize), u64, isize);
 /// depend on earlier segments alone), and finds joint partners again only for steps
 /// that overlap a changed step in its cluster: the partners of a step depend on the
 /// steps of its own cluster that overlap it alone.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub struct PlanState {
     /// Per robot, its segments by `(start_ns, cluster)`.
     segments: BTreeMap<String, BTreeMap<(i64, u32), SegState>>,
@@ -70,8 +72,16 @@ pub struct PlanState {
     dirty: BTreeSet<String>,
     /// Per robot, its motion ticks in time order, for coupling.
     motion: BTreeMap<String, Vec<Tick>>,
+    /// Per robot, the gaps in its ticks longer than `max_gap_ns`: `(last tick before,
+    /// first tick after)`.
+    gaps: BTreeMap<String, BTreeSet<(i64, i64)>>,
     coupling: CouplingParams,
+    max_gap_ns: i64,
 }
+
+/// A robot silent for longer than this between two ticks has left and come back, ms:
+/// its steps end at its last tick before the silence (see [`PlanState::with_max_gap`]).
+pub const DEFAULT_MAX_GAP_MS: u64 = 5_000;
 
 /// One segment's member ticks (with their multiplicities) and confidence counts.
 #[derive(Debug, Default)]
@@ -105,12 +115,31 @@ struct RobotPlan {
     first_seg: Vec<usize>,
 }
 
+impl Default for PlanState {
+    fn default() -> Self {
+        Self::new(CouplingParams::default())
+    }
+}
+
 impl PlanState {
     /// An empty plan whose joint steps are judged with `coupling`.
     pub fn new(coupling: CouplingParams) -> Self {
+        Self::with_max_gap(coupling, DEFAULT_MAX_GAP_MS)
+    }
+
+    /// An empty plan whose joint steps are judged with `coupling`, and in which no step
+    /// spans a silence of its robot longer than `max_gap_ms` (the robot left, or its
+    /// stream stopped, and came back): a step ends at the robot's last tick before such
+    /// a silence, and the next begins at its first tick after it.
+    pub fn with_max_gap(coupling: CouplingParams, max_gap_ms: u64) -> Self {
         Self {
+            segments: BTreeMap::new(),
+            robots: BTreeMap::new(),
+            dirty: BTreeSet::new(),
+            motion: BTreeMap::new(),
+            gaps: BTreeMap::new(),
             coupling,
-            ..Self::default()
+            max_gap_ns: i64::try_from(max_gap_ms.saturating_mul(1_000_000)).unwrap_or(i64::MAX),
         }
     }
 
@@ -120,8 +149,25 @@ impl PlanState {
         if !self.motion.contains_key(&m.robot) {
             self.motion.insert(m.robot.clone(), Vec::new());
         }
-        if let Some(track) = self.motion.get_mut(&m.robot) {
+        let robot = m.robot.clone();
+        let t = m.t_ns;
+        if let Some(track) = self.motion.get_mut(&robot) {
             coupling::insert(track, Tick::from(m));
+            // The gap the tick fell into, if any, is now two (or none).
+            let i = track.partition_point(|k| k.t_ns < t);
+            let before = i.checked_sub(1).map(|j| track[j].t_ns);
+            let after = track.get(i + 1).map(|k| k.t_ns);
+            let gaps = self.gaps.entry(robot).or_default();
+            if let (Some(a), Some(b)) = (before, after) {
+                gaps.remove(&(a, b));
+            }
+            for (a, b) in [(before, Some(t)), (Some(t), after)] {
+                if let (Some(a), Some(b)) = (a, b) {
+                    if b - a > self.max_gap_ns {
+                        gaps.insert((a, b));
+                    }
+                }
+            }
         }
     }
 
@@ -201,22 +247,39 @@ impl PlanState {
         let Some(segs) = self.segments.get(robot) else {
             return Vec::new();
         };
-        let mut segs: Vec<SegSummary> = segs
-            .iter()
-            .filter_map(|(&(start, cluster), seg)| {
-                let (&first, _) = seg.ticks.first_key_value()?;
-                let (&last, _) = seg.ticks.last_key_value()?;
-                Some(SegSummary {
-                    first,
-                    last,
-                    start,
-                    cluster,
-                    counts: seg.counts,
-                })
-            })
-            .collect();
-        segs.sort_unstable();
-        segs
+        let no_gaps = BTreeSet::new();
+        let gaps = self.gaps.get(robot).unwrap_or(&no_gaps);
+        let mut out: Vec<SegSummary> = Vec::with_capacity(segs.len());
+        for (&(start, cluster), seg) in segs {
+            let (Some((&first, _)), Some((&last, _))) =
+                (seg.ticks.first_key_value(), seg.ticks.last_key_value())
+            else {
+                continue;
+            };
+            let summary = |first, last| SegSummary {
+                first,
+                last,
+                start,
+                cluster,
+                counts: seg.counts,
+            };
+            // One summary per run of the segment's ticks between its robot's gaps.
+            let mut run_first = first;
+            for &(a, b) in gaps.range((first, i64::MIN)..) {
+                if b > last {
+                    break;
+                }
+                let before = seg.ticks.range(run_first..=a).next_back();
+                let after = seg.ticks.range(b..).next();
+                if let (Some((&before, _)), Some((&after, _))) = (before, after) {
+                    out.push(summary(run_first, before));
+                    run_first = after;
+                }
+            }
+            out.push(summary(run_first, last));
+        }
+        out.sort_unstable();
+        out
     }
 
     /// The changes to the plan since the last call: `(retracted, added)` steps.
@@ -234,7 +297,8 @@ impl PlanState {
             let i0 = rp.first_seg.get(s).copied().unwrap_or(0);
             let old_tail = rp.steps.split_off(s);
             rp.first_seg.truncate(s);
-            build_steps(&robot, &segs, i0, &mut rp.steps, &mut rp.first_seg);
+            let gap = self.max_gap_ns;
+            build_steps(&robot, &segs, i0, gap, &mut rp.steps, &mut rp.first_seg);
             rp.segs = segs;
             tails.push((robot, s, old_tail));
         }
@@ -341,24 +405,34 @@ fn first_difference(old: &[SegSummary], new: &[SegSummary]) -> Option<usize> {
 
 /// Appends to `steps` the steps built from `segs[i0..]` (joint partners empty), and to
 /// `first_seg` the index of each one's first segment. A step ends where the next
-/// begins, the last at its last observation; consecutive segments with the same
-/// action and cluster are one step.
+/// begins, or at its last observation when the next begins more than `max_gap_ns`
+/// later (the robot was away) or there is no next; consecutive segments with the same
+/// action and cluster are one step unless such a gap lies between them.
 fn build_steps(
     robot: &str,
     segs: &[SegSummary],
     i0: usize,
+    max_gap_ns: i64,
     steps: &mut Vec<PlanStep>,
     first_seg: &mut Vec<usize>,
 ) {
     let built_from = steps.len();
     for i in i0..segs.len() {
         let seg = &segs[i];
-        let end = segs.get(i + 1).map_or(seg.last, |next| next.first);
+        let end = match segs.get(i + 1) {
+            Some(next) if next.first.saturating_sub(seg.last) <= max_gap_ns => next.first,
+            _ => seg.last,
+        };
         let conf = Confidence::from_counts(seg.counts.map(|c| c.max(0) as u64));
         let action = conf.argmax();
         let own = steps.len() > built_from;
         match steps.last_mut() {
-            Some(prev) if own && prev.action == action && prev.cluster == seg.cluster => {
+            Some(prev)
+                if own
+                    && prev.action == action
+                    && prev.cluster == seg.cluster
+                    && prev.end_ns >= seg.first =>
+            {
                 prev.end_ns = end;
                 let mut c = prev.confidence.counts();
                 for (k, v) in conf.counts().iter().enumerate() {
@@ -442,6 +516,7 @@ pub fn build_plan<'scope>(
     inputs: StreamVec<'scope, u64, PlanInput>,
     counts: StreamVec<'scope, u64, CountTriple>,
     coupling: CouplingParams,
+    max_gap_ms: u64,
     snapshot: Rc<RefCell<Plan>>,
     started: Instant,
 ) -> StreamVec<'scope, u64, Revision> {
@@ -453,7 +528,7 @@ pub fn build_plan<'scope>(
         to_zero_c,
         "BuildPlan",
         move |_cap, _info| {
-            let mut state = PlanState::new(coupling);
+            let mut state = PlanState::with_max_gap(coupling, max_gap_ms);
             let mut pending: Stash<Batch> = Stash::default();
             move |(input1, frontier1), (input2, frontier2), output| {
                 // Updates carry their own times, which may be later than their stamp:
@@ -559,6 +634,53 @@ mod tests {
         assert_eq!(c.robots, vec!["a".to_string(), "b".to_string()]);
         assert_eq!((c.start_ns, c.end_ns, c.action), (5, 30, Hypothesis::Push));
         assert_eq!(c.object.as_deref(), Some("box1"));
+    }
+
+    #[test]
+    fn no_step_spans_a_robot_that_was_away() {
+        // One robot, one segment: ticks every 0.5 s for 10 s, away for 12 s, back for
+        // 5 s; the same action and cluster throughout.
+        let ms = 1_000_000;
+        let times: Vec<i64> = (0..20).chain(44..54).map(|k| k * 500 * ms).collect();
+        for gap_ms in [DEFAULT_MAX_GAP_MS, 20_000] {
+            let mut s = PlanState::with_max_gap(CouplingParams::default(), gap_ms);
+            for &t in &times {
+                s.assign(("a".into(), t), seg("a", 0, 1), 1);
+                s.moved(motion("a", t, 0.0, None));
+            }
+            s.count((seg("a", 0, 1), Hypothesis::Search), 30, 1);
+            let spans: Vec<(i64, i64)> = s
+                .plan()
+                .steps
+                .iter()
+                .map(|p| (p.start_ns, p.end_ns))
+                .collect();
+            if gap_ms == DEFAULT_MAX_GAP_MS {
+                // The step before the silence ends at the last tick before it.
+                assert_eq!(spans, [(0, 9_500 * ms), (22_000 * ms, 26_500 * ms)]);
+            } else {
+                assert_eq!(spans, [(0, 26_500 * ms)]);
+            }
+        }
+        // A second segment after the silence: the first step still ends at its last
+        // tick, not where the next begins.
+        let mut s = PlanState::default();
+        for &t in &times {
+            let key = if t < 10_000 * ms {
+                seg("a", 0, 1)
+            } else {
+                seg("a", 22_000 * ms, 2)
+            };
+            s.assign(("a".into(), t), key, 1);
+            s.moved(motion("a", t, 0.0, None));
+        }
+        let spans: Vec<(i64, i64)> = s
+            .plan()
+            .steps
+            .iter()
+            .map(|p| (p.start_ns, p.end_ns))
+            .collect();
+        assert_eq!(spans, [(0, 9_500 * ms), (22_000 * ms, 26_500 * ms)]);
     }
 
     #[test]

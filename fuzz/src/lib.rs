@@ -18,7 +18,7 @@
 //! | `mrclam` | an MRCLAM folder: the files split at `\n%%%%\n` | `mrclam::load`, `load_groundtruth`, `load_landmarks` |
 //! | `task_map` | the task map metadata (JSON), then a short run with it | `Config::validate`, `dataflows::run` |
 //! | `config` | a `--config` file (first byte: TOML or JSON), then a short run with it | `Config::from_text`, `dataflows::run` |
-//! | `live_ingest` | what `serve` receives: messages, tokens and silences in any order | `ingest::Ingest` |
+//! | `live_ingest` | what `serve` receives: messages under any key, tokens and silences in any order | `FleetKeys::robot_of`, `ingest::Ingest` |
 #![warn(missing_docs)]
 
 use std::io::Write;
@@ -35,6 +35,7 @@ use jointplan_datasets::sim::{simulate, SimConfig};
 use jointplan_io::ros2::{self, MessageType, TopicPatterns};
 use jointplan_io::{Item, ReadOptions};
 use jointplan_schemas::decode::{check, observation_from_json, observation_to_json};
+use jointplan_schemas::live::keys::FleetKeys;
 use jointplan_schemas::{Observation, TaskMap};
 
 /// The body of a target.
@@ -266,8 +267,8 @@ pub fn config(data: &[u8]) {
 /// One thing that happens to the live server.
 #[derive(Debug, arbitrary::Arbitrary)]
 enum Event {
-    /// A message on `robots/<robot>/observation` (`None`: a key that names no robot).
-    Message { robot: Option<u8>, payload: Payload },
+    /// A message under a key: a robot's observation key, or any string.
+    Message { key: Key, payload: Payload },
     /// A robot's token appears.
     Join(u8),
     /// A robot's token goes away.
@@ -276,6 +277,15 @@ enum Event {
     Dropped(u8, u8),
     /// Wall time passes, ms, and the server looks for robots gone silent.
     Wait(u16),
+}
+
+/// The key of a message.
+#[derive(Debug, arbitrary::Arbitrary)]
+enum Key {
+    /// `jointplan/<fleet>/robots/<robot>/observation`.
+    Robot(u8),
+    /// Anything, as a misbehaving client could send.
+    Raw(String),
 }
 
 /// The payload of a message: an observation the fuzzer shapes, or raw bytes.
@@ -294,8 +304,8 @@ fn robot_name(r: u8) -> String {
     format!("r{}", r % 4)
 }
 
-/// The live server's ingestion: any order of messages (good, bad, from robots the key
-/// does not name), tokens coming and going, dropped messages and silences. Every
+/// The live server's ingestion: any order of messages (good, bad, under keys of other
+/// robots or of no robot), tokens coming and going, dropped messages and silences. Every
 /// message is accepted or rejected with a reason, the frontier never moves back,
 /// nothing reaches the dataflow in a millisecond a frontier closed, and what reaches it
 /// is what was accepted.
@@ -304,15 +314,17 @@ pub fn live_ingest(data: &[u8]) {
     let Ok(events) = u.arbitrary::<Vec<Event>>() else {
         return;
     };
-    let start = Instant::now();
-    let mut now = start;
+    let Ok(keys) = FleetKeys::new("fuzz") else {
+        return;
+    };
+    let mut now = Instant::now();
     let mut ingest = Ingest::new(Duration::from_millis(500));
     let mut out = Vec::new();
     let mut sent = 0u64;
     let mut frontier = None;
     for event in events {
         match event {
-            Event::Message { robot, payload } => {
+            Event::Message { key, payload } => {
                 let bytes = match payload {
                     Payload::Shaped { robot, t_ms, x, v } => {
                         let mut obs =
@@ -323,8 +335,12 @@ pub fn live_ingest(data: &[u8]) {
                     }
                     Payload::Raw(bytes) => bytes,
                 };
-                let key = robot.map(robot_name);
-                ingest.message(key.as_deref(), &bytes, now, &mut out);
+                let key = match key {
+                    Key::Robot(r) => keys.observation(&robot_name(r)),
+                    Key::Raw(key) => key,
+                };
+                // As the server does: the key names the robot, or none.
+                ingest.message(keys.robot_of(&key), &bytes, now, &mut out);
                 sent += 1;
             }
             Event::Join(r) => ingest.join(&robot_name(r), now, &mut out),

@@ -21,7 +21,6 @@
 //! holds the plan of one that watched from the start.
 
 pub mod bench;
-pub mod keys;
 pub mod log;
 pub mod publish;
 pub mod serve;
@@ -33,3 +32,5 @@ pub mod watch;
 pub use jointplan_dataflows::ingest;
 /// The JSON messages of the plan channels.
 pub use jointplan_schemas::live as messages;
+/// The key space of a fleet.
+pub use jointplan_schemas::live::keys;

@@ -1,4 +1,7 @@
-//! The JSON messages of the live service's plan channels (`jointplan/<fleet>/plan/…`).
+//! The live service's wire: its key space ([`keys`]) and the JSON messages of its plan
+//! channels (`jointplan/<fleet>/plan/…`).
+
+pub mod keys;
 
 use crate::{Plan, PlanStep};
 use serde::{Deserialize, Serialize};

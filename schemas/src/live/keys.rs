@@ -8,6 +8,13 @@
 //! | `jointplan/<fleet>/plan/progress` | the output frontier: nothing more below it |
 //! | `jointplan/<fleet>/plan/snapshot` | queryable: the plan now, with its `seq` |
 
+/// A fleet name that cannot be one chunk of a key.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error(
+    "fleet name `{0}` cannot be part of a Zenoh key: it must be non-empty and hold none of / * $ ? #"
+)]
+pub struct InvalidFleet(pub String);
+
 /// Keys of one fleet.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct FleetKeys {
@@ -17,12 +24,9 @@ pub struct FleetKeys {
 impl FleetKeys {
     /// The keys of `fleet`; an error if the name cannot be one chunk of a key
     /// (empty, or holding `/`, `*`, `$`, `?` or `#`).
-    pub fn new(fleet: &str) -> anyhow::Result<Self> {
+    pub fn new(fleet: &str) -> Result<Self, InvalidFleet> {
         if !valid_chunk(fleet) {
-            anyhow::bail!(
-                "fleet name `{fleet}` cannot be part of a Zenoh key: \
-                 it must be non-empty and hold none of / * $ ? #"
-            );
+            return Err(InvalidFleet(fleet.to_string()));
         }
         Ok(Self {
             fleet: fleet.to_string(),
@@ -87,6 +91,7 @@ pub fn valid_chunk(s: &str) -> bool {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, reason = "tests may unwrap")]
 mod tests {
     use super::*;
 

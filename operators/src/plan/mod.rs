@@ -636,6 +636,15 @@ mod tests {
         assert_eq!(c.object.as_deref(), Some("box1"));
     }
 
+    /// The plan's steps as `(start_ns, end_ns)`.
+    fn spans(s: &mut PlanState) -> Vec<(i64, i64)> {
+        s.plan()
+            .steps
+            .iter()
+            .map(|p| (p.start_ns, p.end_ns))
+            .collect()
+    }
+
     #[test]
     fn no_step_spans_a_robot_that_was_away() {
         // One robot, one segment: ticks every 0.5 s for 10 s, away for 12 s, back for
@@ -649,12 +658,7 @@ mod tests {
                 s.moved(motion("a", t, 0.0, None));
             }
             s.count((seg("a", 0, 1), Hypothesis::Search), 30, 1);
-            let spans: Vec<(i64, i64)> = s
-                .plan()
-                .steps
-                .iter()
-                .map(|p| (p.start_ns, p.end_ns))
-                .collect();
+            let spans = spans(&mut s);
             if gap_ms == DEFAULT_MAX_GAP_MS {
                 // The step before the silence ends at the last tick before it.
                 assert_eq!(spans, [(0, 9_500 * ms), (22_000 * ms, 26_500 * ms)]);
@@ -674,13 +678,7 @@ mod tests {
             s.assign(("a".into(), t), key, 1);
             s.moved(motion("a", t, 0.0, None));
         }
-        let spans: Vec<(i64, i64)> = s
-            .plan()
-            .steps
-            .iter()
-            .map(|p| (p.start_ns, p.end_ns))
-            .collect();
-        assert_eq!(spans, [(0, 9_500 * ms), (22_000 * ms, 26_500 * ms)]);
+        assert_eq!(spans(&mut s), [(0, 9_500 * ms), (22_000 * ms, 26_500 * ms)]);
     }
 
     #[test]

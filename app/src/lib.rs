@@ -5,3 +5,4 @@
 pub mod live;
 pub mod output;
 pub mod source;
+pub mod viewers;

@@ -42,18 +42,16 @@ pub const WIDTH: u32 = 1400;
 pub const SPACETIME_HEIGHT: u32 = 900;
 
 /// Cluster colours (Tableau 10), repeated past ten clusters.
-const PALETTE: [RGBColor; 10] = [
-    RGBColor(31, 119, 180),
-    RGBColor(255, 127, 14),
-    RGBColor(44, 160, 44),
-    RGBColor(214, 39, 40),
-    RGBColor(148, 103, 189),
-    RGBColor(140, 86, 75),
-    RGBColor(227, 119, 194),
-    RGBColor(127, 127, 127),
-    RGBColor(188, 189, 34),
-    RGBColor(23, 190, 207),
-];
+const PALETTE: [RGBColor; 10] = {
+    let mut out = [RGBColor(0, 0, 0); 10];
+    let mut i = 0;
+    while i < out.len() {
+        let (r, g, b) = jointplan_app::viewers::scene::PALETTE[i];
+        out[i] = RGBColor(r, g, b);
+        i += 1;
+    }
+    out
+};
 /// Outline of a learned step; used for nothing else, so a figure's steps can be counted.
 pub const STEP_EDGE: RGBColor = RGBColor(40, 40, 40);
 /// Outline of a ground-truth segment.
@@ -89,6 +87,12 @@ impl Palette {
     pub fn colour(&self, cluster: u32) -> RGBColor {
         let i = self.rank.get(&cluster).copied().unwrap_or(cluster as usize);
         PALETTE[i % PALETTE.len()]
+    }
+
+    /// The colour of a cluster as `(r, g, b)`.
+    pub fn rgb(&self, cluster: u32) -> (u8, u8, u8) {
+        let RGBColor(r, g, b) = self.colour(cluster);
+        (r, g, b)
     }
 
     /// The colour of a cluster as CSS hex (`#1f77b4`).

@@ -22,200 +22,17 @@ use std::io::BufWriter;
 use std::path::Path;
 
 use anyhow::Context;
-use foxglove::messages::{
-    log, Color, CubePrimitive, Duration, KeyValuePair, Log, Pose, Quaternion, SceneEntity,
-    SceneUpdate, SpherePrimitive, TextPrimitive, Timestamp, Vector3,
-};
+use foxglove::messages::{CubePrimitive, Log, SceneEntity, SceneUpdate};
 use foxglove::Encode;
-use jointplan_schemas::{Area, ObjectKind, Plan, PlanStep, TaskMap};
+use jointplan_app::viewers::scene::{
+    colour, entity, metadata, plan_step_schema, pose, robot_entity, scene, step_log, task_scene,
+    vector, LOG_TOPIC, SCENE_TOPIC, STEP_TOPIC, TASK_TOPIC,
+};
+use jointplan_schemas::{ObjectKind, PlanStep};
 use mcap::records::MessageHeader;
 use mcap::{WriteOptions, Writer};
-use serde_json::{json, Value};
 
 use crate::figures::{FigureInput, Palette};
-
-/// The scene topic (robot poses coloured by cluster, boxes).
-pub const SCENE_TOPIC: &str = "/jointplan/scene";
-/// The task-map topic.
-pub const TASK_TOPIC: &str = "/jointplan/task";
-/// The plan steps as log lines.
-pub const LOG_TOPIC: &str = "/jointplan/plan";
-/// The plan steps as `jointplan.PlanStep` JSON.
-pub const STEP_TOPIC: &str = "/jointplan/plan_step";
-/// Frame id of every entity.
-pub const FRAME: &str = "world";
-
-/// A time stamp in ns since the Unix epoch as a Foxglove time (times before the epoch
-/// are the epoch; times past 2106 are the largest time).
-fn time(t_ns: i64) -> Timestamp {
-    let t = u64::try_from(t_ns).unwrap_or(0);
-    let sec = u32::try_from(t / 1_000_000_000).unwrap_or(u32::MAX);
-    // The remainder is below 10^9, which fits.
-    Timestamp::new(sec, (t % 1_000_000_000) as u32)
-}
-
-fn rgba(r: f64, g: f64, b: f64, a: f64) -> Option<Color> {
-    Some(Color { r, g, b, a })
-}
-
-fn colour(palette: &Palette, cluster: Option<u32>, alpha: f64) -> Option<Color> {
-    match cluster {
-        Some(c) => {
-            let plotters::style::RGBColor(r, g, b) = palette.colour(c);
-            rgba(
-                f64::from(r) / 255.0,
-                f64::from(g) / 255.0,
-                f64::from(b) / 255.0,
-                alpha,
-            )
-        }
-        None => rgba(0.6, 0.6, 0.6, alpha),
-    }
-}
-
-fn vector(x: f64, y: f64, z: f64) -> Option<Vector3> {
-    Some(Vector3 { x, y, z })
-}
-
-fn pose(x: f64, y: f64, z: f64, theta: f64) -> Option<Pose> {
-    let half = 0.5 * theta;
-    Some(Pose {
-        position: vector(x, y, z),
-        orientation: Some(Quaternion {
-            x: 0.0,
-            y: 0.0,
-            z: half.sin(),
-            w: half.cos(),
-        }),
-    })
-}
-
-fn metadata<const N: usize>(pairs: [(&str, &str); N]) -> Vec<KeyValuePair> {
-    pairs
-        .into_iter()
-        .map(|(key, value)| KeyValuePair {
-            key: key.to_string(),
-            value: value.to_string(),
-        })
-        .collect()
-}
-
-/// An entity of the frame [`FRAME`] that lives until replaced.
-fn entity(t_ns: i64, id: String, metadata: Vec<KeyValuePair>) -> SceneEntity {
-    SceneEntity {
-        timestamp: Some(time(t_ns)),
-        frame_id: FRAME.to_string(),
-        id,
-        lifetime: Some(Duration::new(0, 0)),
-        frame_locked: false,
-        metadata,
-        ..SceneEntity::default()
-    }
-}
-
-/// JSON Schema of `jointplan.PlanStep`: one step as in `plan.json`.
-pub fn plan_step_schema() -> Value {
-    let count = json!({"type": "integer", "minimum": 0});
-    let object = |props: Value| json!({"type": "object", "properties": props});
-    let mut s = object(json!({
-        "robot": {"type": "string", "description": "robot id"},
-        "start_ns": {"type": "integer", "description": "start, ns since the Unix epoch (inclusive)"},
-        "end_ns": {"type": "integer", "description": "end, ns: the next step's start or the last observation"},
-        "action": {"enum": ["Idle", "Search", "Approach", "Push", "Dock"]},
-        "cluster": {"type": "integer", "minimum": 0, "description": "spatio-temporal cluster id"},
-        "joint_with": {"type": "array", "items": {"type": "string"}, "description": "robots this step is a joint action with: same cluster, overlapping in time, physically coupled"},
-        "confidence": object(json!({"Idle": count, "Search": count, "Approach": count, "Push": count, "Dock": count}))
-    }));
-    s["title"] = json!("jointplan.PlanStep");
-    s["description"] = json!("One step of one robot's learned joint action plan");
-    s["required"] = json!([
-        "robot",
-        "start_ns",
-        "end_ns",
-        "action",
-        "cluster",
-        "joint_with"
-    ]);
-    s
-}
-
-fn area_cube(area: &Area, (r, g, b): (f64, f64, f64)) -> CubePrimitive {
-    let (cx, cy) = area.centre();
-    CubePrimitive {
-        pose: pose(cx, cy, -0.01, 0.0),
-        size: vector(
-            (area.x_max - area.x_min).abs(),
-            (area.y_max - area.y_min).abs(),
-            0.02,
-        ),
-        color: rgba(r, g, b, 0.35),
-    }
-}
-
-fn label(x: f64, y: f64, text: String) -> TextPrimitive {
-    TextPrimitive {
-        pose: pose(x, y, 0.45, 0.0),
-        billboard: true,
-        font_size: 14.0,
-        scale_invariant: true,
-        color: rgba(1.0, 1.0, 1.0, 1.0),
-        text,
-    }
-}
-
-/// The task map as one scene update at `t_ns`.
-pub fn task_scene(task: &TaskMap, t_ns: i64) -> SceneUpdate {
-    let areas = [
-        ("base", &task.base, (0.45, 0.8, 0.45)),
-        ("search", &task.search, (0.55, 0.65, 0.9)),
-        ("destination", &task.destination, (0.98, 0.72, 0.4)),
-    ];
-    let entities = areas
-        .iter()
-        .map(|(name, a, rgb)| {
-            let (cx, cy) = a.centre();
-            SceneEntity {
-                cubes: vec![area_cube(a, *rgb)],
-                texts: vec![label(cx, cy, name.to_string())],
-                ..entity(t_ns, format!("area/{name}"), metadata([("area", name)]))
-            }
-        })
-        .collect();
-    SceneUpdate {
-        deletions: Vec::new(),
-        entities,
-    }
-}
-
-/// One log line describing a step.
-pub fn step_message(plan: &Plan, step: &PlanStep) -> String {
-    let secs = |t: i64| (t - plan.start_ns) as f64 * 1e-9;
-    let joint = if step.joint_with.is_empty() {
-        String::new()
-    } else {
-        format!(", joint with {}", step.joint_with.join(", "))
-    };
-    format!(
-        "{} {} {:.1}–{:.1} s, cluster {}{joint}",
-        step.robot,
-        step.action.as_str(),
-        secs(step.start_ns),
-        secs(step.end_ns),
-        step.cluster
-    )
-}
-
-/// A step as a `foxglove.Log` line at its start, at level info.
-pub fn step_log(plan: &Plan, step: &PlanStep) -> Log {
-    Log {
-        timestamp: Some(time(step.start_ns)),
-        level: log::Level::Info as i32,
-        message: step_message(plan, step),
-        name: format!("jointplan/{}", step.robot),
-        file: String::new(),
-        line: 0,
-    }
-}
 
 /// Scene updates, one per pose time stamp: every robot posed then, and boxes sighted
 /// then. Returned in time order as `(t_ns, message)`.
@@ -236,25 +53,14 @@ pub fn pose_scenes(input: &FigureInput<'_>) -> Vec<(i64, SceneUpdate)> {
             .plan
             .action_at(&p.robot, p.t_ns)
             .map_or("-", |s| s.action.as_str());
-        let cluster_text = cluster.map_or("none".to_string(), |c| c.to_string());
-        let pairs = [
-            ("robot", p.robot.as_str()),
-            ("cluster", cluster_text.as_str()),
-            ("action", action),
-        ];
-        by_time.entry(p.t_ns).or_default().push(SceneEntity {
-            spheres: vec![SpherePrimitive {
-                pose: pose(p.x, p.y, 0.15, p.theta),
-                size: vector(0.3, 0.3, 0.3),
-                color: colour(&palette, cluster, 1.0),
-            }],
-            texts: vec![label(
-                p.x,
-                p.y,
-                format!("{} {} c{}", p.robot, action, cluster_text),
-            )],
-            ..entity(p.t_ns, format!("robot/{}", p.robot), metadata(pairs))
-        });
+        by_time.entry(p.t_ns).or_default().push(robot_entity(
+            &p.robot,
+            p.t_ns,
+            (p.x, p.y, p.theta),
+            cluster.map(|c| palette.rgb(c)),
+            cluster,
+            action,
+        ));
     }
     for b in input
         .percepts
@@ -267,22 +73,14 @@ pub fn pose_scenes(input: &FigureInput<'_>) -> Vec<(i64, SceneUpdate)> {
             cubes: vec![CubePrimitive {
                 pose: pose(b.x, b.y, 0.1, 0.0),
                 size: vector(0.25, 0.25, 0.2),
-                color: colour(&palette, cluster, 0.9),
+                color: colour(cluster.map(|c| palette.rgb(c)), 0.9),
             }],
             ..entity(b.t_ns, format!("box/{}", b.object_id), metadata(pairs))
         });
     }
     by_time
         .into_iter()
-        .map(|(t, entities)| {
-            (
-                t,
-                SceneUpdate {
-                    deletions: Vec::new(),
-                    entities,
-                },
-            )
-        })
+        .map(|(t, entities)| (t, scene(entities)))
         .collect()
 }
 
@@ -431,7 +229,10 @@ fn encode<M: Encode>(message: &M) -> anyhow::Result<Vec<u8>> {
 #[allow(clippy::unwrap_used, reason = "tests may unwrap")]
 mod tests {
     use super::*;
+    use foxglove::messages::log;
     use foxglove::Decode;
+    use jointplan_app::viewers::scene::{time, FRAME};
+    use jointplan_schemas::{Area, Plan, TaskMap};
     use jointplan_schemas::{Confidence, Hypothesis, PoseRecord};
 
     const T0: i64 = 1_262_304_000_000_000_000;
@@ -523,7 +324,7 @@ mod tests {
                 assert_eq!(e.frame_id, FRAME);
                 assert_eq!(
                     e.spheres[0].color,
-                    colour(&Palette::of_plan(&plan), Some(1), 1.0)
+                    colour(Some(Palette::of_plan(&plan).rgb(1)), 1.0)
                 );
             }
             if name == "jointplan.PlanStep" {

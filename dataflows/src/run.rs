@@ -77,6 +77,10 @@ pub struct RunOptions {
     /// [`SourceItem::Frontier`] passes them (not by the allowed lateness), and every
     /// revision and every move of the output frontier goes to the sink as it happens.
     pub live: Option<Arc<dyn LiveSink>>,
+    /// A sink that sees every revision and every move of the output frontier as they
+    /// happen, without changing how records enter (a paced replay watched through the
+    /// viewers). The output frontier is reported as the replay waits on the clock.
+    pub watch: Option<Arc<dyn LiveSink>>,
     /// In a cluster, how long this process waits for every peer to connect before it
     /// gives up with one line naming them (timely alone would retry for ever).
     pub connect_timeout: Duration,
@@ -91,6 +95,7 @@ impl Default for RunOptions {
             speed: None,
             sync_every_tick: false,
             live: None,
+            watch: None,
             connect_timeout: DEFAULT_CONNECT_TIMEOUT,
         }
     }
@@ -263,10 +268,14 @@ where
             let out = build(input.to_stream(scope), &options.config, &handles);
             let r = Rc::clone(&result);
             let sink = options.live.clone();
+            let watch = options.watch.clone();
             out.revisions
                 .inspect(move |rev| {
                     if let Some(sink) = &sink {
                         sink.revision(rev);
+                    }
+                    if let Some(watch) = &watch {
+                        watch.revision(rev);
                     }
                     r.borrow_mut().revisions.push(rev.clone())
                 })
@@ -398,6 +407,7 @@ where
             };
             let live = options.live.clone();
             let mut reported: Option<u64> = None;
+            let mut watched: Option<u64> = None;
             let mut report_progress = |worker: &mut timely::worker::Worker, upto: u64| {
                 if let Some(sink) = &live {
                     // Progress crosses the pipeline's operators over several steps:
@@ -475,6 +485,13 @@ where
                     while w0.elapsed() < due {
                         worker.step_or_park(Some(due - w0.elapsed()));
                     }
+                    if let Some(watch) = &options.watch {
+                        let now = probe.with_frontier(|f| f.first().copied());
+                        if now.is_some() && now != watched {
+                            watched = now;
+                            watch.progress(now);
+                        }
+                    }
                 }
                 buffer.entry(t_ms).or_default().push(obs);
                 max_ms = max_ms.max(t_ms);
@@ -495,8 +512,10 @@ where
         while !probe.done() {
             worker.step_or_park(None);
         }
-        if let Some(sink) = options.live.as_ref().filter(|_| worker.index() == 0) {
-            sink.progress(None);
+        if worker.index() == 0 {
+            for sink in options.live.iter().chain(options.watch.iter()) {
+                sink.progress(None);
+            }
         }
         let mut r = std::mem::take(&mut *result.borrow_mut());
         for ((entity, t_ns, cluster), m) in std::mem::take(&mut r.assigned) {

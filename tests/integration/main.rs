@@ -15,4 +15,5 @@ mod quality;
 mod real_bags;
 mod ros2;
 mod truth_isolation;
+mod viewers;
 mod wire;

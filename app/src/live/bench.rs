@@ -25,6 +25,9 @@ use super::messages::ProgressMessage;
 use super::publish::{publish, PublishOptions};
 use super::serve::{serve, ServeOptions};
 use super::session::Endpoints;
+use crate::viewers::{ViewerOptions, Viewers};
+use std::io::{Read, Write};
+use std::net::TcpStream;
 
 /// One measured configuration.
 #[derive(Clone, Debug)]
@@ -55,6 +58,75 @@ pub struct LiveBenchRow {
     pub revision_bytes_per_s: f64,
     /// CPU seconds per wall second of the whole process.
     pub cpu: f64,
+    /// Viewers connected that never read (half plan pages, half Foxglove clients).
+    pub stalled: usize,
+    /// Of those, how many the server dropped.
+    pub dropped: u64,
+}
+
+/// The bound of each viewer's queue in a bench with stalled viewers.
+pub const STALLED_QUEUE_BYTES: usize = 256 << 10;
+
+/// Viewers that connect and then never read: plan pages that open `/events`, and
+/// Foxglove clients that subscribe to every plan channel.
+fn stall(viewers: &Viewers, n: usize) -> anyhow::Result<Vec<TcpStream>> {
+    let mut held = Vec::new();
+    for i in 0..n {
+        if i % 2 == 0 {
+            let addr = viewers.http_addr().context("no plan page")?;
+            let mut s = TcpStream::connect(addr)?;
+            s.write_all(b"GET /events HTTP/1.1\r\nHost: bench\r\n\r\n")?;
+            held.push(s);
+        } else {
+            let addr = viewers.foxglove_addr().context("no Foxglove server")?;
+            let mut s = TcpStream::connect(addr)?;
+            s.write_all(
+                b"GET / HTTP/1.1\r\nHost: bench\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n\
+                  Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\
+                  Sec-WebSocket-Protocol: foxglove.sdk.v1\r\n\r\n",
+            )?;
+            // Read the answer's head, then nothing ever again.
+            let mut head = Vec::new();
+            let mut byte = [0u8; 1];
+            while !head.ends_with(b"\r\n\r\n") && head.len() < 4096 {
+                if s.read(&mut byte)? == 0 {
+                    anyhow::bail!("the Foxglove server closed the handshake");
+                }
+                head.push(byte[0]);
+            }
+            let subscriptions: Vec<serde_json::Value> = viewers
+                .foxglove_channel_ids()
+                .into_iter()
+                .enumerate()
+                .map(|(k, id)| serde_json::json!({"id": k, "channelId": id}))
+                .collect();
+            let body =
+                serde_json::json!({"op": "subscribe", "subscriptions": subscriptions}).to_string();
+            s.write_all(&masked_text_frame(body.as_bytes()))?;
+            held.push(s);
+        }
+    }
+    Ok(held)
+}
+
+/// A client's WebSocket text frame (clients mask what they send).
+fn masked_text_frame(payload: &[u8]) -> Vec<u8> {
+    let mask = [0x5a, 0x17, 0xc3, 0x88];
+    let mut f = vec![0x81u8];
+    match payload.len() {
+        n if n < 126 => f.push(0x80 | n as u8),
+        n if n <= usize::from(u16::MAX) => {
+            f.push(0x80 | 126);
+            f.extend_from_slice(&(n as u16).to_be_bytes());
+        }
+        n => {
+            f.push(0x80 | 127);
+            f.extend_from_slice(&(n as u64).to_be_bytes());
+        }
+    }
+    f.extend_from_slice(&mask);
+    f.extend(payload.iter().enumerate().map(|(i, b)| b ^ mask[i % 4]));
+    f
 }
 
 /// CPU seconds of this process so far (Linux: `/proc/self/stat`).
@@ -83,6 +155,7 @@ pub fn bench_live(
     seconds: f64,
     seed: u64,
     endpoint: &str,
+    stalled: usize,
 ) -> anyhow::Result<LiveBenchRow> {
     let sim = simulate(&SimConfig::team(robots, (robots / 2).max(1), seed))
         .with_context(|| format!("simulating {robots} robots"))?;
@@ -102,6 +175,26 @@ pub fn bench_live(
     config.segment.recluster_every_ms = Some((cadence_s * 1000.0).round() as u64);
     let mut options = ServeOptions::new(&fleet, Endpoints::listen(endpoint), config);
     options.until_idle = Some(Duration::from_millis(800));
+    let viewers = if stalled > 0 {
+        let loopback = std::net::SocketAddr::from(([127, 0, 0, 1], 0));
+        let v = Arc::new(Viewers::start(
+            &ViewerOptions {
+                http: Some(loopback),
+                foxglove: Some(loopback),
+                token: None,
+                queue_bytes: STALLED_QUEUE_BYTES,
+            },
+            options.config.task.clone(),
+        )?);
+        options.viewers = Some(Arc::clone(&v));
+        Some(v)
+    } else {
+        None
+    };
+    let _stalled = match &viewers {
+        Some(v) => stall(v, stalled)?,
+        None => Vec::new(),
+    };
     let server = std::thread::spawn(move || serve(options, Arc::new(AtomicBool::new(false))));
 
     // A subscriber beside the publisher: when each progress marker arrives, and the
@@ -195,5 +288,7 @@ pub fn bench_live(
         observation_bytes_per_s: report.bytes as f64 / wall,
         revision_bytes_per_s: revision_bytes as f64 / wall,
         cpu,
+        stalled,
+        dropped: viewers.as_ref().map_or(0, |v| v.dropped()),
     })
 }

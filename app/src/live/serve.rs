@@ -28,6 +28,8 @@ use super::keys::FleetKeys;
 use super::log::{feed, read_log, InputLog, LogEntry};
 use super::messages::{PresenceEvent, ProgressMessage, RevisionMessage, SnapshotMessage};
 use super::session::Endpoints;
+use crate::viewers::hub::Counts;
+use crate::viewers::Viewers;
 
 /// How `serve` runs.
 #[derive(Clone, Debug)]
@@ -53,6 +55,8 @@ pub struct ServeOptions {
     pub log: Option<PathBuf>,
     /// Rebuild the state from this input log first.
     pub resume: Option<PathBuf>,
+    /// Viewers to keep up to date (the plan page, Foxglove).
+    pub viewers: Option<Arc<Viewers>>,
 }
 
 impl ServeOptions {
@@ -69,6 +73,7 @@ impl ServeOptions {
             queue_per_robot: 10_000,
             log: None,
             resume: None,
+            viewers: None,
         }
     }
 }
@@ -127,6 +132,7 @@ pub struct Published {
     state: Arc<Mutex<ServedState>>,
     revisions: Publisher<'static>,
     progress: Publisher<'static>,
+    viewers: Option<Arc<Viewers>>,
 }
 
 impl Published {
@@ -145,6 +151,10 @@ impl LiveSink for Published {
         state.seq += 1;
         state.plan.apply(revision);
         state.frontier_ns = state.frontier_ns.max(revision.t_ns);
+        // Under the state's lock: viewers see revisions in `seq` order.
+        if let Some(v) = &self.viewers {
+            v.revision(state.seq, revision);
+        }
         let msg = RevisionMessage {
             seq: state.seq,
             frontier_ns: revision.t_ns,
@@ -167,6 +177,9 @@ impl LiveSink for Published {
                 .max(i64::try_from(ms.saturating_mul(1_000_000)).unwrap_or(i64::MAX));
         }
         state.complete |= frontier_ms.is_none();
+        if let Some(v) = &self.viewers {
+            v.progress(state.frontier_ns, state.complete);
+        }
         let msg = ProgressMessage {
             seq: state.seq,
             frontier_ns: state.frontier_ns,
@@ -193,7 +206,13 @@ struct LiveSource {
     log: Option<InputLog>,
     /// Stopping: hand over what is pending, take nothing new.
     stopping: bool,
+    viewers: Option<Arc<Viewers>>,
+    /// When the viewers last heard the counts and presence.
+    status_sent: Option<Instant>,
 }
+
+/// How often the viewers hear the input counts and presence.
+const STATUS_EVERY: Duration = Duration::from_millis(250);
 
 /// How long the source waits for a message before it lets the dataflow step.
 const POLL: Duration = Duration::from_millis(5);
@@ -228,6 +247,13 @@ impl LiveSource {
                 }
             }
         }
+        if let Some(v) = &self.viewers {
+            for item in &self.scratch {
+                if let SourceItem::Observation(o) = item {
+                    v.observation(o);
+                }
+            }
+        }
         self.pending.extend(self.scratch.drain(..));
     }
 
@@ -246,6 +272,21 @@ impl LiveSource {
         ingest.tick(now, &mut self.scratch);
         if let Ok(mut s) = self.served.lock() {
             s.presence = ingest.presence().to_vec();
+        }
+        if let Some(v) = &self.viewers {
+            if self
+                .status_sent
+                .is_none_or(|t| now.duration_since(t) >= STATUS_EVERY)
+            {
+                self.status_sent = Some(now);
+                let mut counts = Counts::default();
+                for c in ingest.counts().values().chain([ingest.unknown_key()]) {
+                    counts.read += c.read();
+                    counts.accepted += c.accepted();
+                    counts.rejected += c.rejected();
+                }
+                v.status(counts, ingest.presence());
+            }
         }
         if let Some(log) = &mut self.log {
             log.flush_if_due();
@@ -376,6 +417,7 @@ pub fn serve(options: ServeOptions, stop: Arc<AtomicBool>) -> anyhow::Result<Ser
         state: Arc::clone(&state),
         revisions: declare(keys.revisions())?,
         progress: declare(keys.progress())?,
+        viewers: options.viewers.clone(),
     });
 
     let ingest = Arc::new(Mutex::new(Ingest::new(options.idle_timeout)));
@@ -451,6 +493,8 @@ pub fn serve(options: ServeOptions, stop: Arc<AtomicBool>) -> anyhow::Result<Ser
         until_idle: options.until_idle,
         log,
         stopping: false,
+        viewers: options.viewers.clone(),
+        status_sent: None,
     };
     let out = run(
         source,

@@ -71,11 +71,22 @@ pub struct Args {
     /// Live: event seconds played per configuration (at real time).
     #[arg(long, value_name = "S", default_value_t = 30.0)]
     pub live_seconds: f64,
+    /// Live: run each configuration again with this many viewers that connect and
+    /// never read (half plan pages, half Foxglove clients), to see that they do not
+    /// slow ingestion and are dropped.
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    pub stalled_viewers: usize,
 }
 
 /// Plays each fleet size with each cadence through `serve` over loopback Zenoh and
 /// prints one row per configuration.
-fn bench_live(sizes: &[usize], cadences: &[f64], seconds: f64, seed: u64) -> anyhow::Result<()> {
+fn bench_live(
+    sizes: &[usize],
+    cadences: &[f64],
+    seconds: f64,
+    seed: u64,
+    stalled: usize,
+) -> anyhow::Result<()> {
     anyhow::ensure!(
         seconds.is_finite() && seconds > 0.0,
         "--live-seconds must be > 0"
@@ -84,7 +95,7 @@ fn bench_live(sizes: &[usize], cadences: &[f64], seconds: f64, seed: u64) -> any
         "\n-- live: serve + publisher over loopback Zenoh, simulated fleets at real time, {seconds} s each"
     );
     println!(
-        "{:>6} {:>8} {:>7} {:>9} {:>9} {:>7} {:>10} {:>11} {:>10} {:>10} {:>5}",
+        "{:>6} {:>8} {:>7} {:>9} {:>9} {:>7} {:>10} {:>11} {:>10} {:>10} {:>5} {:>8} {:>8}",
         "robots",
         "cadence",
         "ticks",
@@ -95,24 +106,29 @@ fn bench_live(sizes: &[usize], cadences: &[f64], seconds: f64, seed: u64) -> any
         "stale ms",
         "obs B/s",
         "rev B/s",
-        "cpu"
+        "cpu",
+        "stalled",
+        "dropped"
     );
+    let runs: &[usize] = if stalled > 0 { &[0, stalled] } else { &[0] };
     for &n in sizes {
         for &c in cadences {
-            anyhow::ensure!(c.is_finite() && c > 0.0, "--cadences must be > 0");
-            let port = std::net::TcpListener::bind("127.0.0.1:0")
-                .and_then(|l| l.local_addr())
-                .context("no free loopback port")?
-                .port();
-            let row = jointplan_app::live::bench::bench_live(
-                n,
-                c,
-                seconds,
-                seed,
-                &format!("tcp/127.0.0.1:{port}"),
-            )?;
-            println!(
-                "{:>6} {:>7}s {:>7} {:>9.2} {:>9.2} {:>7} {:>10.1} {:>11.0} {:>10.0} {:>10.0} {:>5.2}",
+            for &stall in runs {
+                anyhow::ensure!(c.is_finite() && c > 0.0, "--cadences must be > 0");
+                let port = std::net::TcpListener::bind("127.0.0.1:0")
+                    .and_then(|l| l.local_addr())
+                    .context("no free loopback port")?
+                    .port();
+                let row = jointplan_app::live::bench::bench_live(
+                    n,
+                    c,
+                    seconds,
+                    seed,
+                    &format!("tcp/127.0.0.1:{port}"),
+                    stall,
+                )?;
+                println!(
+                "{:>6} {:>7}s {:>7} {:>9.2} {:>9.2} {:>7} {:>10.1} {:>11.0} {:>10.0} {:>10.0} {:>5.2} {:>8} {:>8}",
                 row.robots,
                 row.cadence_s,
                 row.ticks,
@@ -123,8 +139,11 @@ fn bench_live(sizes: &[usize], cadences: &[f64], seconds: f64, seed: u64) -> any
                 row.detailed_staleness_ms,
                 row.observation_bytes_per_s,
                 row.revision_bytes_per_s,
-                row.cpu
+                row.cpu,
+                row.stalled,
+                row.dropped
             );
+            }
         }
     }
     Ok(())
@@ -295,7 +314,13 @@ fn throughput(
 /// Runs `jointplan bench`.
 pub fn run(args: Args) -> anyhow::Result<()> {
     if !args.live.is_empty() {
-        return bench_live(&args.live, &args.cadences, args.live_seconds, args.seed);
+        return bench_live(
+            &args.live,
+            &args.cadences,
+            args.live_seconds,
+            args.seed,
+            args.stalled_viewers,
+        );
     }
     let config = Config {
         task: None,

@@ -54,7 +54,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         &ReadOptions::all(),
         &jointplan_io::ros2::TopicPatterns::default(),
         &args.pipeline,
-        None,
+        &super::replay::Pace::default(),
         false,
         false,
     )?;

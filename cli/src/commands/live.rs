@@ -20,6 +20,7 @@ use jointplan_datasets::sim::simulate;
 
 use super::input_args::InputArgs;
 use super::pipeline_args::PipelineArgs;
+use super::viewer_args::ViewerArgs;
 
 /// Where to reach the Zenoh network.
 #[derive(Debug, Clone, ClapArgs)]
@@ -107,6 +108,8 @@ pub struct ServeArgs {
     #[arg(short, long)]
     pub quiet: bool,
     #[command(flatten)]
+    pub viewers: ViewerArgs,
+    #[command(flatten)]
     pub pipeline: PipelineArgs,
     /// Print help.
     #[arg(long, action = clap::ArgAction::Help)]
@@ -152,6 +155,8 @@ pub fn serve_run(args: ServeArgs) -> anyhow::Result<()> {
     options.queue_per_robot = args.queue;
     options.log = args.log.clone();
     options.resume = args.resume.clone();
+    let viewers = args.viewers.start(config.task.clone(), args.quiet)?;
+    options.viewers = viewers.clone();
     if !args.quiet {
         eprintln!(
             "jointplan serve: fleet `{}` on {}; Ctrl-C to stop",
@@ -178,6 +183,9 @@ pub fn serve_run(args: ServeArgs) -> anyhow::Result<()> {
             "{}",
             serve_summary(&out, &config, &args.pipeline.describe())
         );
+        if let Some(v) = &viewers {
+            eprintln!("  {}", v.summary());
+        }
     }
     Ok(())
 }

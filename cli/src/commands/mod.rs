@@ -12,3 +12,4 @@ pub mod replay;
 pub mod report;
 pub mod simulate;
 pub mod topics;
+pub mod viewer_args;

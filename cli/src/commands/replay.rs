@@ -56,6 +56,8 @@ pub struct Args {
     #[arg(long, value_name = "FILE")]
     pub mcap_out: Option<PathBuf>,
     #[command(flatten)]
+    pub viewers: super::viewer_args::ViewerArgs,
+    #[command(flatten)]
     pub pipeline: PipelineArgs,
     #[command(flatten)]
     pub topics: super::topics::TopicArgs,
@@ -64,13 +66,22 @@ pub struct Args {
     pub help: Option<bool>,
 }
 
+/// How a replay is paced and who watches it.
+#[derive(Clone, Debug, Default)]
+pub struct Pace {
+    /// Event seconds per wall second (`None`: as fast as possible).
+    pub speed: Option<f64>,
+    /// The viewers args asked for, started once the task map is known.
+    pub viewers: Option<super::viewer_args::ViewerArgs>,
+}
+
 /// Runs the pipeline over a file and returns what it produced, with the reader's report.
 pub fn replay_file(
     file: &std::path::Path,
     read: &ReadOptions,
     patterns: &jointplan_io::ros2::TopicPatterns,
     pipeline: &PipelineArgs,
-    speed: Option<f64>,
+    pace: &Pace,
     export: bool,
     quiet: bool,
 ) -> anyhow::Result<(RunOutput, ReaderReport, jointplan_dataflows::Config)> {
@@ -80,6 +91,11 @@ pub fn replay_file(
     if config.task.is_none() {
         config.task = task;
     }
+    let viewers = match &pace.viewers {
+        Some(v) => v.start(config.task.clone(), quiet)?,
+        None => None,
+    };
+    let (source, watch) = jointplan_app::viewers::watched(source, viewers.clone());
     let out = run_pipeline(
         source,
         RunOptions {
@@ -87,11 +103,18 @@ pub fn replay_file(
             timely_args: pipeline.timely_args(),
             connect_timeout: pipeline.connect_timeout()?,
             export,
-            speed,
+            speed: pace.speed,
+            watch,
             ..RunOptions::default()
         },
     )
     .context("the pipeline failed")?;
+    if let Some(v) = &viewers {
+        v.finish(&out.counts);
+        if !quiet {
+            eprintln!("  {}", v.summary());
+        }
+    }
     let report = std::mem::take(
         &mut *report
             .lock()
@@ -187,7 +210,7 @@ pub fn replay_input(
     range: &ReadOptions,
     topics: &super::topics::TopicArgs,
     pipeline: &PipelineArgs,
-    speed: Option<f64>,
+    pace: &Pace,
     export: bool,
     quiet: bool,
 ) -> anyhow::Result<Replayed> {
@@ -201,8 +224,7 @@ pub fn replay_input(
         });
     }
     let patterns = topics.patterns(pipeline.config.as_deref())?;
-    let (out, reader, config) =
-        replay_file(file, range, &patterns, pipeline, speed, export, quiet)?;
+    let (out, reader, config) = replay_file(file, range, &patterns, pipeline, pace, export, quiet)?;
     Ok(Replayed {
         out,
         reader: Some(reader),
@@ -235,7 +257,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         &range,
         &args.topics,
         &args.pipeline,
-        args.speed,
+        &Pace {
+            speed: args.speed,
+            viewers: Some(args.viewers.clone()),
+        },
         args.export.is_some() || extras.needs_exports(),
         args.quiet,
     )?;

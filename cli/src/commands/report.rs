@@ -321,7 +321,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         &ReadOptions::all(),
         &args.topics,
         &args.pipeline,
-        None,
+        &super::replay::Pace::default(),
         true,
         args.quiet,
     )?;

@@ -65,8 +65,8 @@ def step_rows(steps):
 class Cdp:
     """The Chrome DevTools protocol over its WebSocket."""
 
-    def __init__(self, url):
-        self.ws = connect(url, max_size=None, open_timeout=30)
+    def __init__(self, ws):
+        self.ws = ws
         self.next_id = 0
         self.exceptions = []
 
@@ -126,6 +126,7 @@ def launch(chrome, profile):
 
 
 PAGE_STATE = """(() => {
+  if (!document.getElementById('conn') || !document.body) return null;
   const d = document.body.dataset;
   const steps = [...document.querySelectorAll('rect.step')].map(r => ({
     robot: r.dataset.robot, start_ns: Number(r.dataset.start), end_ns: Number(r.dataset.end),
@@ -141,54 +142,65 @@ def check_page(args):
     with tempfile.TemporaryDirectory() as profile:
         proc, ws_url = launch(args.chrome, profile)
         try:
-            cdp = Cdp(ws_url)
-            first = cdp.open(args.url)
-            t0 = time.monotonic()
-
-            def shows_all():
-                s = cdp.eval(first, PAGE_STATE)
-                return s if s and s["robots"] >= args.robots and s["coalitions"] >= 1 else None
-
-            s = wait_for(f"the page to show {args.robots} robots and a coalition", shows_all, 180)
-            print(f"page: {s['robots']} robots, {s['coalitions']} coalition(s), revision {s['seq']}, "
-                  f"after {time.monotonic() - t0:.1f} s ({s['conn']})")
-            late = cdp.open(args.url)
-
-            # Quiet: /plan.json's seq unchanged for 3 s, and both pages at that seq.
-            last = {"seq": None, "since": time.monotonic()}
-
-            def quiet():
-                seq = fetch_json(plan)["seq"]
-                if seq != last["seq"]:
-                    last.update(seq=seq, since=time.monotonic())
-                    return None
-                if time.monotonic() - last["since"] < 3:
-                    return None
-                a, b = cdp.eval(first, PAGE_STATE), cdp.eval(late, PAGE_STATE)
-                return (seq, a, b) if a["seq"] == seq and b["seq"] == seq else None
-
-            seq, a, b = wait_for("the plan to be quiet and both pages at its revision", quiet, 240)
-            snap = fetch_json(plan)
-            if snap["seq"] != seq:
-                sys.exit("the plan moved while it was compared")
-            want = step_rows(snap["plan"]["steps"])
-            for name, state in (("first", a), ("late", b)):
-                got = step_rows(state["steps"])
-                if got != want:
-                    print(f"{name} page: {len(got)} steps, /plan.json: {len(want)}")
-                    for row in sorted(set(got) ^ set(want))[:10]:
-                        print("  differs:", row)
-                    sys.exit(f"the {name} page does not show /plan.json's steps")
-            shot = cdp.call("Page.captureScreenshot", {"format": "png"}, first)
-            with open(args.screenshot, "wb") as f:
-                f.write(base64.b64decode(shot["data"]))
-            if cdp.exceptions:
-                sys.exit(f"the page threw: {cdp.exceptions[:3]}")
-            print(f"page: both pages show /plan.json at revision {seq} ({len(want)} steps, "
-                  f"{len(snap['plan']['coalitions'])} coalitions); screenshot {args.screenshot}")
+            with connect(ws_url, max_size=None, open_timeout=30) as ws:
+                check_pages(args, plan, Cdp(ws))
         finally:
             proc.terminate()
             proc.wait(timeout=30)
+
+
+def check_pages(args, plan, cdp):
+    first = cdp.open(args.url)
+    t0 = time.monotonic()
+
+    def shows_all():
+        s = cdp.eval(first, PAGE_STATE)
+        return s if s and s["robots"] >= args.robots and s["coalitions"] >= 1 else None
+
+    s = wait_for(f"the page to show {args.robots} robots and a coalition", shows_all, 180)
+    print(f"page: {s['robots']} robots, {s['coalitions']} coalition(s), revision {s['seq']}, "
+          f"after {time.monotonic() - t0:.1f} s ({s['conn']})")
+    late = cdp.open(args.url)
+
+    # Quiet: /plan.json's seq unchanged for 3 s, and both pages at that seq.
+    last = {"seq": None, "since": time.monotonic(), "said": time.monotonic()}
+
+    def quiet():
+        seq = fetch_json(plan)["seq"]
+        a, b = cdp.eval(first, PAGE_STATE), cdp.eval(late, PAGE_STATE)
+        if time.monotonic() - last["said"] > 10:
+            last["said"] = time.monotonic()
+            print(f"  /plan.json at revision {seq}; pages at "
+                  f"{a and a['seq']} ({a and a['conn']}), {b and b['seq']} ({b and b['conn']})",
+                  flush=True)
+        if seq != last["seq"]:
+            last.update(seq=seq, since=time.monotonic())
+            return None
+        if time.monotonic() - last["since"] < 3 or not a or not b:
+            return None
+        return (seq, a, b) if a["seq"] == seq and b["seq"] == seq else None
+
+    seq, a, b = wait_for("the plan to be quiet and both pages at its revision", quiet, 240)
+    snap = fetch_json(plan)
+    if snap["seq"] != seq:
+        sys.exit("the plan moved while it was compared")
+    want = step_rows(snap["plan"]["steps"])
+    for name, state in (("first", a), ("late", b)):
+        got = step_rows(state["steps"])
+        if got != want:
+            print(f"{name} page: {len(got)} steps, /plan.json: {len(want)}")
+            for row in sorted(set(got) ^ set(want))[:10]:
+                print("  differs:", row)
+            sys.exit(f"the {name} page does not show /plan.json's steps")
+    # A tab in the background does not paint: bring the first page to the front.
+    cdp.call("Page.bringToFront", session=first)
+    shot = cdp.call("Page.captureScreenshot", {"format": "png"}, first)
+    with open(args.screenshot, "wb") as f:
+        f.write(base64.b64decode(shot["data"]))
+    if cdp.exceptions:
+        sys.exit(f"the page threw: {cdp.exceptions[:3]}")
+    print(f"page: both pages show /plan.json at revision {seq} ({len(want)} steps, "
+          f"{len(snap['plan']['coalitions'])} coalitions); screenshot {args.screenshot}")
 
 
 def _try(f):
@@ -201,7 +213,11 @@ def _try(f):
 def check_foxglove(args):
     wait_for("a plan with steps", lambda: _try(lambda: fetch_json(args.plan)["plan"]["steps"]), 120)
     before = fetch_json(args.plan)
-    ws = connect(args.url, subprotocols=["foxglove.sdk.v1"], max_size=None, open_timeout=30)
+    with connect(args.url, subprotocols=["foxglove.sdk.v1"], max_size=None, open_timeout=30) as ws:
+        follow_steps(args, before, ws)
+
+
+def follow_steps(args, before, ws):
     channels = {}
     deadline = time.monotonic() + 10
     while "/jointplan/plan_step" not in channels and time.monotonic() < deadline:

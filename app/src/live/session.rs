@@ -1,5 +1,6 @@
 //! Opening a Zenoh session with explicit endpoints: TCP, peer mode, no multicast
-//! scouting unless asked for.
+//! scouting unless asked for; optionally from a Zenoh configuration file (its access
+//! control, for instance).
 
 use anyhow::Context;
 use zenoh::{Session, Wait};
@@ -13,6 +14,9 @@ pub struct Endpoints {
     pub connect: Vec<String>,
     /// Discover peers by multicast scouting too.
     pub multicast: bool,
+    /// A Zenoh configuration file (JSON5) to start from: access control, timeouts and
+    /// the like come from it; mode, endpoints and scouting are set over it.
+    pub config_file: Option<std::path::PathBuf>,
 }
 
 impl Endpoints {
@@ -34,7 +38,15 @@ impl Endpoints {
 
     /// Opens a session.
     pub fn open(&self) -> anyhow::Result<Session> {
-        let mut config = zenoh::Config::default();
+        let mut config = match &self.config_file {
+            Some(path) => zenoh::Config::from_file(path).map_err(|e| {
+                anyhow::anyhow!(
+                    "cannot read the Zenoh configuration {}: {e}",
+                    path.display()
+                )
+            })?,
+            None => zenoh::Config::default(),
+        };
         let set = |config: &mut zenoh::Config, key: &str, value: String| {
             config
                 .insert_json5(key, &value)

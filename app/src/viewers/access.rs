@@ -12,6 +12,17 @@ pub const MAX_HEAD: usize = 16 << 10;
 /// How long a client may take to send its request head.
 pub const HEAD_TIMEOUT: Duration = Duration::from_secs(5);
 
+/// The kernel's send buffer of a viewer's socket. Set, rather than left to grow, so
+/// that what a client that stops reading holds up is this plus its queue's bound,
+/// not several megabytes more.
+pub const SEND_BUFFER: usize = 64 << 10;
+
+/// Gives a viewer's socket the send buffer [`SEND_BUFFER`] and no Nagle delay.
+pub fn tune(stream: &TcpStream) {
+    let _ = socket2::SockRef::from(stream).set_send_buffer_size(SEND_BUFFER);
+    let _ = stream.set_nodelay(true);
+}
+
 /// Refuses a listener on an address other than loopback unless a token guards it.
 pub fn check_bind(what: &str, addr: SocketAddr, token: Option<&str>) -> anyhow::Result<()> {
     if !addr.ip().is_loopback() && token.is_none() {

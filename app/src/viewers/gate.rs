@@ -19,7 +19,7 @@ use std::time::Duration;
 
 use anyhow::Context;
 
-use super::access::{read_head, Access};
+use super::access::{read_head, tune, Access};
 
 /// What the gate counts.
 #[derive(Debug, Default)]
@@ -134,7 +134,7 @@ fn relay(
         return;
     };
     let _ = server.set_nodelay(true);
-    let _ = client.set_nodelay(true);
+    tune(&client);
     if server.write_all(&head).is_err() {
         return;
     }

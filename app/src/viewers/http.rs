@@ -17,7 +17,7 @@ use std::time::Duration;
 
 use anyhow::Context;
 
-use super::access::{read_head, Access, Request};
+use super::access::{read_head, tune, Access, Request};
 use super::hub::{Hub, Next};
 
 /// The page: one file, no remote resources.
@@ -229,6 +229,7 @@ fn events(
         .or_else(|| request.query("last_event_id"))
         .and_then(|v| v.trim().parse::<u64>().ok());
     let _ = stream.set_write_timeout(Some(WRITE_TIMEOUT));
+    tune(&stream);
     let head = "HTTP/1.1 200 OK\r\nContent-Type: text/event-stream\r\nCache-Control: no-store\r\n\
                 Connection: keep-alive\r\nX-Accel-Buffering: no\r\n\r\nretry: 1000\n\n";
     if stream.write_all(head.as_bytes()).is_err() {

@@ -34,6 +34,10 @@ pub struct NetArgs {
     /// Also find peers by multicast scouting (off by default: endpoints are explicit).
     #[arg(long)]
     pub multicast: bool,
+    /// Start from this Zenoh configuration file (JSON5), e.g. for Zenoh's access
+    /// control; the mode, endpoints and scouting of these flags are set over it.
+    #[arg(long, value_name = "FILE")]
+    pub zenoh_config: Option<PathBuf>,
 }
 
 impl NetArgs {
@@ -47,6 +51,7 @@ impl NetArgs {
                 self.connect.clone()
             },
             multicast: self.multicast,
+            config_file: self.zenoh_config.clone(),
         }
     }
 }
@@ -143,6 +148,7 @@ pub fn serve_run(args: ServeArgs) -> anyhow::Result<()> {
         },
         connect: args.net.connect.clone(),
         multicast: args.net.multicast,
+        config_file: args.net.zenoh_config.clone(),
     };
     let mut options = ServeOptions::new(&args.net.fleet, endpoints.clone(), config.clone());
     options.timely_args = args.pipeline.timely_args();

@@ -58,8 +58,10 @@ pub struct LiveBenchRow {
     pub revision_bytes_per_s: f64,
     /// CPU seconds per wall second of the whole process.
     pub cpu: f64,
-    /// Viewers connected that never read (half plan pages, half Foxglove clients).
-    pub stalled: usize,
+    /// With the viewers running (a plan page and a Foxglove server), this many
+    /// connected that never read (half plan pages, half Foxglove clients); `None`: no
+    /// viewers.
+    pub stalled: Option<usize>,
     /// Of those, how many the server dropped.
     pub dropped: u64,
 }
@@ -148,14 +150,15 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
 }
 
 /// Plays `seconds` of a simulated fleet of `robots` at real time through `serve`
-/// with the detailed cadence `cadence_s`, on `endpoint`.
+/// with the detailed cadence `cadence_s`, on `endpoint`; with `stalled: Some(n)`,
+/// with viewers running and `n` of them stalled.
 pub fn bench_live(
     robots: usize,
     cadence_s: f64,
     seconds: f64,
     seed: u64,
     endpoint: &str,
-    stalled: usize,
+    stalled: Option<usize>,
 ) -> anyhow::Result<LiveBenchRow> {
     let sim = simulate(&SimConfig::team(robots, (robots / 2).max(1), seed))
         .with_context(|| format!("simulating {robots} robots"))?;
@@ -175,7 +178,7 @@ pub fn bench_live(
     config.segment.recluster_every_ms = Some((cadence_s * 1000.0).round() as u64);
     let mut options = ServeOptions::new(&fleet, Endpoints::listen(endpoint), config);
     options.until_idle = Some(Duration::from_millis(800));
-    let viewers = if stalled > 0 {
+    let viewers = if stalled.is_some() {
         let loopback = std::net::SocketAddr::from(([127, 0, 0, 1], 0));
         let v = Arc::new(Viewers::start(
             &ViewerOptions {
@@ -192,7 +195,7 @@ pub fn bench_live(
         None
     };
     let _stalled = match &viewers {
-        Some(v) => stall(v, stalled)?,
+        Some(v) => stall(v, stalled.unwrap_or(0))?,
         None => Vec::new(),
     };
     let server = std::thread::spawn(move || serve(options, Arc::new(AtomicBool::new(false))));

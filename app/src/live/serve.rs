@@ -211,6 +211,17 @@ struct LiveSource {
     status_sent: Option<Instant>,
 }
 
+/// The input counts over every robot and the keys naming none.
+fn totals(ingest: &Ingest) -> Counts {
+    let mut counts = Counts::default();
+    for c in ingest.counts().values().chain([ingest.unknown_key()]) {
+        counts.read += c.read();
+        counts.accepted += c.accepted();
+        counts.rejected += c.rejected();
+    }
+    counts
+}
+
 /// How often the viewers hear the input counts and presence.
 const STATUS_EVERY: Duration = Duration::from_millis(250);
 
@@ -279,13 +290,7 @@ impl LiveSource {
                 .is_none_or(|t| now.duration_since(t) >= STATUS_EVERY)
             {
                 self.status_sent = Some(now);
-                let mut counts = Counts::default();
-                for c in ingest.counts().values().chain([ingest.unknown_key()]) {
-                    counts.read += c.read();
-                    counts.accepted += c.accepted();
-                    counts.rejected += c.rejected();
-                }
-                v.status(counts, ingest.presence());
+                v.status(totals(&ingest), ingest.presence());
             }
         }
         if let Some(log) = &mut self.log {
@@ -336,6 +341,13 @@ impl Iterator for LiveSource {
 impl LiveSource {
     fn finish(&mut self) -> Option<SourceItem> {
         self.stopping = true;
+        // The viewers' last counts: everything taken.
+        self.status_sent = None;
+        if let Some(v) = &self.viewers {
+            if let Ok(ingest) = self.ingest.lock() {
+                v.status(totals(&ingest), ingest.presence());
+            }
+        }
         if let Some(log) = self.log.take() {
             log.close();
         }

@@ -83,3 +83,41 @@ impl Endpoints {
             })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_zenoh_configuration_file_is_read_and_its_errors_name_it() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let missing = dir.path().join("missing.json5");
+        let err = Endpoints {
+            config_file: Some(missing.clone()),
+            ..Endpoints::default()
+        }
+        .open()
+        .expect_err("no such file");
+        assert!(format!("{err:#}").contains("missing.json5"), "{err:#}");
+        let bad = dir.path().join("bad.json5");
+        std::fs::write(&bad, "{ mode: 42 }").expect("writes");
+        let err = Endpoints {
+            config_file: Some(bad),
+            ..Endpoints::default()
+        }
+        .open()
+        .expect_err("a mode must be a string");
+        assert!(format!("{err:#}").contains("bad.json5"), "{err:#}");
+        // A file with settings of its own (here a lease) opens; jointplan's endpoints
+        // are laid over it.
+        let good = dir.path().join("good.json5");
+        std::fs::write(&good, "{ transport: { link: { tx: { lease: 12000 } } } }").expect("writes");
+        let session = Endpoints {
+            config_file: Some(good),
+            ..Endpoints::default()
+        }
+        .open()
+        .expect("opens");
+        let _ = session.close().wait();
+    }
+}

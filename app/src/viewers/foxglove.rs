@@ -76,8 +76,36 @@ struct Channels {
 
 #[derive(Default)]
 struct Latest {
-    entities: BTreeMap<String, SceneEntity>,
-    observations: HashMap<String, (i64, Vec<u8>, Arc<RawChannel>)>,
+    /// Each robot's latest pose, `(t_ns, (x, y, θ))`: its scene entity is built when
+    /// somebody wants it.
+    poses: BTreeMap<String, (i64, (f64, f64, f64))>,
+    /// Each robot's latest observation and its channel.
+    observations: HashMap<String, (Observation, Arc<RawChannel>)>,
+}
+
+/// The step of `robot` at `t_ns`: the last to start at or before it, even one that
+/// has ended (the plan trails the input, so a robot's newest pose is drawn with its
+/// newest step). Steps are sorted by robot, then start.
+fn step_at<'a>(plan: &'a Plan, robot: &str, t_ns: i64) -> Option<&'a PlanStep> {
+    let steps = &plan.steps;
+    let from = steps.partition_point(|s| s.robot.as_str() < robot);
+    let to =
+        from + steps[from..].partition_point(|s| s.robot.as_str() == robot && s.start_ns <= t_ns);
+    (to > from).then(|| &steps[to - 1])
+}
+
+/// A robot's scene entity, coloured and labelled by its step at `t_ns`.
+fn entity_of(plan: &Plan, robot: &str, t_ns: i64, pose: (f64, f64, f64)) -> SceneEntity {
+    let step = step_at(plan, robot, t_ns);
+    let cluster = step.map(|s| s.cluster);
+    robot_entity(
+        robot,
+        t_ns,
+        pose,
+        cluster.map(cluster_rgb),
+        cluster,
+        step.map_or("-", |s| s.action.as_str()),
+    )
 }
 
 impl Channels {
@@ -86,7 +114,7 @@ impl Channels {
     }
 
     fn observation_channel(&self, latest: &mut Latest, robot: &str) -> Option<Arc<RawChannel>> {
-        if let Some((_, _, ch)) = latest.observations.get(robot) {
+        if let Some((_, ch)) = latest.observations.get(robot) {
             return Some(Arc::clone(ch));
         }
         let schema = json!({
@@ -129,28 +157,26 @@ impl Follower for Channels {
     }
 
     fn observation(&self, view: &View, obs: &Observation) {
+        // Messages are built only for channels somebody subscribes to; what a late
+        // subscriber needs is kept as it came.
         let mut latest = self.latest();
         if let Some(p) = &obs.pose {
-            let step = view.plan.action_at(&obs.robot, obs.t_ns);
-            let cluster = step.map(|s| s.cluster);
-            let entity = robot_entity(
-                &obs.robot,
-                obs.t_ns,
-                (p.x, p.y, p.theta),
-                cluster.map(cluster_rgb),
-                cluster,
-                step.map_or("-", |s| s.action.as_str()),
-            );
-            self.scene
-                .log_with_meta(&scene(vec![entity.clone()]), meta(obs.t_ns));
-            latest.entities.insert(obs.robot.clone(), entity);
+            let pose = (p.x, p.y, p.theta);
+            if self.scene.has_sinks() {
+                let entity = entity_of(&view.plan, &obs.robot, obs.t_ns, pose);
+                self.scene
+                    .log_with_meta(&scene(vec![entity]), meta(obs.t_ns));
+            }
+            latest.poses.insert(obs.robot.clone(), (obs.t_ns, pose));
         }
         if let Some(ch) = self.observation_channel(&mut latest, &obs.robot) {
-            let body = serde_json::to_vec(obs).unwrap_or_default();
-            ch.log_with_meta(&body, meta(obs.t_ns));
+            if ch.has_sinks() {
+                let body = serde_json::to_vec(obs).unwrap_or_default();
+                ch.log_with_meta(&body, meta(obs.t_ns));
+            }
             latest
                 .observations
-                .insert(obs.robot.clone(), (obs.t_ns, body, ch));
+                .insert(obs.robot.clone(), (obs.clone(), ch));
         }
     }
 }
@@ -180,8 +206,12 @@ impl ServerListener for CatchUp {
                     }
                 }
                 SCENE_TOPIC => {
-                    let entities: Vec<SceneEntity> =
-                        ch.latest().entities.values().cloned().collect();
+                    let entities: Vec<SceneEntity> = ch
+                        .latest()
+                        .poses
+                        .iter()
+                        .map(|(robot, &(t_obs, pose))| entity_of(&view.plan, robot, t_obs, pose))
+                        .collect();
                     if !entities.is_empty() {
                         ch.scene
                             .log_with_meta_to_sink(&scene(entities), meta(t), sink);
@@ -196,12 +226,13 @@ impl ServerListener for CatchUp {
                 }
                 other => {
                     let latest = ch.latest();
-                    if let Some((t_obs, body, raw)) = latest
+                    if let Some((obs, raw)) = latest
                         .observations
                         .values()
-                        .find(|(_, _, raw)| raw.topic() == other)
+                        .find(|(_, raw)| raw.topic() == other)
                     {
-                        raw.log_with_meta_to_sink(body, meta(*t_obs), sink);
+                        let body = serde_json::to_vec(obs).unwrap_or_default();
+                        raw.log_with_meta_to_sink(&body, meta(obs.t_ns), sink);
                     }
                 }
             }
@@ -313,4 +344,50 @@ fn plan_step_schema_live() -> String {
         json!({"type": "integer", "minimum": 0, "description": "the revision that sent this"});
     s["properties"]["retracted"] = json!({"type": "boolean", "description": "true: the revision took this step out of the plan"});
     s.to_string()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use jointplan_schemas::{Hypothesis, Revision};
+
+    fn step(robot: &str, start_s: i64, action: Hypothesis) -> PlanStep {
+        PlanStep {
+            robot: robot.into(),
+            start_ns: start_s * 1_000_000_000,
+            end_ns: (start_s + 5) * 1_000_000_000,
+            action,
+            cluster: start_s as u32,
+            joint_with: Vec::new(),
+            confidence: Default::default(),
+            joint: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn a_robots_step_at_a_time_is_its_last_started() {
+        let mut plan = Plan::empty();
+        plan.apply(&Revision {
+            t_ns: 0,
+            wall_ns: 0,
+            retracted: Vec::new(),
+            added: vec![
+                step("a", 0, Hypothesis::Search),
+                step("a", 5, Hypothesis::Push),
+                step("b", 2, Hypothesis::Idle),
+                step("c", 1, Hypothesis::Dock),
+            ],
+        });
+        for robot in ["a", "b", "c", "d"] {
+            for t in -1..12 {
+                let t_ns = t * 1_000_000_000;
+                let started = plan.steps_of(robot).filter(|s| s.start_ns <= t_ns).last();
+                assert_eq!(step_at(&plan, robot, t_ns), started, "{robot} at {t} s");
+                // Within a step, as the plan itself finds it.
+                if started.is_some_and(|s| t_ns <= s.end_ns) {
+                    assert_eq!(started, plan.action_at(robot, t_ns));
+                }
+            }
+        }
+    }
 }

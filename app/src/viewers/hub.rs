@@ -346,10 +346,13 @@ impl Hub {
     }
 
     /// The input counts and the fleet's presence, as of now. Streams hear of a
-    /// change in presence at once, of counts with the next progress.
+    /// change in either at once (counts ride on a progress event).
     pub fn status(&self, counts: Counts, presence: &[PresenceEvent]) {
         let mut inner = self.lock();
-        inner.view.counts = counts;
+        if inner.view.counts != counts {
+            inner.view.counts = counts;
+            self.send_progress(&mut inner);
+        }
         if inner.view.presence.as_slice() != presence {
             inner.view.presence = presence.to_vec();
             if let Ok(data) = serde_json::to_string(&inner.view.presence) {
@@ -567,7 +570,7 @@ mod tests {
     }
 
     #[test]
-    fn presence_changes_reach_streams_and_counts_ride_on_progress() {
+    fn changes_in_presence_and_counts_reach_streams_once() {
         let hub = Hub::new(1 << 20, None);
         let s = hub.subscribe(None);
         drain(&s);
@@ -583,12 +586,13 @@ mod tests {
             rejected: 1,
         };
         hub.status(counts, std::slice::from_ref(&join));
+        // Nothing changed: nothing is sent.
         hub.status(counts, std::slice::from_ref(&join));
         hub.progress(7_000_000, false);
         let frames = drain(&s);
         let events: Vec<&str> = frames.iter().map(|f| event_of(f)).collect();
-        assert_eq!(events, ["presence", "progress"]);
-        assert!(frames[1].contains("\"read\":3"), "{}", frames[1]);
-        assert!(frames[1].contains("\"frontier_ns\":7000000"));
+        assert_eq!(events, ["progress", "presence", "progress"]);
+        assert!(frames[0].contains("\"read\":3"), "{}", frames[0]);
+        assert!(frames[2].contains("\"frontier_ns\":7000000"));
     }
 }

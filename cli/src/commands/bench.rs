@@ -95,7 +95,7 @@ fn bench_live(
         "\n-- live: serve + publisher over loopback Zenoh, simulated fleets at real time, {seconds} s each"
     );
     println!(
-        "{:>6} {:>8} {:>7} {:>9} {:>9} {:>7} {:>10} {:>11} {:>10} {:>10} {:>5} {:>8} {:>8}",
+        "{:>6} {:>8} {:>7} {:>9} {:>9} {:>7} {:>10} {:>11} {:>10} {:>10} {:>5} {:>10} {:>8}",
         "robots",
         "cadence",
         "ticks",
@@ -107,13 +107,19 @@ fn bench_live(
         "obs B/s",
         "rev B/s",
         "cpu",
-        "stalled",
+        "viewers",
         "dropped"
     );
-    let runs: &[usize] = if stalled > 0 { &[0, stalled] } else { &[0] };
+    // With stalled viewers: without viewers, with viewers that all read, and with
+    // `stalled` of them that never read.
+    let runs: Vec<Option<usize>> = if stalled > 0 {
+        vec![None, Some(0), Some(stalled)]
+    } else {
+        vec![None]
+    };
     for &n in sizes {
         for &c in cadences {
-            for &stall in runs {
+            for &stall in &runs {
                 anyhow::ensure!(c.is_finite() && c > 0.0, "--cadences must be > 0");
                 let port = std::net::TcpListener::bind("127.0.0.1:0")
                     .and_then(|l| l.local_addr())
@@ -128,7 +134,7 @@ fn bench_live(
                     stall,
                 )?;
                 println!(
-                "{:>6} {:>7}s {:>7} {:>9.2} {:>9.2} {:>7} {:>10.1} {:>11.0} {:>10.0} {:>10.0} {:>5.2} {:>8} {:>8}",
+                "{:>6} {:>7}s {:>7} {:>9.2} {:>9.2} {:>7} {:>10.1} {:>11.0} {:>10.0} {:>10.0} {:>5.2} {:>10} {:>8}",
                 row.robots,
                 row.cadence_s,
                 row.ticks,
@@ -140,7 +146,7 @@ fn bench_live(
                 row.observation_bytes_per_s,
                 row.revision_bytes_per_s,
                 row.cpu,
-                row.stalled,
+                row.stalled.map_or("-".to_string(), |n| format!("{n} stalled")),
                 row.dropped
             );
             }

@@ -153,7 +153,9 @@ pub fn replay_mrclam(
     dir: &std::path::Path,
     read: &InputArgs,
     pipeline: &PipelineArgs,
+    pace: &Pace,
     export: bool,
+    quiet: bool,
 ) -> anyhow::Result<(RunOutput, jointplan_dataflows::Config, Vec<String>)> {
     use jointplan_schemas::ObjectKind;
     let data = read.load_mrclam(dir)?;
@@ -175,6 +177,11 @@ pub fn replay_mrclam(
         .observations
         .into_iter()
         .map(jointplan_dataflows::run::SourceItem::Observation);
+    let viewers = match &pace.viewers {
+        Some(v) => v.start(config.task.clone(), quiet)?,
+        None => None,
+    };
+    let (source, watch) = jointplan_app::viewers::watched(source, viewers.clone());
     let out = run_pipeline(
         source,
         RunOptions {
@@ -182,10 +189,16 @@ pub fn replay_mrclam(
             timely_args: pipeline.timely_args(),
             connect_timeout: pipeline.connect_timeout()?,
             export,
+            speed: pace.speed,
+            watch,
             ..RunOptions::default()
         },
     )
     .context("the pipeline failed")?;
+    if let Some(v) = &viewers {
+        v.finish(&out.counts);
+        lines.push(v.summary());
+    }
     Ok((out, config, lines))
 }
 
@@ -215,7 +228,7 @@ pub fn replay_input(
     quiet: bool,
 ) -> anyhow::Result<Replayed> {
     if read.is_mrclam() {
-        let (out, config, notes) = replay_mrclam(file, read, pipeline, export)?;
+        let (out, config, notes) = replay_mrclam(file, read, pipeline, pace, export, quiet)?;
         return Ok(Replayed {
             out,
             reader: None,

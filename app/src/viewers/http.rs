@@ -37,8 +37,10 @@ pub struct HttpStats {
     pub requests: AtomicU64,
     /// Requests turned away because too many connections were open.
     pub busy: AtomicU64,
-    /// Streams ended because a write timed out or failed.
-    pub write_failures: AtomicU64,
+    /// Streams ended because a write timed out (the client stopped reading).
+    pub write_timeouts: AtomicU64,
+    /// Streams the client closed.
+    pub closed: AtomicU64,
 }
 
 /// A running HTTP server; stops when dropped.
@@ -245,8 +247,18 @@ fn events(
             Err(Next::Timeout) => Arc::from(": keepalive\n\n"),
             Err(Next::Dropped | Next::Closed) => break,
         };
-        if stream.write_all(frame.as_bytes()).is_err() {
-            stats.write_failures.fetch_add(1, Ordering::Relaxed);
+        if let Err(e) = stream.write_all(frame.as_bytes()) {
+            // Counted once: a client the hub dropped while this write was blocked is
+            // already counted as slow.
+            if !queue.was_dropped() {
+                let counter = match e.kind() {
+                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut => {
+                        &stats.write_timeouts
+                    }
+                    _ => &stats.closed,
+                };
+                counter.fetch_add(1, Ordering::Relaxed);
+            }
             break;
         }
     }

@@ -186,7 +186,8 @@ impl Stream {
         self.ready.notify_all();
     }
 
-    fn was_dropped(&self) -> bool {
+    /// Whether the hub dropped this client for falling behind.
+    pub fn was_dropped(&self) -> bool {
         self.lock().dropped
     }
 }

@@ -160,10 +160,13 @@ impl Viewers {
         let mut parts = Vec::new();
         if let Some(h) = &self.http {
             parts.push(format!(
-                "page: {} requests, {} streams ({} dropped as slow, {} resumed, {} resynced)",
+                "page: {} requests, {} streams ({} dropped as slow, {} closed by their client, \
+                 {} resumed, {} resynced)",
                 h.stats.requests.load(Ordering::Relaxed),
                 s.streams.load(Ordering::Relaxed),
-                s.dropped.load(Ordering::Relaxed) + h.stats.write_failures.load(Ordering::Relaxed),
+                s.dropped.load(Ordering::Relaxed)
+                    + h.stats.write_timeouts.load(Ordering::Relaxed),
+                h.stats.closed.load(Ordering::Relaxed),
                 s.resumed.load(Ordering::Relaxed),
                 s.resynced.load(Ordering::Relaxed),
             ));

@@ -2,10 +2,13 @@
 //! request goes through, and the one HTTP request head both listeners read.
 
 use std::io::Read;
-use std::net::{SocketAddr, TcpStream};
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::net::{SocketAddr, TcpListener, TcpStream};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
+use std::thread::JoinHandle;
 use std::time::Duration;
+
+use anyhow::Context;
 
 /// The largest request head read (request line and headers).
 pub const MAX_HEAD: usize = 16 << 10;
@@ -21,6 +24,67 @@ pub const SEND_BUFFER: usize = 64 << 10;
 pub fn tune(stream: &TcpStream) {
     let _ = socket2::SockRef::from(stream).set_send_buffer_size(SEND_BUFFER);
     let _ = stream.set_nodelay(true);
+}
+
+/// A listening socket and the thread that accepts on it, until dropped. Each
+/// connection is handed to `on_connection` (blocking mode) on the accepting thread,
+/// with the flag that says the listener is stopping.
+#[derive(Debug)]
+pub struct Acceptor {
+    addr: SocketAddr,
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl Acceptor {
+    /// Binds `addr` (`flag` names the option in errors) and starts accepting.
+    pub fn start(
+        addr: SocketAddr,
+        flag: &str,
+        on_connection: impl Fn(TcpStream, &Arc<AtomicBool>) + Send + 'static,
+    ) -> anyhow::Result<Self> {
+        let listener =
+            TcpListener::bind(addr).with_context(|| format!("cannot listen on {addr} ({flag})"))?;
+        let addr = listener.local_addr()?;
+        // Non-blocking, so the thread sees the stop flag within a poll.
+        listener.set_nonblocking(true)?;
+        let stop = Arc::new(AtomicBool::new(false));
+        let thread = {
+            let stop = Arc::clone(&stop);
+            std::thread::Builder::new()
+                .name(format!("accept {flag}"))
+                .spawn(move || {
+                    while !stop.load(Ordering::Relaxed) {
+                        match listener.accept() {
+                            Ok((stream, _)) => {
+                                let _ = stream.set_nonblocking(false);
+                                on_connection(stream, &stop);
+                            }
+                            Err(_) => std::thread::sleep(Duration::from_millis(20)),
+                        }
+                    }
+                })?
+        };
+        Ok(Self {
+            addr,
+            stop,
+            thread: Some(thread),
+        })
+    }
+
+    /// The address it listens on.
+    pub fn addr(&self) -> SocketAddr {
+        self.addr
+    }
+}
+
+impl Drop for Acceptor {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
 }
 
 /// Refuses a listener on an address other than loopback unless a token guards it.

@@ -349,20 +349,8 @@ fn plan_step_schema_live() -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::viewers::hub::tests::step;
     use jointplan_schemas::{Hypothesis, Revision};
-
-    fn step(robot: &str, start_s: i64, action: Hypothesis) -> PlanStep {
-        PlanStep {
-            robot: robot.into(),
-            start_ns: start_s * 1_000_000_000,
-            end_ns: (start_s + 5) * 1_000_000_000,
-            action,
-            cluster: start_s as u32,
-            joint_with: Vec::new(),
-            confidence: Default::default(),
-            joint: Vec::new(),
-        }
-    }
 
     #[test]
     fn a_robots_step_at_a_time_is_its_last_started() {

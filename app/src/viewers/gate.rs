@@ -11,15 +11,12 @@
 
 use std::collections::VecDeque;
 use std::io::{Read, Write};
-use std::net::{Shutdown, SocketAddr, TcpListener, TcpStream};
+use std::net::{Shutdown, SocketAddr, TcpStream};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
-use std::thread::JoinHandle;
 use std::time::Duration;
 
-use anyhow::Context;
-
-use super::access::{read_head, tune, Access};
+use super::access::{read_head, tune, Acceptor, Access};
 
 /// What the gate counts.
 #[derive(Debug, Default)]
@@ -35,9 +32,7 @@ pub struct GateStats {
 /// A running gate; stops accepting when dropped.
 #[derive(Debug)]
 pub struct Gate {
-    addr: SocketAddr,
-    stop: Arc<AtomicBool>,
-    accept: Option<JoinHandle<()>>,
+    acceptor: Acceptor,
     /// Counters.
     pub stats: Arc<GateStats>,
 }
@@ -51,54 +46,20 @@ impl Gate {
         access: Access,
         bound: usize,
     ) -> anyhow::Result<Self> {
-        let listener = TcpListener::bind(addr)
-            .with_context(|| format!("cannot listen on {addr} (--foxglove)"))?;
-        let addr = listener.local_addr()?;
-        listener.set_nonblocking(true)?;
-        let stop = Arc::new(AtomicBool::new(false));
         let stats = Arc::new(GateStats::default());
-        let accept = {
-            let (stop, stats) = (Arc::clone(&stop), Arc::clone(&stats));
-            std::thread::Builder::new()
-                .name("foxglove-gate".into())
-                .spawn(move || {
-                    while !stop.load(Ordering::Relaxed) {
-                        match listener.accept() {
-                            Ok((client, _)) => {
-                                let _ = client.set_nonblocking(false);
-                                let (access, stats, stop) =
-                                    (access.clone(), Arc::clone(&stats), Arc::clone(&stop));
-                                let _ = std::thread::Builder::new()
-                                    .name("foxglove-client".into())
-                                    .spawn(move || {
-                                        relay(client, upstream, &access, bound, &stats, &stop)
-                                    });
-                            }
-                            Err(_) => std::thread::sleep(Duration::from_millis(20)),
-                        }
-                    }
-                })?
-        };
-        Ok(Self {
-            addr,
-            stop,
-            accept: Some(accept),
-            stats,
-        })
+        let counters = Arc::clone(&stats);
+        let acceptor = Acceptor::start(addr, "--foxglove", move |client, stop| {
+            let (access, stats, stop) = (access.clone(), Arc::clone(&counters), Arc::clone(stop));
+            let _ = std::thread::Builder::new()
+                .name("foxglove-client".into())
+                .spawn(move || relay(client, upstream, &access, bound, &stats, &stop));
+        })?;
+        Ok(Self { acceptor, stats })
     }
 
     /// The address it listens on.
     pub fn addr(&self) -> SocketAddr {
-        self.addr
-    }
-}
-
-impl Drop for Gate {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::Relaxed);
-        if let Some(t) = self.accept.take() {
-            let _ = t.join();
-        }
+        self.acceptor.addr()
     }
 }
 

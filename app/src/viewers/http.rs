@@ -9,15 +9,12 @@
 //! queue's bound or by the timeout, whichever comes first.
 
 use std::io::Write;
-use std::net::{SocketAddr, TcpListener, TcpStream};
+use std::net::{SocketAddr, TcpStream};
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::Arc;
-use std::thread::JoinHandle;
 use std::time::Duration;
 
-use anyhow::Context;
-
-use super::access::{read_head, tune, Access, Request};
+use super::access::{read_head, tune, Acceptor, Access, Request};
 use super::hub::{Hub, Next};
 
 /// The page: one file, no remote resources.
@@ -46,9 +43,7 @@ pub struct HttpStats {
 /// A running HTTP server; stops when dropped.
 #[derive(Debug)]
 pub struct HttpServer {
-    addr: SocketAddr,
-    stop: Arc<AtomicBool>,
-    accept: Option<JoinHandle<()>>,
+    acceptor: Acceptor,
     /// Counters.
     pub stats: Arc<HttpStats>,
 }
@@ -56,73 +51,40 @@ pub struct HttpServer {
 impl HttpServer {
     /// Binds `addr` and serves `hub`, requests checked by `access`.
     pub fn start(addr: SocketAddr, hub: Arc<Hub>, access: Access) -> anyhow::Result<Self> {
-        let listener =
-            TcpListener::bind(addr).with_context(|| format!("cannot listen on {addr} (--http)"))?;
-        let addr = listener.local_addr()?;
-        listener.set_nonblocking(true)?;
-        let stop = Arc::new(AtomicBool::new(false));
         let stats = Arc::new(HttpStats::default());
         let open = Arc::new(AtomicUsize::new(0));
-        let accept = {
-            let (stop, stats) = (Arc::clone(&stop), Arc::clone(&stats));
-            std::thread::Builder::new()
-                .name("http-accept".into())
+        let counters = Arc::clone(&stats);
+        let acceptor = Acceptor::start(addr, "--http", move |stream, stop| {
+            if open.load(Ordering::Relaxed) >= MAX_CONNECTIONS {
+                counters.busy.fetch_add(1, Ordering::Relaxed);
+                let _ = respond(stream, 503, "text/plain", b"busy\n", &[]);
+                return;
+            }
+            open.fetch_add(1, Ordering::Relaxed);
+            let (hub, access, stats, open2, stop) = (
+                Arc::clone(&hub),
+                access.clone(),
+                Arc::clone(&counters),
+                Arc::clone(&open),
+                Arc::clone(stop),
+            );
+            let spawned = std::thread::Builder::new()
+                .name("http".into())
                 .spawn(move || {
-                    while !stop.load(Ordering::Relaxed) {
-                        match listener.accept() {
-                            Ok((stream, _)) => {
-                                let _ = stream.set_nonblocking(false);
-                                if open.load(Ordering::Relaxed) >= MAX_CONNECTIONS {
-                                    stats.busy.fetch_add(1, Ordering::Relaxed);
-                                    let _ = respond(stream, 503, "text/plain", b"busy\n", &[]);
-                                    continue;
-                                }
-                                open.fetch_add(1, Ordering::Relaxed);
-                                let (hub, access, conn_stats, open, stop) = (
-                                    Arc::clone(&hub),
-                                    access.clone(),
-                                    Arc::clone(&stats),
-                                    Arc::clone(&open),
-                                    Arc::clone(&stop),
-                                );
-                                let spawned = std::thread::Builder::new()
-                                    .name("http".into())
-                                    .spawn(move || {
-                                        serve(stream, &hub, &access, &conn_stats, &stop);
-                                        open.fetch_sub(1, Ordering::Relaxed);
-                                    });
-                                if spawned.is_err() {
-                                    stats.busy.fetch_add(1, Ordering::Relaxed);
-                                }
-                            }
-                            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
-                                std::thread::sleep(Duration::from_millis(20));
-                            }
-                            Err(_) => std::thread::sleep(Duration::from_millis(20)),
-                        }
-                    }
-                })?
-        };
-        Ok(Self {
-            addr,
-            stop,
-            accept: Some(accept),
-            stats,
-        })
+                    serve(stream, &hub, &access, &stats, &stop);
+                    open2.fetch_sub(1, Ordering::Relaxed);
+                });
+            if spawned.is_err() {
+                open.fetch_sub(1, Ordering::Relaxed);
+                counters.busy.fetch_add(1, Ordering::Relaxed);
+            }
+        })?;
+        Ok(Self { acceptor, stats })
     }
 
     /// The address it listens on.
     pub fn addr(&self) -> SocketAddr {
-        self.addr
-    }
-}
-
-impl Drop for HttpServer {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::Relaxed);
-        if let Some(t) = self.accept.take() {
-            let _ = t.join();
-        }
+        self.acceptor.addr()
     }
 }
 

@@ -455,11 +455,12 @@ impl Hub {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use jointplan_schemas::{Confidence, Hypothesis, PlanStep};
 
-    fn step(robot: &str, start_s: i64, action: Hypothesis) -> PlanStep {
+    /// A one-second step of `robot` from `start_s`, cluster 0.
+    pub(crate) fn step(robot: &str, start_s: i64, action: Hypothesis) -> PlanStep {
         PlanStep {
             robot: robot.into(),
             start_ns: start_s * 1_000_000_000,

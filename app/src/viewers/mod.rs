@@ -164,8 +164,7 @@ impl Viewers {
                  {} resumed, {} resynced)",
                 h.stats.requests.load(Ordering::Relaxed),
                 s.streams.load(Ordering::Relaxed),
-                s.dropped.load(Ordering::Relaxed)
-                    + h.stats.write_timeouts.load(Ordering::Relaxed),
+                s.dropped.load(Ordering::Relaxed) + h.stats.write_timeouts.load(Ordering::Relaxed),
                 h.stats.closed.load(Ordering::Relaxed),
                 s.resumed.load(Ordering::Relaxed),
                 s.resynced.load(Ordering::Relaxed),

@@ -8,6 +8,7 @@ use clap::{Parser, Subcommand};
 mod commands;
 mod figures;
 mod foxglove;
+mod live_plot;
 mod output;
 mod progress;
 

@@ -145,14 +145,20 @@ impl Channels {
 impl Follower for Channels {
     fn revision(&self, view: &View, revision: &RevisionMessage) {
         let t = revision.t_ns;
-        for s in &revision.retracted {
-            self.step
-                .log_with_meta(&step_json(s, revision.seq, true), meta(t));
+        if self.step.has_sinks() {
+            for s in &revision.retracted {
+                self.step
+                    .log_with_meta(&step_json(s, revision.seq, true), meta(t));
+            }
+            for s in &revision.added {
+                self.step
+                    .log_with_meta(&step_json(s, revision.seq, false), meta(t));
+            }
         }
-        for s in &revision.added {
-            self.step
-                .log_with_meta(&step_json(s, revision.seq, false), meta(t));
-            self.log.log_with_meta(&step_log(&view.plan, s), meta(t));
+        if self.log.has_sinks() {
+            for s in &revision.added {
+                self.log.log_with_meta(&step_log(&view.plan, s), meta(t));
+            }
         }
     }
 

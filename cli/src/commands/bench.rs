@@ -76,6 +76,10 @@ pub struct Args {
     /// slow ingestion and are dropped.
     #[arg(long, value_name = "N", default_value_t = 0)]
     pub stalled_viewers: usize,
+    /// Live: also draw the sparse latency and the detailed staleness against the
+    /// cadence, one line per fleet size, into this PNG file.
+    #[arg(long, value_name = "FILE.png")]
+    pub plot: Option<std::path::PathBuf>,
 }
 
 /// Plays each fleet size with each cadence through `serve` over loopback Zenoh and
@@ -86,6 +90,7 @@ fn bench_live(
     seconds: f64,
     seed: u64,
     stalled: usize,
+    plot: Option<&std::path::Path>,
 ) -> anyhow::Result<()> {
     anyhow::ensure!(
         seconds.is_finite() && seconds > 0.0,
@@ -112,6 +117,7 @@ fn bench_live(
     );
     // With stalled viewers: without viewers, with viewers that all read, and with
     // `stalled` of them that never read.
+    let mut rows = Vec::new();
     let runs: Vec<Option<usize>> = if stalled > 0 {
         vec![None, Some(0), Some(stalled)]
     } else {
@@ -149,8 +155,13 @@ fn bench_live(
                 row.stalled.map_or("-".to_string(), |n| format!("{n} stalled")),
                 row.dropped
             );
+                rows.push(row);
             }
         }
+    }
+    if let Some(path) = plot {
+        crate::live_plot::live_plot_png(&rows, path)?;
+        println!("plot: {}", path.display());
     }
     Ok(())
 }
@@ -326,6 +337,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             args.live_seconds,
             args.seed,
             args.stalled_viewers,
+            args.plot.as_deref(),
         );
     }
     let config = Config {

@@ -7,9 +7,37 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use jointplan_app::live::bench::LiveBenchRow;
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 
 use crate::figures::{font, register_font};
+
+type Panel<'a> = ChartContext<'a, BitMapBackend<'a>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// One panel against the cadence, its mesh drawn.
+fn panel<'a>(
+    area: &DrawingArea<BitMapBackend<'a>, plotters::coord::Shift>,
+    caption: &str,
+    unit: &str,
+    max_x: f64,
+    max_y: f64,
+) -> Result<Panel<'a>, Box<dyn std::error::Error>> {
+    let mut chart = ChartBuilder::on(area)
+        .caption(caption, font(22))
+        .margin(16)
+        .x_label_area_size(45)
+        .y_label_area_size(70)
+        .build_cartesian_2d(0f64..max_x, 0f64..max_y)?;
+    chart
+        .configure_mesh()
+        .x_desc("detailed cadence (s of event time)")
+        .y_desc(unit)
+        .axis_desc_style(font(18))
+        .label_style(font(16))
+        .light_line_style(RGBColor(238, 238, 238).stroke_width(1))
+        .draw()?;
+    Ok(chart)
+}
 
 /// Writes the figure as a PNG file.
 pub fn live_plot_png(rows: &[LiveBenchRow], path: &Path) -> anyhow::Result<()> {
@@ -46,34 +74,14 @@ pub fn live_plot_png(rows: &[LiveBenchRow], path: &Path) -> anyhow::Result<()> {
             RGBColor(214, 39, 40),
             RGBColor(148, 103, 189),
         ];
-        let mut latency = ChartBuilder::on(&left)
-            .caption("sparse latency (p50 solid, p99 dashed)", font(22))
-            .margin(16)
-            .x_label_area_size(45)
-            .y_label_area_size(70)
-            .build_cartesian_2d(0f64..max_cadence, 0f64..max_latency)?;
-        latency
-            .configure_mesh()
-            .x_desc("detailed cadence (s of event time)")
-            .y_desc("ms")
-            .axis_desc_style(font(18))
-            .label_style(font(16))
-            .light_line_style(RGBColor(238, 238, 238).stroke_width(1))
-            .draw()?;
-        let mut stale = ChartBuilder::on(&right)
-            .caption("detailed staleness", font(22))
-            .margin(16)
-            .x_label_area_size(45)
-            .y_label_area_size(70)
-            .build_cartesian_2d(0f64..max_cadence, 0f64..max_stale)?;
-        stale
-            .configure_mesh()
-            .x_desc("detailed cadence (s of event time)")
-            .y_desc("s")
-            .axis_desc_style(font(18))
-            .label_style(font(16))
-            .light_line_style(RGBColor(238, 238, 238).stroke_width(1))
-            .draw()?;
+        let mut latency = panel(
+            &left,
+            "sparse latency (p50 solid, p99 dashed)",
+            "ms",
+            max_cadence,
+            max_latency,
+        )?;
+        let mut stale = panel(&right, "detailed staleness", "s", max_cadence, max_stale)?;
         for (k, (robots, rs)) in by_fleet.iter().enumerate() {
             let c = colours[k % colours.len()];
             let p50: Vec<(f64, f64)> = rs

@@ -482,6 +482,12 @@ pub(crate) mod tests {
         }
     }
 
+    /// Revision `seq`: one step of r1 from second `seq`.
+    fn add(hub: &Hub, seq: u64, action: Hypothesis) {
+        let t = seq as i64;
+        hub.revision(seq, &revision(t, vec![step("r1", t, action)], vec![]));
+    }
+
     fn drain(stream: &Stream) -> Vec<String> {
         let mut out = Vec::new();
         while let Ok(f) = stream.next(Duration::from_millis(1)) {
@@ -523,14 +529,7 @@ pub(crate) mod tests {
     fn a_reconnecting_stream_gets_what_it_missed_or_a_snapshot() {
         let hub = Hub::new(1 << 20, None);
         for seq in 1..=5 {
-            hub.revision(
-                seq,
-                &revision(
-                    seq as i64,
-                    vec![step("r1", seq as i64, Hypothesis::Search)],
-                    vec![],
-                ),
-            );
+            add(&hub, seq, Hypothesis::Search);
         }
         let frames = drain(&hub.subscribe(Some(3)));
         let ids: Vec<&str> = frames
@@ -552,14 +551,7 @@ pub(crate) mod tests {
         let slow = hub.subscribe(None);
         let fast = hub.subscribe(None);
         for seq in 1..=40 {
-            hub.revision(
-                seq,
-                &revision(
-                    seq as i64,
-                    vec![step("r1", seq as i64, Hypothesis::Push)],
-                    vec![],
-                ),
-            );
+            add(&hub, seq, Hypothesis::Push);
             // The fast client reads as it goes; the slow one never does.
             drain(&fast);
             assert!(fast.waiting() <= 2_000);

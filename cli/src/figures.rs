@@ -23,6 +23,8 @@ use std::path::{Path, PathBuf};
 use std::sync::Once;
 
 use anyhow::Context;
+// Cluster colours (Tableau 10, shared with the Foxglove scene), repeated past ten.
+use jointplan_app::viewers::scene::PALETTE;
 use jointplan_dataflows::run::RunOutput;
 use jointplan_datasets::sim::TruthRow;
 use jointplan_schemas::{Assignment, Hypothesis, ObjectKind, Percept, Plan, PoseRecord, TaskMap};
@@ -41,17 +43,6 @@ pub const WIDTH: u32 = 1400;
 /// Height of the space–time figure, pixels.
 pub const SPACETIME_HEIGHT: u32 = 900;
 
-/// Cluster colours (Tableau 10), repeated past ten clusters.
-const PALETTE: [RGBColor; 10] = {
-    let mut out = [RGBColor(0, 0, 0); 10];
-    let mut i = 0;
-    while i < out.len() {
-        let (r, g, b) = jointplan_app::viewers::scene::PALETTE[i];
-        out[i] = RGBColor(r, g, b);
-        i += 1;
-    }
-    out
-};
 /// Outline of a learned step; used for nothing else, so a figure's steps can be counted.
 pub const STEP_EDGE: RGBColor = RGBColor(40, 40, 40);
 /// Outline of a ground-truth segment.
@@ -83,21 +74,22 @@ impl Palette {
         Self { rank }
     }
 
-    /// The colour of a cluster (one not in the plan is coloured by its id).
-    pub fn colour(&self, cluster: u32) -> RGBColor {
+    /// The colour of a cluster as `(r, g, b)` (one not in the plan is coloured by
+    /// its id).
+    pub fn rgb(&self, cluster: u32) -> (u8, u8, u8) {
         let i = self.rank.get(&cluster).copied().unwrap_or(cluster as usize);
         PALETTE[i % PALETTE.len()]
     }
 
-    /// The colour of a cluster as `(r, g, b)`.
-    pub fn rgb(&self, cluster: u32) -> (u8, u8, u8) {
-        let RGBColor(r, g, b) = self.colour(cluster);
-        (r, g, b)
+    /// The colour of a cluster.
+    pub fn colour(&self, cluster: u32) -> RGBColor {
+        let (r, g, b) = self.rgb(cluster);
+        RGBColor(r, g, b)
     }
 
     /// The colour of a cluster as CSS hex (`#1f77b4`).
     pub fn hex(&self, cluster: u32) -> String {
-        let RGBColor(r, g, b) = self.colour(cluster);
+        let (r, g, b) = self.rgb(cluster);
         format!("#{r:02x}{g:02x}{b:02x}")
     }
 }

@@ -7,6 +7,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use jointplan_app::live::bench::LiveBenchRow;
+use jointplan_app::viewers::scene::PALETTE;
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 
@@ -67,13 +68,6 @@ pub fn live_plot_png(rows: &[LiveBenchRow], path: &Path) -> anyhow::Result<()> {
     let draw = || -> Result<(), Box<dyn std::error::Error>> {
         root.fill(&WHITE)?;
         let (left, right) = root.split_horizontally(760);
-        let colours = [
-            RGBColor(31, 119, 180),
-            RGBColor(255, 127, 14),
-            RGBColor(44, 160, 44),
-            RGBColor(214, 39, 40),
-            RGBColor(148, 103, 189),
-        ];
         let mut latency = panel(
             &left,
             "sparse latency (p50 solid, p99 dashed)",
@@ -83,7 +77,8 @@ pub fn live_plot_png(rows: &[LiveBenchRow], path: &Path) -> anyhow::Result<()> {
         )?;
         let mut stale = panel(&right, "detailed staleness", "s", max_cadence, max_stale)?;
         for (k, (robots, rs)) in by_fleet.iter().enumerate() {
-            let c = colours[k % colours.len()];
+            let (r, g, b) = PALETTE[k % PALETTE.len()];
+            let c = RGBColor(r, g, b);
             let p50: Vec<(f64, f64)> = rs
                 .iter()
                 .map(|r| (r.cadence_s, finite(r.sparse_p50_ms)))

@@ -215,9 +215,7 @@ struct LiveSource {
 fn totals(ingest: &Ingest) -> Counts {
     let mut counts = Counts::default();
     for c in ingest.counts().values().chain([ingest.unknown_key()]) {
-        counts.read += c.read();
-        counts.accepted += c.accepted();
-        counts.rejected += c.rejected();
+        counts.add(c);
     }
     counts
 }

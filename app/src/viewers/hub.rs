@@ -19,7 +19,7 @@ use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::Duration;
 
 use jointplan_schemas::live::{PresenceEvent, RevisionMessage};
-use jointplan_schemas::{Coalition, Observation, Plan, Revision, TaskMap};
+use jointplan_schemas::{Coalition, Observation, Plan, RejectCounts, Revision, TaskMap};
 use serde::Serialize;
 
 /// Input counts as the page shows them.
@@ -31,6 +31,15 @@ pub struct Counts {
     pub accepted: u64,
     /// Records rejected.
     pub rejected: u64,
+}
+
+impl Counts {
+    /// Adds a reader's or a robot's counts.
+    pub fn add(&mut self, c: &RejectCounts) {
+        self.read += c.read();
+        self.accepted += c.accepted();
+        self.rejected += c.rejected();
+    }
 }
 
 /// The plan as served, with what the page shows beside it.
@@ -264,11 +273,6 @@ impl Hub {
 
     fn lock(&self) -> MutexGuard<'_, Inner> {
         self.inner.lock().unwrap_or_else(|e| e.into_inner())
-    }
-
-    /// The bound of each stream, bytes.
-    pub fn bound(&self) -> usize {
-        self.bound
     }
 
     /// Adds a follower of every later change.

@@ -224,23 +224,14 @@ impl Viewers {
     /// pipeline's verdicts together).
     pub fn finish(&self, counts: &RejectCounts) {
         let presence = self.hub.with_view(|v| v.presence.clone());
-        self.hub.status(
-            Counts {
-                read: counts.read(),
-                accepted: counts.accepted(),
-                rejected: counts.rejected(),
-            },
-            &presence,
-        );
+        let mut total = Counts::default();
+        total.add(counts);
+        self.hub.status(total, &presence);
         self.hub.progress(0, true);
-    }
-
-    /// Ends every page stream; the listeners stop when this is dropped.
-    pub fn close(&self) {
-        self.hub.close();
     }
 }
 
+/// Ends every page stream; the listeners stop as their fields drop.
 impl Drop for Viewers {
     fn drop(&mut self) {
         self.hub.close();

@@ -75,22 +75,20 @@ pub struct Pace {
     pub viewers: Option<super::viewer_args::ViewerArgs>,
 }
 
-/// Runs the pipeline over a file and returns what it produced, with the reader's report.
-pub fn replay_file(
-    file: &std::path::Path,
-    read: &ReadOptions,
-    patterns: &jointplan_io::ros2::TopicPatterns,
+/// Runs the pipeline over `source` at the pace asked for, watched by the viewers asked
+/// for (started here, once the task map is known); returns the output and the
+/// viewers' summary line.
+fn run_paced<I>(
+    source: I,
+    config: &jointplan_dataflows::Config,
     pipeline: &PipelineArgs,
     pace: &Pace,
     export: bool,
     quiet: bool,
-) -> anyhow::Result<(RunOutput, ReaderReport, jointplan_dataflows::Config)> {
-    let mut config = pipeline.config()?;
-    let bar = progress::records(&format!("replaying {}", file.display()), quiet);
-    let (source, task, report) = FileSource::open(file, read, patterns, bar)?;
-    if config.task.is_none() {
-        config.task = task;
-    }
+) -> anyhow::Result<(RunOutput, Option<String>)>
+where
+    I: Iterator<Item = jointplan_dataflows::run::SourceItem> + Send + 'static,
+{
     let viewers = match &pace.viewers {
         Some(v) => v.start(config.task.clone(), quiet)?,
         None => None,
@@ -109,11 +107,32 @@ pub fn replay_file(
         },
     )
     .context("the pipeline failed")?;
-    if let Some(v) = &viewers {
+    let summary = viewers.map(|v| {
         v.finish(&out.counts);
-        if !quiet {
-            eprintln!("  {}", v.summary());
-        }
+        v.summary()
+    });
+    Ok((out, summary))
+}
+
+/// Runs the pipeline over a file and returns what it produced, with the reader's report.
+pub fn replay_file(
+    file: &std::path::Path,
+    read: &ReadOptions,
+    patterns: &jointplan_io::ros2::TopicPatterns,
+    pipeline: &PipelineArgs,
+    pace: &Pace,
+    export: bool,
+    quiet: bool,
+) -> anyhow::Result<(RunOutput, ReaderReport, jointplan_dataflows::Config)> {
+    let mut config = pipeline.config()?;
+    let bar = progress::records(&format!("replaying {}", file.display()), quiet);
+    let (source, task, report) = FileSource::open(file, read, patterns, bar)?;
+    if config.task.is_none() {
+        config.task = task;
+    }
+    let (out, viewed) = run_paced(source, &config, pipeline, pace, export, quiet)?;
+    if let (Some(line), false) = (viewed, quiet) {
+        eprintln!("  {line}");
     }
     let report = std::mem::take(
         &mut *report
@@ -177,28 +196,8 @@ pub fn replay_mrclam(
         .observations
         .into_iter()
         .map(jointplan_dataflows::run::SourceItem::Observation);
-    let viewers = match &pace.viewers {
-        Some(v) => v.start(config.task.clone(), quiet)?,
-        None => None,
-    };
-    let (source, watch) = jointplan_app::viewers::watched(source, viewers.clone());
-    let out = run_pipeline(
-        source,
-        RunOptions {
-            config: config.clone(),
-            timely_args: pipeline.timely_args(),
-            connect_timeout: pipeline.connect_timeout()?,
-            export,
-            speed: pace.speed,
-            watch,
-            ..RunOptions::default()
-        },
-    )
-    .context("the pipeline failed")?;
-    if let Some(v) = &viewers {
-        v.finish(&out.counts);
-        lines.push(v.summary());
-    }
+    let (out, viewed) = run_paced(source, &config, pipeline, pace, export, quiet)?;
+    lines.extend(viewed);
     Ok((out, config, lines))
 }
 

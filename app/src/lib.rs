@@ -2,6 +2,7 @@
 //! file sources for the pipeline ([`source`]) and the live service over Zenoh
 //! ([`live`]: `serve`, `publish`, `watch`).
 
+pub mod families;
 pub mod live;
 pub mod output;
 pub mod source;

@@ -49,6 +49,10 @@ pub struct Scores {
     /// Plan steps joint with more robots than the largest true coalition their robot
     /// is in during the step.
     pub oversized_joint_steps: usize,
+    /// Plan steps per true segment (a run of one action of one robot), over all
+    /// robots: 1 when the plan is as fragmented as the truth, more when it splits
+    /// segments.
+    pub steps_per_segment: f64,
 }
 
 /// Scores `plan` against `truth`.
@@ -81,6 +85,7 @@ pub fn score(plan: &Plan, truth: &[TruthRow]) -> Scores {
         robots.entry(row.robot.as_str()).or_default().push(row);
     }
     let mut edit_sum = 0.0;
+    let (mut plan_steps, mut true_segments) = (0usize, 0usize);
     let mut begins = true;
     let mut ends = true;
     for (robot, rows) in &robots {
@@ -88,6 +93,8 @@ pub fn score(plan: &Plan, truth: &[TruthRow]) -> Scores {
         rows.sort_by_key(|r| r.t_ns);
         let truth_seq = collapse(rows.iter().map(|r| r.action));
         let plan_seq = collapse(plan.steps_of(robot).map(|s| s.action));
+        plan_steps += plan.steps_of(robot).count();
+        true_segments += truth_seq.len();
         edit_sum += edit_score(&truth_seq, &plan_seq);
         begins &= plan_seq.first() == Some(&Hypothesis::Search);
         ends &= plan_seq.last() == Some(&Hypothesis::Dock);
@@ -109,6 +116,7 @@ pub fn score(plan: &Plan, truth: &[TruthRow]) -> Scores {
         joint_recall: joint.recall(),
         joint_pairs: (joint.predicted, joint.truly),
         oversized_joint_steps: oversized_joint_steps(plan, truth),
+        steps_per_segment: plan_steps as f64 / true_segments.max(1) as f64,
         frame_accuracy,
         edit_score,
         adjusted_rand_index: adjusted_rand_index(&true_labels, &predicted_labels),

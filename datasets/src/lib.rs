@@ -20,6 +20,7 @@
 #![warn(missing_docs)]
 
 pub mod eval;
+pub mod families;
 pub mod mrclam;
 pub mod rng;
 pub mod sim;

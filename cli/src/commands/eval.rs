@@ -17,18 +17,90 @@ use jointplan_schemas::Plan;
 #[derive(Debug, ClapArgs)]
 pub struct Args {
     /// The plan: a `plan.json`, or the folder holding it (simulator evaluation).
-    #[arg(long, required_unless_present = "mrclam")]
+    #[arg(long, required_unless_present_any = ["mrclam", "families"])]
     pub plan: Option<PathBuf>,
     /// Ground truth CSV written by `jointplan simulate` (`robot,t_ns,action,group`).
-    #[arg(long, required_unless_present = "mrclam")]
+    #[arg(long, required_unless_present_any = ["mrclam", "families"])]
     pub truth: Option<PathBuf>,
     /// An MRCLAM dataset folder: dead-reckoning error against Vicon (mean, p95, final,
     /// per robot) and event counts against measurement counts.
     #[arg(long, value_name = "DIR", conflicts_with_all = ["plan", "truth"])]
     pub mrclam: Option<PathBuf>,
+    /// Simulate, plan and score families of demonstrations that differ from the
+    /// recorded trials (tick rate, jitter, drift, teams, maps, search patterns): all
+    /// of them, or the ones named. Prints one row per family.
+    #[arg(long, value_name = "NAME", num_args = 0.., conflicts_with_all = ["plan", "truth", "mrclam"])]
+    pub families: Option<Vec<String>>,
+    /// Seeds per family (`--families`).
+    #[arg(long, default_value_t = 3, requires = "families")]
+    pub seeds: u64,
+    /// First seed (`--families`).
+    #[arg(long, default_value_t = 0, requires = "families")]
+    pub first_seed: u64,
+    /// Pipeline configuration file (`--families`), as for `replay --config`.
+    #[arg(long, value_name = "FILE", requires = "families")]
+    pub config: Option<PathBuf>,
     /// Write the JSON report here instead of standard output.
     #[arg(long)]
     pub out: Option<PathBuf>,
+}
+
+/// `eval --families`: the table, and a JSON report with `--out`.
+fn families_report(args: &Args, names: &[String]) -> anyhow::Result<()> {
+    use jointplan_app::families::{evaluate, table};
+    use jointplan_datasets::families::{families, family_named};
+    let chosen = if names.is_empty() {
+        families()
+    } else {
+        names
+            .iter()
+            .map(|n| {
+                family_named(n).with_context(|| {
+                    let known: Vec<&str> = families().iter().map(|f| f.name).collect();
+                    format!("unknown family {n:?}; families are {}", known.join(", "))
+                })
+            })
+            .collect::<anyhow::Result<Vec<_>>>()?
+    };
+    let config = match &args.config {
+        Some(path) => {
+            use jointplan_dataflows::config::ConfigFormat;
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("cannot read {}", path.display()))?;
+            jointplan_dataflows::Config::from_text(
+                &text,
+                ConfigFormat::of_path(path),
+                jointplan_dataflows::Config::default(),
+            )
+            .map_err(|e| anyhow::anyhow!("{e} (in {})", path.display()))?
+        }
+        None => jointplan_dataflows::Config::default(),
+    };
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let mut results = Vec::new();
+    for f in &chosen {
+        eprintln!("{}: {}", f.name, f.about);
+        results.push(evaluate(f, args.first_seed, args.seeds, &config, threads)?);
+    }
+    print!("{}", table(&results));
+    if let Some(path) = &args.out {
+        let json: Vec<serde_json::Value> = results
+            .iter()
+            .map(|r| {
+                serde_json::json!({
+                    "family": r.name,
+                    "frame_accuracy": r.frame_accuracy(),
+                    "edit_score": r.edit_score(),
+                    "steps_per_segment": r.steps_per_segment(),
+                    "recall": r.recall().iter().map(|(h, v)| (h.as_str(), *v)).collect::<BTreeMap<_, _>>(),
+                    "runs": r.runs.iter().map(|(c, s)| serde_json::json!({"seed": c.seed, "trial": c.trial, "scores": s})).collect::<Vec<_>>(),
+                })
+            })
+            .collect();
+        std::fs::write(path, serde_json::to_string_pretty(&json)? + "\n")
+            .with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    Ok(())
 }
 
 /// Dead reckoning on an MRCLAM dataset: the commands integrated from the first Vicon
@@ -118,6 +190,9 @@ fn mrclam_report(dir: &std::path::Path) -> anyhow::Result<serde_json::Value> {
 
 /// Runs `jointplan eval`.
 pub fn run(args: Args) -> anyhow::Result<()> {
+    if let Some(names) = &args.families {
+        return families_report(&args, names);
+    }
     let report = match (&args.mrclam, &args.plan, &args.truth) {
         (Some(dir), _, _) => serde_json::to_string_pretty(&mrclam_report(dir)?)?,
         (None, Some(plan_arg), Some(truth_arg)) => {

@@ -7,7 +7,9 @@ use std::time::Instant;
 
 use anyhow::Context;
 use clap::Args as ClapArgs;
-use jointplan_datasets::sim::{simulate, write_truth_csv, SimConfig, Simulation};
+use jointplan_datasets::sim::{
+    simulate, write_truth_csv, MapTransform, SearchPattern, SimConfig, Simulation, Variation,
+};
 
 /// How a fleet is laid out, for `--help`.
 const FLEET_HELP: &str = "\
@@ -35,6 +37,40 @@ pub struct SimArgs {
     /// Number of boxes (1–1000), one team and one band of the arena each.
     #[arg(long, default_value_t = 1)]
     pub boxes: usize,
+    /// Logging period in seconds (0.05–10; the trials log at 0.5 s, 2 Hz).
+    #[arg(long, default_value_t = 0.5, value_name = "S")]
+    pub tick: f64,
+    /// White noise on every logged position, standard deviation in metres.
+    #[arg(long, default_value_t = 0.0, value_name = "M")]
+    pub pose_jitter: f64,
+    /// White noise on every logged heading, standard deviation in radians.
+    #[arg(long, default_value_t = 0.0, value_name = "RAD")]
+    pub heading_jitter: f64,
+    /// Odometry drift: a scale error of this relative size (0.01 = 1 %) with heading
+    /// drift of a tenth of it in rad per metre driven. Without it, each robot draws a
+    /// scale error up to 1 % as in the trials.
+    #[arg(long, value_name = "FRACTION")]
+    pub drift: Option<f64>,
+    /// How the teleoperators search: coverage (the trials' habit), lawnmower, spiral
+    /// or random-walk.
+    #[arg(long, default_value = "coverage", value_parser = parse_pattern)]
+    pub search: SearchPattern,
+    /// Mirror the arena east-west (the destination west of the base).
+    #[arg(long)]
+    pub mirror: bool,
+    /// Turn the arena counter-clockwise about the origin by this many quarter turns.
+    #[arg(long, default_value_t = 0, value_name = "N")]
+    pub quarter_turns: u8,
+    /// Scale every length (arena, robots, box, sensor ranges) by this factor.
+    #[arg(long, default_value_t = 1.0, value_name = "X")]
+    pub scale: f64,
+}
+
+fn parse_pattern(s: &str) -> Result<SearchPattern, String> {
+    SearchPattern::from_name(s).ok_or_else(|| {
+        let names: Vec<&str> = SearchPattern::ALL.iter().map(|p| p.name()).collect();
+        format!("unknown search pattern {s:?} (one of {})", names.join(", "))
+    })
 }
 
 impl SimArgs {
@@ -45,6 +81,18 @@ impl SimArgs {
             seed: self.seed,
             robots: self.robots,
             boxes: self.boxes,
+            tick_ns: (self.tick * 1e9).round() as i64,
+            variation: Variation {
+                pose_jitter_m: self.pose_jitter,
+                heading_jitter_rad: self.heading_jitter,
+                drift: self.drift,
+                pattern: self.search,
+                map: MapTransform {
+                    mirror: self.mirror,
+                    quarter_turns: self.quarter_turns,
+                    scale: self.scale,
+                },
+            },
             ..SimConfig::default()
         }
     }

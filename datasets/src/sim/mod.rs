@@ -87,9 +87,11 @@ mod robot;
 mod scenario;
 mod sensors;
 mod truth;
+mod variation;
 mod world;
 
 pub use truth::{read_truth_csv, write_truth_csv, TruthRow, TRUTH_CSV_HEADER};
+pub use variation::{MapTransform, SearchPattern, Variation};
 
 use crate::rng::mix;
 use engine::{BoxMove, Engine, Frame, Knobs};
@@ -183,6 +185,18 @@ pub enum SimError {
         /// The cap.
         max_ticks: usize,
     },
+    /// A variation knob is out of range.
+    #[error("{knob} {value} is outside {lo} ..= {hi}")]
+    Variation {
+        /// The knob.
+        knob: &'static str,
+        /// The value asked for.
+        value: f64,
+        /// Smallest value allowed.
+        lo: f64,
+        /// Largest value allowed.
+        hi: f64,
+    },
     /// A truth CSV file does not start with the expected header.
     #[error("truth CSV header is {found:?}, expected \"robot,t_ns,action,group\"")]
     CsvHeader {
@@ -216,7 +230,7 @@ pub enum SimError {
 pub type Result<T> = std::result::Result<T, SimError>;
 
 /// What to simulate.
-#[derive(Clone, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct SimConfig {
     /// One of the four recorded trials (1..=4), fixing the number of observations
     /// per robot to [`TRIAL_OBSERVATIONS`]; `None` ends the run shortly after all
@@ -232,6 +246,8 @@ pub struct SimConfig {
     pub tick_ns: i64,
     /// Time stamp of the first observation, ns since the Unix epoch.
     pub start_ns: i64,
+    /// How the run differs from the recorded trials (none by default).
+    pub variation: Variation,
 }
 
 impl Default for SimConfig {
@@ -243,6 +259,7 @@ impl Default for SimConfig {
             boxes: 1,
             tick_ns: DEFAULT_TICK_NS,
             start_ns: DEFAULT_START_NS,
+            variation: Variation::default(),
         }
     }
 }
@@ -293,6 +310,23 @@ impl SimConfig {
             return Err(SimError::BadTick {
                 tick_ns: self.tick_ns,
             });
+        }
+        let v = &self.variation;
+        let knobs = [
+            ("pose jitter", v.pose_jitter_m, 0.0..=0.5),
+            ("heading jitter", v.heading_jitter_rad, 0.0..=0.5),
+            ("drift", v.drift.unwrap_or(0.0), 0.0..=0.2),
+            ("map scale", v.map.scale, 0.1..=10.0),
+        ];
+        for (knob, value, range) in knobs {
+            if !range.contains(&value) {
+                return Err(SimError::Variation {
+                    knob,
+                    value,
+                    lo: *range.start(),
+                    hi: *range.end(),
+                });
+            }
         }
         Ok(())
     }
@@ -373,6 +407,8 @@ fn motion(cfg: &SimConfig) -> Result<Motion> {
             .copied()
             .unwrap_or(FREE_SPEED),
         tuned: target.is_some(),
+        pattern: cfg.variation.pattern,
+        drift: cfg.variation.drift,
     };
     let max_ticks = (MAX_DURATION_S / (cfg.tick_ns as f64 * 1e-9)).ceil() as usize;
     let mut placement_error = None;
@@ -456,10 +492,23 @@ fn assemble(cfg: &SimConfig, scen: &Scenario, frames: &[Frame]) -> Result<Simula
     let ids: Vec<String> = scen.robots.iter().map(|r| r.id.clone()).collect();
     let mut order: Vec<usize> = (0..ids.len()).collect();
     order.sort_by(|&a, &b| ids[a].cmp(&ids[b]));
+    let mut observations = sensors::render(scen, frames, &times_ns, &order);
+    let mut task = scen.world.task.clone();
+    let index: std::collections::HashMap<&str, usize> = ids
+        .iter()
+        .enumerate()
+        .map(|(i, id)| (id.as_str(), i))
+        .collect();
+    cfg.variation.apply(
+        scen.seed,
+        &mut observations,
+        |robot| index.get(robot).copied().unwrap_or(0),
+        &mut task,
+    );
     Ok(Simulation {
-        observations: sensors::render(scen, frames, &times_ns, &order),
+        observations,
         truth: truth::truth_rows(&ids, frames, &times_ns, &order),
-        task: scen.world.task.clone(),
+        task,
     })
 }
 

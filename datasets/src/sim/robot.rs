@@ -71,6 +71,18 @@ impl OdoParams {
             omega_sd: 0.004,
         }
     }
+
+    /// An error model with scale errors of size `drift` (signs drawn) and heading
+    /// drift of `0.1 · drift` rad per metre.
+    pub(crate) fn drifting(drift: f64, rng: &mut Rng) -> Self {
+        Self {
+            v_scale: rng.sign() * drift,
+            omega_scale: rng.sign() * drift,
+            drift_per_m: rng.sign() * 0.1 * drift,
+            v_sd: 0.003,
+            omega_sd: 0.004,
+        }
+    }
 }
 
 /// The physical robot: true pose, odometry estimate, command in force.

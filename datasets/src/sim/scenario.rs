@@ -11,6 +11,7 @@
 //! search's length, and so the trial's length, is controlled (see `fit`).
 
 use super::robot::OdoParams;
+use super::variation::SearchPattern;
 use super::world::{
     add_scaled, band_centre_y, dist, dot, point_segment_distance, sub, World, LANE_OFFSET_M, P2,
 };
@@ -287,6 +288,137 @@ fn random_walk(
     path
 }
 
+/// The waypoints of `pattern` over the robot's half (`side`), visited in order, repeated
+/// (reversed every other pass) up to the walk's length; consecutive targets are joined
+/// by the shortest chain of clear legs, and unreachable ones are skipped.
+fn patterned_walk(
+    pattern: SearchPattern,
+    cells: &[P2],
+    free: &[bool],
+    start: usize,
+    side: f64,
+    boxes: &[P2],
+    rng: &mut Rng,
+) -> Vec<P2> {
+    // Rows of the robot's half, outermost first, as grid offsets from the centre line.
+    let rows: Vec<i32> = (0..=CELL_HALF_ROWS)
+        .rev()
+        .map(|k| if side > 0.0 { k } else { -k })
+        .collect();
+    let order: Vec<usize> = match pattern {
+        SearchPattern::Lawnmower => (0..CELL_COLS)
+            .flat_map(|i| {
+                let mut col: Vec<usize> = rows.iter().map(|&j| cell_index(i, j)).collect();
+                if i % 2 == 1 {
+                    col.reverse();
+                }
+                col
+            })
+            .collect(),
+        SearchPattern::Spiral => {
+            // Rectangle spiral over (column, row rank), from the outer corner inwards.
+            let (w, h) = (CELL_COLS as i32, rows.len() as i32);
+            let (mut x0, mut y0, mut x1, mut y1) = (0, 0, w - 1, h - 1);
+            let mut out = Vec::new();
+            while x0 <= x1 && y0 <= y1 {
+                out.extend((x0..=x1).map(|x| (x, y0)));
+                out.extend((y0 + 1..=y1).map(|y| (x1, y)));
+                if y0 < y1 {
+                    out.extend((x0..x1).rev().map(|x| (x, y1)));
+                }
+                if x0 < x1 {
+                    out.extend((y0 + 1..y1).rev().map(|y| (x0, y)));
+                }
+                (x0, y0, x1, y1) = (x0 + 1, y0 + 1, x1 - 1, y1 - 1);
+            }
+            out.into_iter()
+                .map(|(x, y)| cell_index(x as usize, rows[y as usize]))
+                .collect()
+        }
+        SearchPattern::RandomWalk | SearchPattern::Coverage => Vec::new(),
+    };
+    let clear = |a: usize, b: usize| free[b] && leg_clear_of_boxes(cells[a], cells[b], boxes);
+    let mut path = vec![cells[start]];
+    let mut cur = start;
+    let mut len = 0.0;
+    let go = |path: &mut Vec<P2>, cur: &mut usize, to: usize, len: &mut f64| {
+        *len += dist(cells[*cur], cells[to]);
+        path.push(cells[to]);
+        *cur = to;
+    };
+    if order.is_empty() {
+        // Random walk: any clear neighbour, not straight back unless there is no other.
+        let mut prev = usize::MAX;
+        while len < WALK_LEN_M && path.len() < 10_000 {
+            let options: Vec<usize> = neighbours(cur).filter(|&nb| clear(cur, nb)).collect();
+            let fresh: Vec<usize> = options.iter().copied().filter(|&nb| nb != prev).collect();
+            let pick = if fresh.is_empty() { &options } else { &fresh };
+            if pick.is_empty() {
+                break;
+            }
+            let nb = pick[rng.below(pick.len() as u64) as usize];
+            prev = cur;
+            go(&mut path, &mut cur, nb, &mut len);
+        }
+        return path;
+    }
+    let mut pass = 0usize;
+    while len < WALK_LEN_M && path.len() < 10_000 {
+        let before = len;
+        let targets: Vec<usize> = if pass % 2 == 0 {
+            order.clone()
+        } else {
+            order.iter().rev().copied().collect()
+        };
+        for t in targets {
+            if t == cur || !free[t] {
+                continue;
+            }
+            if let Some(chain) = shortest_chain(cells, cur, t, &clear) {
+                for c in chain {
+                    go(&mut path, &mut cur, c, &mut len);
+                }
+            }
+        }
+        pass += 1;
+        if len <= before {
+            break;
+        }
+    }
+    path
+}
+
+/// The cells after `from` on a shortest chain of clear legs to `to` (breadth first).
+fn shortest_chain(
+    cells: &[P2],
+    from: usize,
+    to: usize,
+    clear: &impl Fn(usize, usize) -> bool,
+) -> Option<Vec<usize>> {
+    let mut parent = vec![usize::MAX; cells.len()];
+    parent[from] = from;
+    let mut queue = std::collections::VecDeque::from([from]);
+    while let Some(c) = queue.pop_front() {
+        if c == to {
+            let mut chain = vec![to];
+            let mut k = to;
+            while parent[k] != from {
+                k = parent[k];
+                chain.push(k);
+            }
+            chain.reverse();
+            return Some(chain);
+        }
+        for nb in neighbours(c) {
+            if parent[nb] == usize::MAX && clear(c, nb) {
+                parent[nb] = c;
+                queue.push_back(nb);
+            }
+        }
+    }
+    None
+}
+
 /// The first `len_m` metres of a polyline, ending with the interpolated point.
 pub(crate) fn polyline_prefix(path: &[P2], len_m: f64) -> Vec<P2> {
     let mut out = Vec::new();
@@ -322,6 +454,10 @@ pub(crate) struct Shape {
     pub base_speed: f64,
     /// Whether the run is tuned to an exact length (then band 0 gets no search offset).
     pub tuned: bool,
+    /// How teleoperators search.
+    pub pattern: SearchPattern,
+    /// Odometry scale error of this size, if set (else the trials' random one).
+    pub drift: Option<f64>,
 }
 
 impl Scenario {
@@ -429,9 +565,14 @@ impl Scenario {
                 } else {
                     2.0
                 };
-                let walk = random_walk(
-                    &cells, &free, start_cell, side, stray_cost, yc, &box_xy, &mut wrng,
-                );
+                let walk = match shape.pattern {
+                    SearchPattern::Coverage => random_walk(
+                        &cells, &free, start_cell, side, stray_cost, yc, &box_xy, &mut wrng,
+                    ),
+                    pattern => {
+                        patterned_walk(pattern, &cells, &free, start_cell, side, &box_xy, &mut wrng)
+                    }
+                };
                 let mut trng = Rng::stream(seed, stream_id(STREAM_TELEOP, i));
                 let v_search = shape.base_speed * trng.uniform(0.92, 1.08);
                 robots[i] = Some(RobotPlan {
@@ -449,7 +590,10 @@ impl Scenario {
                     omega_max: trng.uniform(0.7, 0.9),
                     dock_factor: trng.uniform(0.96, 1.04),
                     v_creep: trng.uniform(0.03, 0.05),
-                    odo: OdoParams::random(&mut trng),
+                    odo: match shape.drift {
+                        None => OdoParams::random(&mut trng),
+                        Some(d) => OdoParams::drifting(d, &mut trng),
+                    },
                 });
             }
         }
@@ -517,6 +661,8 @@ mod tests {
             tick_ns: 500_000_000,
             base_speed: 0.36,
             tuned: false,
+            pattern: SearchPattern::Coverage,
+            drift: None,
         }
     }
 

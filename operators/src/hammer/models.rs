@@ -12,19 +12,24 @@
 //! | Search | no object to approach or push is remembered, and the task is not yet done | unexplored space ahead: centroid of unexplored cells of the search area in a forward cone (nearest unexplored cell when the cone holds none) | follow a clamped cubic spline at search speed |
 //! | Approach | an object of an approach kind is remembered, farther than `approach_stop_m` | for boxes the push position behind the box (opposite the destination), else the object | spline at approach speed, arriving facing the object |
 //! | Push | a pushable object is remembered within `push_max_distance_m`, in front within `push_max_bearing_rad` | the destination area | spline at push speed |
-//! | Dock | no pushable object within push distance, and the task is done (with `dock_after_delivery`) | the base centre; within `dock_radius_m` of the base area (of its centre without a task map) the model stops: docked | spline at dock speed |
+//! | Dock | no pushable object within push distance, and the task is done or the robot's search is over (with `dock_after_delivery`) | the base centre; within `dock_radius_m` of the base area (of its centre without a task map) the model stops: docked | spline at dock speed |
 //!
 //! "The task is done" is the robot's own long-term knowledge: it has had a pushable
-//! object in view inside the destination area. Without a task map it is never done,
-//! Search is always allowed, and Dock targets the robot's first pose.
+//! object in view inside the destination area, or within `drift_margin_per_m` times its
+//! path length of it (its estimate of the object drifts with its odometry). "Its
+//! search is over" is the robot having been in the search area and now being outside it
+//! and the destination: a searcher who never pushed, going home. Without a task map
+//! neither holds, Search is always allowed, and Dock targets the robot's first pose.
 //!
-//! Coherence (all thresholds are [`HammerParams`] fields):
+//! Coherence (all thresholds are [`HammerParams`] fields; `dt` is the baseline, at least
+//! `min_baseline_s`, and σ the robot's measured pose noise):
 //! - a prediction that the robot stays put is coherent when the observed displacement
-//!   is below `idle_max_speed · dt` and the heading change below `idle_max_turn · dt`;
+//!   is below `max(idle_max_speed · dt, noise_sigmas · σ)` and the heading change below
+//!   `max(idle_max_turn · dt, noise_sigmas · σ_θ)`;
 //! - a prediction of a turn on the spot is coherent when the robot barely moves and turns
 //!   the same way by at least half the predicted angle;
 //! - a prediction of travel is coherent when the robot moves at least
-//!   `move_min_speed · dt`, the observed displacement points within `direction_tol_rad`
+//!   `max(move_min_speed · dt, noise_sigmas · σ)`, the observed displacement points within `direction_tol_rad`
 //!   of the predicted one, and the observed heading is within `heading_tol_rad` of the
 //!   predicted heading. Speed magnitude is not compared: teleoperators drive at
 //!   varying speeds, and the models are about where the robot goes.
@@ -83,9 +88,19 @@ pub struct HammerParams {
     pub search_cone_rad: f64,
     /// How far ahead Search looks for unexplored space, m.
     pub search_horizon_m: f64,
-    /// Search only before, and Dock only after, the robot has seen a pushable object in
-    /// the destination area (needs a task map).
+    /// Search only before the robot has seen a pushable object in the destination
+    /// area, and Dock only after that or once it has left the search area it searched
+    /// (needs a task map).
     pub dock_after_delivery: bool,
+    /// Coherence compares a tick's prediction with the first pose at least this long
+    /// after it, s: one tick at the trials' 2 Hz, several at higher rates.
+    pub min_baseline_s: f64,
+    /// Displacements and turns below this many standard deviations of the robot's
+    /// measured pose noise count as standing still.
+    pub noise_sigmas: f64,
+    /// Odometry drift allowed per metre driven, m/m: a robot's estimates of where the
+    /// destination and the base are may be off by this times its path length.
+    pub drift_margin_per_m: f64,
 }
 
 impl Default for HammerParams {
@@ -112,6 +127,9 @@ impl Default for HammerParams {
             search_cone_rad: 1.05,
             search_horizon_m: 8.0,
             dock_after_delivery: true,
+            min_baseline_s: 0.45,
+            noise_sigmas: 3.0,
+            drift_margin_per_m: 0.02,
         }
     }
 }
@@ -249,6 +267,21 @@ pub struct State<'a> {
     pub home: Pose2,
     /// Whether the robot has seen a pushable object inside the destination area.
     pub delivered: bool,
+    /// Whether the robot has been inside the search area and is now outside it and
+    /// the destination: its search is over.
+    pub returned: bool,
+    /// How far off the robot's estimates of fixed places may be after the path it has
+    /// driven (odometry drift), m.
+    pub drift_margin_m: f64,
+}
+
+/// The measured noise of a displacement between two ticks of one robot.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Noise {
+    /// Standard deviation of each coordinate of the displacement, m.
+    pub position_m: f64,
+    /// Standard deviation of the heading change, rad.
+    pub heading_rad: f64,
 }
 
 fn nearest<'a>(state: &State<'a>, kinds: &[ObjectKind]) -> Option<&'a Percept> {
@@ -452,8 +485,9 @@ impl HammerParams {
                 Some(self.drive_to(state, target, arrive, v_push))
             }
             Hypothesis::Dock => {
+                let done = state.delivered || state.returned;
                 if self.object_to_push(state).is_some()
-                    || (self.dock_after_delivery && state.task.is_some() && !state.delivered)
+                    || (self.dock_after_delivery && state.task.is_some() && !done)
                 {
                     return None;
                 }
@@ -463,7 +497,8 @@ impl HammerParams {
                 };
                 let d = (base.0 - state.pose.x).hypot(base.1 - state.pose.y);
                 let inside = state.task.is_some_and(|t| {
-                    t.base.distance(state.pose.x, state.pose.y) <= self.dock_radius_m
+                    t.base.distance(state.pose.x, state.pose.y)
+                        <= self.dock_radius_m + state.drift_margin_m
                 });
                 if inside || d <= self.dock_radius_m {
                     return Some(Command::default());
@@ -474,16 +509,27 @@ impl HammerParams {
         }
     }
 
-    /// Whether a robot's percepts show a pushable object delivered to the destination.
-    pub fn sees_delivery(&self, percepts: &[Percept], task: Option<&TaskMap>) -> bool {
+    /// Whether a robot's percepts show a pushable object delivered to the destination,
+    /// allowing the robot's estimate to be `margin_m` off (odometry drift).
+    pub fn sees_delivery(
+        &self,
+        percepts: &[Percept],
+        task: Option<&TaskMap>,
+        margin_m: f64,
+    ) -> bool {
         let Some(task) = task else { return false };
         percepts.iter().any(|p| {
-            p.in_view && self.push_kinds.contains(&p.kind) && task.destination.contains(p.x, p.y)
+            p.in_view
+                && self.push_kinds.contains(&p.kind)
+                && task.destination.distance(p.x, p.y) <= margin_m
         })
     }
 
-    /// Binary coherence of a command's forward prediction with the observed next pose.
-    pub fn coherent(&self, now: Pose2, cmd: Command, next: Pose2, dt_s: f64) -> bool {
+    /// Binary coherence of a command's forward prediction with the pose observed
+    /// `dt_s` later. Displacements within `noise_sigmas` standard deviations of the
+    /// measured `noise` are not told apart from standing still (a 2-D displacement of
+    /// pure noise exceeds 3 σ one time in 90).
+    pub fn coherent(&self, now: Pose2, cmd: Command, next: Pose2, dt_s: f64, noise: Noise) -> bool {
         if dt_s <= 0.0 {
             return false;
         }
@@ -493,15 +539,18 @@ impl HammerParams {
         let obs_turn = wrap_angle(next.theta - now.theta);
         let pred_d = (predicted.x - now.x, predicted.y - now.y);
         let pred_dist = pred_d.0.hypot(pred_d.1);
-        let still = obs_dist < self.idle_max_speed * dt_s;
+        let still_m = (self.idle_max_speed * dt_s).max(self.noise_sigmas * noise.position_m);
+        let move_m = (self.move_min_speed * dt_s).max(self.noise_sigmas * noise.position_m);
+        let turn_rad = (self.idle_max_turn * dt_s).max(self.noise_sigmas * noise.heading_rad);
+        let still = obs_dist < still_m;
         if pred_dist < 1e-6 {
             let pred_turn = cmd.omega * dt_s;
-            if pred_turn.abs() < self.idle_max_turn * dt_s {
-                return still && obs_turn.abs() < self.idle_max_turn * dt_s;
+            if pred_turn.abs() < turn_rad {
+                return still && obs_turn.abs() < turn_rad;
             }
             return still && obs_turn * pred_turn > 0.0 && obs_turn.abs() >= 0.5 * pred_turn.abs();
         }
-        if obs_dist < self.move_min_speed * dt_s {
+        if obs_dist < move_m {
             return false;
         }
         let angle = wrap_angle(obs_d.1.atan2(obs_d.0) - pred_d.1.atan2(pred_d.0));
@@ -586,8 +635,8 @@ mod tests {
         let p = HammerParams::default();
         let now = Pose2::new(1.0, 1.0, 0.0);
         let cmd = Command::default();
-        assert!(p.coherent(now, cmd, now, 0.5));
-        assert!(!p.coherent(now, cmd, step(now, 0.3, 0.0), 0.5));
+        assert!(p.coherent(now, cmd, now, 0.5, Noise::default()));
+        assert!(!p.coherent(now, cmd, step(now, 0.3, 0.0), 0.5, Noise::default()));
     }
 
     #[test]
@@ -605,14 +654,16 @@ mod tests {
             explored: &grid,
             home,
             delivered: false,
+            returned: false,
+            drift_margin_m: 0.0,
         };
         let cmd = p.inverse(Hypothesis::Search, &s).unwrap();
-        assert!(p.coherent(now, cmd, step(now, 0.4, 0.0), 0.5));
+        assert!(p.coherent(now, cmd, step(now, 0.4, 0.0), 0.5, Noise::default()));
         // Driving back towards the base is not searching.
         let back = Pose2::new(6.0, 5.0, std::f64::consts::PI);
         let s = State { pose: back, ..s };
         let cmd = p.inverse(Hypothesis::Search, &s).unwrap();
-        assert!(!p.coherent(back, cmd, step(back, 0.4, 0.0), 0.5));
+        assert!(!p.coherent(back, cmd, step(back, 0.4, 0.0), 0.5, Noise::default()));
         // ... but it is docking, once the box was delivered.
         assert!(p.inverse(Hypothesis::Dock, &s).is_none());
         let s = State {
@@ -621,7 +672,7 @@ mod tests {
         };
         assert!(p.inverse(Hypothesis::Search, &s).is_none());
         let cmd = p.inverse(Hypothesis::Dock, &s).unwrap();
-        assert!(p.coherent(back, cmd, step(back, 0.4, -0.1), 0.5));
+        assert!(p.coherent(back, cmd, step(back, 0.4, -0.1), 0.5, Noise::default()));
     }
 
     #[test]
@@ -637,6 +688,8 @@ mod tests {
             explored: &grid,
             home: Pose2::default(),
             delivered: false,
+            returned: false,
+            drift_margin_m: 0.0,
         };
         assert!(p.inverse(Hypothesis::Search, &s).is_none());
         // Approach heads for the box (behind it, opposite the destination).
@@ -661,11 +714,13 @@ mod tests {
             explored: &grid,
             home: now,
             delivered: false,
+            returned: false,
+            drift_margin_m: 0.0,
         };
         let cmd = p.inverse(Hypothesis::Push, &s).unwrap();
-        assert!(p.coherent(now, cmd, step(now, 0.25, 0.0), 0.5));
+        assert!(p.coherent(now, cmd, step(now, 0.25, 0.0), 0.5, Noise::default()));
         assert!(
-            !p.coherent(now, cmd, now, 0.5),
+            !p.coherent(now, cmd, now, 0.5, Noise::default()),
             "standing still is not pushing"
         );
         // Close to a box, Dock's precondition fails; Approach stops.

@@ -191,6 +191,9 @@ impl Config {
         c.positive("hammer.explore_range_m", h.explore_range_m);
         c.angle("hammer.search_cone_rad", h.search_cone_rad);
         c.positive("hammer.search_horizon_m", h.search_horizon_m);
+        c.non_negative("hammer.min_baseline_s", h.min_baseline_s);
+        c.non_negative("hammer.noise_sigmas", h.noise_sigmas);
+        c.non_negative("hammer.drift_margin_per_m", h.drift_margin_per_m);
 
         // Upper bounds keep a typo from sizing an allocation or a loop beyond any use:
         // each is at least a hundred times the default.
@@ -212,6 +215,9 @@ impl Config {
             );
         }
         c.within("segment.n_t", s.n_t, 2, 10_000);
+        c.non_negative("segment.behaviour_window_s", s.behaviour_window_s);
+        c.non_negative("segment.min_step_s", s.min_step_s);
+        c.non_negative("segment.min_phase_s", s.min_phase_s);
         if let Some(r) = s.interaction_radius_m {
             c.positive("segment.interaction_radius_m", r);
         }

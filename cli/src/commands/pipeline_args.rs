@@ -282,8 +282,6 @@ mod tests {
             "hammer.push_kinds",
             "hammer.dock_after_delivery",
             "segment.refine_by_behaviour",
-            "segment.behaviour_window_ticks",
-            "segment.min_step_ticks",
             "segment.object_entities",
             "segment.spectral.mode",
             "segment.spectral.seed",

@@ -16,7 +16,11 @@
 //! tell displacements apart below `noise_sigmas` times that noise (see
 //! [`HammerParams::coherent`]). A robot's path length scales the margin its estimates
 //! of the destination and the base are allowed for odometry drift
-//! (`drift_margin_per_m`). See [`models`] for each model's preconditions, target and
+//! (`drift_margin_per_m`). When the object in push position is in view at both ends of
+//! the baseline, Push is coherent only if it moved with the robot (`push_follow`) and
+//! Approach only if it did not: driving up to a box is not pushing it. A robot knows where a box it saw is for `approach_memory_s`
+//! (longer than short memory), so that Approach holds while it drives round the box
+//! out of view. See [`models`] for each model's preconditions, target and
 //! coherence test.
 //!
 //! # Examples
@@ -41,7 +45,7 @@ pub mod spline;
 use std::collections::hash_map::Entry;
 use std::collections::{HashMap, VecDeque};
 
-use jointplan_schemas::{Coherence, Command, Hypothesis, Pose2, PoseRecord, TaskMap};
+use jointplan_schemas::{Coherence, Command, Hypothesis, Percept, Pose2, PoseRecord, TaskMap};
 
 pub use models::{ExploredGrid, HammerParams, Noise, State};
 
@@ -108,6 +112,8 @@ struct Pending {
     t_ns: i64,
     pose: Pose2,
     commands: [Option<Command>; 5],
+    /// The object Push would push, when it is in view: its id and position.
+    pushed: Option<(String, f64, f64)>,
 }
 
 #[derive(Debug)]
@@ -124,6 +130,10 @@ struct RobotHammer {
     /// Path length so far (between anchor poses `PATH_STEP_M` apart), and the anchor.
     travelled_m: f64,
     anchor: Pose2,
+    /// The last sighting of each object of an approach kind.
+    sightings: Vec<Percept>,
+    /// Those seen within `approach_memory_s`, while the task is not done.
+    known: Vec<Percept>,
 }
 
 /// The HAMMER operator state: per robot, the ticks waiting for their comparison pose,
@@ -185,6 +195,8 @@ impl Hammer {
                 searched: false,
                 travelled_m: 0.0,
                 anchor: pose,
+                sightings: Vec::new(),
+                known: Vec::new(),
             }),
         };
         robot
@@ -193,6 +205,26 @@ impl Hammer {
         let margin_m = params.drift_margin_per_m * robot.travelled_m;
         robot.delivered |= params.sees_delivery(&now.percepts, task, margin_m);
         robot.searched |= task.is_some_and(|t| t.search.contains(pose.x, pose.y));
+        for p in now.percepts.iter().filter(|p| p.in_view) {
+            if !params.approach_kinds.contains(&p.kind) {
+                continue;
+            }
+            match robot.sightings.iter_mut().find(|s| s.object_id == p.object_id) {
+                Some(s) => *s = p.clone(),
+                None => robot.sightings.push(p.clone()),
+            }
+        }
+        let memory_ns = (params.approach_memory_s * 1e9) as i64;
+        robot.known.clear();
+        if !robot.delivered {
+            robot.known.extend(
+                robot
+                    .sightings
+                    .iter()
+                    .filter(|s| t_ns - s.last_seen_ns <= memory_ns)
+                    .cloned(),
+            );
+        }
 
         // The pending ticks whose baseline this tick completes.
         let baseline_ns = (params.min_baseline_s * 1e9) as i64;
@@ -202,12 +234,20 @@ impl Hammer {
                 break;
             }
             let dt_s = (t_ns - p.t_ns) as f64 * 1e-9;
+            let followed = params.box_followed(p.pose, p.pushed.as_ref(), pose, &now.percepts);
             for (h, cmd) in Hypothesis::ALL.into_iter().zip(p.commands) {
+                let consistent = match h {
+                    Hypothesis::Push => followed != Some(false),
+                    Hypothesis::Approach => followed != Some(true),
+                    _ => true,
+                };
+                let coherent = consistent
+                    && cmd.is_some_and(|c| params.coherent(p.pose, c, pose, dt_s, noise));
                 out.push(Coherence {
                     robot: now.pose.robot.clone(),
                     t_ns: p.t_ns,
                     hypothesis: h,
-                    coherent: cmd.is_some_and(|c| params.coherent(p.pose, c, pose, dt_s, noise)),
+                    coherent,
                 });
             }
             robot.pending.pop_front();
@@ -216,6 +256,7 @@ impl Hammer {
         let state = State {
             pose,
             percepts: &now.percepts,
+            known: &robot.known,
             task,
             explored: &robot.explored,
             home: robot.home,
@@ -227,10 +268,15 @@ impl Hammer {
             drift_margin_m: margin_m,
         };
         let commands = Hypothesis::ALL.map(|h| params.inverse(h, &state));
+        let pushed = params
+            .object_to_push(&state)
+            .filter(|p| p.in_view)
+            .map(|p| (p.object_id.clone(), p.x, p.y));
         robot.pending.push_back(Pending {
             t_ns,
             pose,
             commands,
+            pushed,
         });
     }
 }
@@ -245,5 +291,177 @@ impl Step for Hammer {
 
     fn sort(records: &mut [Perceived]) {
         records.sort_by(|a, b| (a.pose.t_ns, &a.pose.robot).cmp(&(b.pose.t_ns, &b.pose.robot)));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use jointplan_schemas::rng::SplitMix64;
+    use jointplan_schemas::{Area, ObjectKind};
+
+    fn area(name: &str, x0: f64, y0: f64, x1: f64, y1: f64) -> Area {
+        Area {
+            name: name.into(),
+            x_min: x0,
+            y_min: y0,
+            x_max: x1,
+            y_max: y1,
+        }
+    }
+
+    /// Base west, search area in the middle, destination east.
+    fn task() -> TaskMap {
+        TaskMap {
+            base: area("base", 0.0, 0.0, 3.0, 10.0),
+            search: area("search", 7.0, 0.0, 14.0, 10.0),
+            destination: area("destination", 16.0, 0.0, 20.0, 10.0),
+            bounds: area("bounds", 0.0, 0.0, 20.0, 10.0),
+        }
+    }
+
+    fn tick(t_ns: i64, pose: Pose2, v: f64, percepts: Vec<Percept>) -> Perceived {
+        Perceived {
+            pose: PoseRecord {
+                robot: "r1".into(),
+                t_ns,
+                x: pose.x,
+                y: pose.y,
+                theta: pose.theta,
+                v,
+                omega: 0.0,
+            },
+            percepts,
+        }
+    }
+
+    fn seen(t_ns: i64, x: f64, y: f64, in_view: bool) -> Percept {
+        Percept {
+            robot: "r1".into(),
+            t_ns,
+            object_id: "box1".into(),
+            kind: ObjectKind::Box,
+            x,
+            y,
+            last_seen_ns: t_ns,
+            in_view,
+        }
+    }
+
+    /// The fraction of coherences of `h` that are coherent.
+    fn share(out: &[Coherence], h: Hypothesis) -> f64 {
+        let of: Vec<&Coherence> = out.iter().filter(|c| c.hypothesis == h).collect();
+        of.iter().filter(|c| c.coherent).count() as f64 / of.len().max(1) as f64
+    }
+
+    /// Failure mode: 1 cm of pose jitter at 10 Hz made a robot that waits, commanded
+    /// to stand still, look like it pushes. Over a baseline of 0.5 s and with the
+    /// noise floor measured from its still ticks, it is Idle.
+    #[test]
+    fn a_still_robot_with_pose_jitter_at_10_hz_is_idle() {
+        let mut rng = SplitMix64::new(3);
+        let mut gauss = || {
+            // Box–Muller from two uniforms.
+            let (u, v) = (rng.next_f64().max(1e-12), rng.next_f64());
+            (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+        };
+        let mut hammer = Hammer::new(HammerParams::default(), Some(task()));
+        let mut out = Vec::new();
+        for k in 0..400 {
+            let pose = Pose2::new(10.0 + 0.01 * gauss(), 5.0 + 0.01 * gauss(), 0.01 * gauss());
+            // A box in push position, seen every tick, that does not move.
+            let b = seen(k * 100_000_000, 10.6 + 0.01 * gauss(), 5.0, true);
+            hammer.observe(tick(k * 100_000_000, pose, 0.0, vec![b]), &mut out);
+        }
+        // Skip the ticks before the noise estimate has its samples.
+        let late: Vec<Coherence> = out.into_iter().skip(5 * 50).collect();
+        assert!(share(&late, Hypothesis::Idle) > 0.95, "{}", share(&late, Hypothesis::Idle));
+        assert!(share(&late, Hypothesis::Push) < 0.02);
+        // The same robot without the noise floor: the jitter is read as motion.
+        let params = HammerParams {
+            noise_sigmas: 0.0,
+            ..HammerParams::default()
+        };
+        let p = Pose2::new(10.0, 5.0, 0.0);
+        let jittered = Pose2::new(10.02, 5.01, 0.0);
+        let noise = Noise {
+            position_m: 0.014,
+            heading_rad: 0.014,
+        };
+        let still = Command::default();
+        assert!(!params.coherent(p, still, jittered, 0.1, noise));
+        assert!(HammerParams::default().coherent(p, still, jittered, 0.5, noise));
+    }
+
+    /// Failure mode: a robot that searched and never pushed never docked. Once it has
+    /// left the search area it searched, its drive home is Dock.
+    #[test]
+    fn a_searcher_that_never_pushed_docks_on_its_way_home() {
+        let mut hammer = Hammer::new(HammerParams::default(), Some(task()));
+        let mut out = Vec::new();
+        let mut t = 0;
+        let west = std::f64::consts::PI;
+        // Into the search area, eastwards, then back west through the corridor.
+        for k in 0..40 {
+            let x = 4.0 + 0.2 * f64::from(k);
+            hammer.observe(tick(t, Pose2::new(x, 5.0, 0.0), 0.4, vec![]), &mut out);
+            t += 500_000_000;
+        }
+        out.clear();
+        // Until it reaches the base, where Dock expects it to stop.
+        for k in 0..14 {
+            let x = 6.9 - 0.2 * f64::from(k);
+            hammer.observe(tick(t, Pose2::new(x, 5.0, west), 0.4, vec![]), &mut out);
+            t += 500_000_000;
+        }
+        assert!(share(&out, Hypothesis::Dock) > 0.9, "{}", share(&out, Hypothesis::Dock));
+    }
+
+    /// Failure mode: driving round a box out of view read as Search, and the last
+    /// metre up to it as Push. The robot knows where the box is for
+    /// `approach_memory_s`, and a box that does not move is approached, not pushed.
+    #[test]
+    fn approach_holds_out_of_view_and_up_to_the_box() {
+        let mut hammer = Hammer::new(HammerParams::default(), Some(task()));
+        let mut out = Vec::new();
+        // The box at (10, 5) is seen once, from the south-west; the push position is
+        // west of it (the destination lies east).
+        let dt = 500_000_000;
+        hammer.observe(
+            tick(0, Pose2::new(8.0, 3.0, 0.0), 0.3, vec![seen(0, 10.0, 5.0, true)]),
+            &mut out,
+        );
+        // Ten seconds later, out of view and past short memory, it drives north-west of
+        // it towards the push position.
+        let mut t = 10_000_000_000;
+        for k in 0..8 {
+            let y = 3.2 + 0.15 * f64::from(k);
+            let pose = Pose2::new(8.6, y, std::f64::consts::FRAC_PI_2 - 0.3);
+            hammer.observe(tick(t, pose, 0.3, vec![]), &mut out);
+            t += dt;
+        }
+        let blind: Vec<Coherence> = out.drain(..).filter(|c| c.t_ns >= 10_000_000_000).collect();
+        assert_eq!(share(&blind, Hypothesis::Search), 0.0, "the box is known");
+        assert!(share(&blind, Hypothesis::Approach) > 0.5);
+        // The last metre: east up to the box, which is in view and stays put.
+        for k in 0..6 {
+            let x = 9.0 + 0.08 * f64::from(k);
+            let pose = Pose2::new(x, 5.0, 0.0);
+            hammer.observe(tick(t, pose, 0.16, vec![seen(t, 10.0, 5.0, true)]), &mut out);
+            t += dt;
+        }
+        assert_eq!(share(&out, Hypothesis::Push), 0.0, "the box did not move");
+        assert!(share(&out, Hypothesis::Approach) > 0.5);
+        out.clear();
+        // Pushing: the box moves with the robot.
+        for k in 0..10 {
+            let x = 9.5 + 0.12 * f64::from(k);
+            let pose = Pose2::new(x, 5.0, 0.0);
+            let b = seen(t, x + 0.6, 5.0, true);
+            hammer.observe(tick(t, pose, 0.24, vec![b]), &mut out);
+            t += dt;
+        }
+        assert!(share(&out, Hypothesis::Push) > 0.8);
+        assert_eq!(share(&out, Hypothesis::Approach), 0.0);
     }
 }

@@ -9,8 +9,8 @@
 //! | hypothesis | precondition | target | command |
 //! |---|---|---|---|
 //! | Idle | none | none | stop |
-//! | Search | no object to approach or push is remembered, and the task is not yet done | unexplored space ahead: centroid of unexplored cells of the search area in a forward cone (nearest unexplored cell when the cone holds none) | follow a clamped cubic spline at search speed |
-//! | Approach | an object of an approach kind is remembered, farther than `approach_stop_m` | for boxes the push position behind the box (opposite the destination), else the object | spline at approach speed, arriving facing the object |
+//! | Search | no object to approach or push is remembered or known, and the task is not yet done | unexplored space ahead: centroid of unexplored cells of the search area in a forward cone (nearest unexplored cell when the cone holds none) | follow a clamped cubic spline at search speed |
+//! | Approach | an object of an approach kind is remembered or known (seen within `approach_memory_s`), farther than `approach_stop_m` | for boxes the push position behind the box (opposite the destination), else the object | spline at approach speed, arriving facing the object |
 //! | Push | a pushable object is remembered within `push_max_distance_m`, in front within `push_max_bearing_rad` | the destination area | spline at push speed |
 //! | Dock | no pushable object within push distance, and the task is done or the robot's search is over (with `dock_after_delivery`) | the base centre; within `dock_radius_m` of the base area (of its centre without a task map) the model stops: docked | spline at dock speed |
 //!
@@ -101,6 +101,13 @@ pub struct HammerParams {
     /// Odometry drift allowed per metre driven, m/m: a robot's estimates of where the
     /// destination and the base are may be off by this times its path length.
     pub drift_margin_per_m: f64,
+    /// How long a robot keeps knowing where an object of an approach kind is after it
+    /// last saw it, s: while it drives round a box to its push position, the box is out
+    /// of view longer than short memory lasts. Until the task is done.
+    pub approach_memory_s: f64,
+    /// Push is coherent only if the pushed object, in view at both ends of the
+    /// baseline, moved at least this fraction of the robot's displacement with it.
+    pub push_follow: f64,
 }
 
 impl Default for HammerParams {
@@ -116,7 +123,7 @@ impl Default for HammerParams {
             cruise_speed: [0.4, 0.35, 0.25, 0.4],
             approach_kinds: vec![ObjectKind::Box],
             push_kinds: vec![ObjectKind::Box],
-            approach_stop_m: 0.9,
+            approach_stop_m: 0.45,
             approach_offset_m: 0.7,
             push_max_distance_m: 1.2,
             push_max_bearing_rad: 0.9,
@@ -130,6 +137,8 @@ impl Default for HammerParams {
             min_baseline_s: 0.45,
             noise_sigmas: 3.0,
             drift_margin_per_m: 0.02,
+            approach_memory_s: 30.0,
+            push_follow: 0.5,
         }
     }
 }
@@ -257,8 +266,11 @@ impl ExploredGrid {
 pub struct State<'a> {
     /// Current pose.
     pub pose: Pose2,
-    /// Remembered objects.
+    /// Remembered objects (short memory).
     pub percepts: &'a [Percept],
+    /// Objects of approach kinds the robot saw within `approach_memory_s` (its own
+    /// longer knowledge of where the box is); empty once the task is done.
+    pub known: &'a [Percept],
     /// A priori task knowledge, if any.
     pub task: Option<&'a TaskMap>,
     /// Where the robot has been.
@@ -285,8 +297,23 @@ pub struct Noise {
 }
 
 fn nearest<'a>(state: &State<'a>, kinds: &[ObjectKind]) -> Option<&'a Percept> {
-    state
-        .percepts
+    closest(state, state.percepts, kinds)
+}
+
+/// The nearest object of `kinds` in short memory or in the robot's longer knowledge.
+fn nearest_known<'a>(state: &State<'a>, kinds: &[ObjectKind]) -> Option<&'a Percept> {
+    let known = closest(state, state.known, kinds);
+    match (nearest(state, kinds), known) {
+        (Some(a), Some(b)) => {
+            let d = |p: &Percept| (p.x - state.pose.x).hypot(p.y - state.pose.y);
+            Some(if d(b) < d(a) { b } else { a })
+        }
+        (a, b) => a.or(b),
+    }
+}
+
+fn closest<'a>(state: &State<'a>, among: &'a [Percept], kinds: &[ObjectKind]) -> Option<&'a Percept> {
+    among
         .iter()
         .filter(|p| kinds.contains(&p.kind))
         .min_by(|a, b| {
@@ -313,7 +340,7 @@ impl HammerParams {
     }
 
     /// The pushable object in push position, if any.
-    fn object_to_push<'a>(&self, state: &State<'a>) -> Option<&'a Percept> {
+    pub fn object_to_push<'a>(&self, state: &State<'a>) -> Option<&'a Percept> {
         nearest(state, &self.push_kinds).filter(|p| {
             let d = (p.x - state.pose.x).hypot(p.y - state.pose.y);
             let bearing = wrap_angle(heading_to(state.pose, (p.x, p.y)) - state.pose.theta);
@@ -439,7 +466,7 @@ impl HammerParams {
             Hypothesis::Idle => Some(Command::default()),
             Hypothesis::Search => {
                 if (self.dock_after_delivery && state.task.is_some() && state.delivered)
-                    || nearest(state, &self.approach_kinds).is_some()
+                    || nearest_known(state, &self.approach_kinds).is_some()
                     || nearest(state, &self.push_kinds).is_some()
                 {
                     return None;
@@ -449,7 +476,7 @@ impl HammerParams {
                 Some(self.drive_to(state, target, arrive, v_search))
             }
             Hypothesis::Approach => {
-                let obj = nearest(state, &self.approach_kinds)?;
+                let obj = nearest_known(state, &self.approach_kinds)?;
                 let d = (obj.x - state.pose.x).hypot(obj.y - state.pose.y);
                 if d < self.approach_stop_m {
                     return None;
@@ -523,6 +550,25 @@ impl HammerParams {
                 && self.push_kinds.contains(&p.kind)
                 && task.destination.distance(p.x, p.y) <= margin_m
         })
+    }
+
+    /// Whether the object Push would push at the start of a baseline (`pushed`: id and
+    /// position, when in view) moved with the robot: at least `push_follow` times the
+    /// robot's displacement. `None` when nothing tells: no such object, or it is out of
+    /// view at the end. Push needs it to have moved, Approach (driving up to it) not.
+    pub fn box_followed(
+        &self,
+        from: Pose2,
+        pushed: Option<&(String, f64, f64)>,
+        to: Pose2,
+        percepts: &[Percept],
+    ) -> Option<bool> {
+        let (id, x0, y0) = pushed?;
+        let now = percepts
+            .iter()
+            .find(|p| p.in_view && &p.object_id == id)?;
+        let moved = (now.x - x0).hypot(now.y - y0);
+        Some(moved >= self.push_follow * (to.x - from.x).hypot(to.y - from.y))
     }
 
     /// Binary coherence of a command's forward prediction with the pose observed
@@ -650,6 +696,7 @@ mod tests {
         let s = State {
             pose: now,
             percepts: &[],
+            known: &[],
             task: Some(&t),
             explored: &grid,
             home,
@@ -684,6 +731,7 @@ mod tests {
         let s = State {
             pose: Pose2::new(12.0, 5.0, 0.0),
             percepts: &boxes,
+            known: &[],
             task: Some(&t),
             explored: &grid,
             home: Pose2::default(),
@@ -710,6 +758,7 @@ mod tests {
         let s = State {
             pose: now,
             percepts: &boxes,
+            known: &[],
             task: Some(&t),
             explored: &grid,
             home: now,
@@ -723,8 +772,15 @@ mod tests {
             !p.coherent(now, cmd, now, 0.5, Noise::default()),
             "standing still is not pushing"
         );
-        // Close to a box, Dock's precondition fails; Approach stops.
+        // Close to a box, Dock's precondition fails; Approach still drives up to it
+        // (whether the box moves tells the two apart), and stops at contact.
         assert!(p.inverse(Hypothesis::Dock, &s).is_none());
+        assert!(p.inverse(Hypothesis::Approach, &s).is_some());
+        let touching = [percept(ObjectKind::Box, 12.0, 8.4)];
+        let s = State {
+            percepts: &touching,
+            ..s
+        };
         assert!(p.inverse(Hypothesis::Approach, &s).is_none());
     }
 
@@ -734,5 +790,44 @@ mod tests {
         g.observe(Pose2::new(0.0, 0.0, 0.0), 0.8, 2.0);
         assert!(g.is_explored(1.5, 0.1));
         assert!(!g.is_explored(-1.5, 0.1));
+    }
+
+    /// Failure mode: with odometry drift a robot's estimate of the delivered box fell
+    /// outside the destination, and its drive home never became Dock. The estimate may
+    /// be off by `drift_margin_per_m` times the path driven.
+    #[test]
+    fn a_delivery_seen_through_drift_still_counts() {
+        let p = HammerParams::default();
+        let t = task();
+        // Destination x 10..14, y 12..14: the box estimate lies 0.8 m south of it.
+        let boxes = [percept(ObjectKind::Box, 12.0, 11.2)];
+        assert!(!p.sees_delivery(&boxes, Some(&t), 0.0));
+        // After 60 m of driving, 2 % drift allows 1.2 m.
+        assert!(p.sees_delivery(&boxes, Some(&t), p.drift_margin_per_m * 60.0));
+        // A box in the middle of the search area is not delivered, whatever the path.
+        let elsewhere = [percept(ObjectKind::Box, 15.0, 5.0)];
+        assert!(!p.sees_delivery(&elsewhere, Some(&t), p.drift_margin_per_m * 60.0));
+    }
+
+    /// A searcher whose search is over may dock without having delivered anything.
+    #[test]
+    fn dock_needs_delivery_or_a_finished_search() {
+        let p = HammerParams::default();
+        let t = task();
+        let grid = ExploredGrid::new(p.grid_cell_m);
+        let s = State {
+            pose: Pose2::new(6.0, 5.0, std::f64::consts::PI),
+            percepts: &[],
+            known: &[],
+            task: Some(&t),
+            explored: &grid,
+            home: Pose2::default(),
+            delivered: false,
+            returned: false,
+            drift_margin_m: 0.0,
+        };
+        assert!(p.inverse(Hypothesis::Dock, &s).is_none());
+        let s = State { returned: true, ..s };
+        assert!(p.inverse(Hypothesis::Dock, &s).is_some());
     }
 }

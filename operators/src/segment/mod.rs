@@ -61,9 +61,11 @@
 //!
 //! Reconstructed choices (each a [`SegmentParams`] field): the window and its length;
 //! observations take the label of the nearest sample (in time) of their own entity;
-//! cluster runs and behaviour runs shorter than `min_step_ticks` are merged into the
+//! cluster runs and behaviour runs shorter than `min_step_s` are merged into the
 //! preceding run; the behaviour of a tick is the hypothesis most often coherent within
-//! `behaviour_window_ticks` of it.
+//! `behaviour_window_s` of it; within a run of one behaviour, cluster runs shorter than
+//! `min_phase_s` join their neighbour. Durations become tick counts with each robot's
+//! median tick length, so a 10 Hz demonstration is cut as a 2 Hz one is.
 //!
 //! # Layout
 //!
@@ -132,11 +134,15 @@ pub struct SegmentParams {
     pub spectral: SpectralParams,
     /// Split cluster runs where the recognised behaviour changes.
     pub refine_by_behaviour: bool,
-    /// Half-width, in ticks, of the window over which coherences are counted to name
-    /// a tick's behaviour.
-    pub behaviour_window_ticks: usize,
-    /// Runs shorter than this many ticks are merged into the preceding run.
-    pub min_step_ticks: usize,
+    /// Half-width of the window over which coherences are counted to name a tick's
+    /// behaviour, s (in ticks of the robot's median tick length, at least one).
+    pub behaviour_window_s: f64,
+    /// Behaviour and cluster runs shorter than this are merged into the preceding run, s.
+    pub min_step_s: f64,
+    /// Within one run of one behaviour, cluster runs shorter than this are merged into
+    /// their neighbour, s: a step changes cluster only where the robot's part in the
+    /// plan changes for a while, not where a window edge or a brief meeting falls.
+    pub min_phase_s: f64,
     /// Object kinds tracked as clustered entities besides the robots.
     pub object_entities: Vec<ObjectKind>,
     /// Entities of a window that come within this distance of each other (m), see
@@ -156,8 +162,9 @@ impl Default for SegmentParams {
             n_t: 100,
             spectral: SpectralParams::default(),
             refine_by_behaviour: true,
-            behaviour_window_ticks: 3,
-            min_step_ticks: 6,
+            behaviour_window_s: 1.5,
+            min_step_s: 3.0,
+            min_phase_s: 30.0,
             object_entities: vec![ObjectKind::Box],
             interaction_radius_m: Some(3.0),
             solve_threads: 2,

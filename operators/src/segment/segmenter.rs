@@ -365,19 +365,24 @@ impl Segmenter {
         let stable = self.stable_ids(&raw);
 
         // Segments per robot, and the differences against what was emitted.
-        let min_run = self.params.min_step_ticks.max(1);
         for (robot, labels) in raw {
             let Some(track) = self.robots.get_mut(&robot) else {
                 continue;
             };
+            let tick_s = median_tick_s(&track.ticks);
+            // At most the track's length: a longer window or run changes nothing.
+            let len = track.ticks.len().max(1);
+            let ticks = |s: f64| ((s / tick_s).round() as usize).clamp(1, len);
+            let min_run = ticks(self.params.min_step_s);
             let mut clusters: Vec<u32> = labels
                 .iter()
                 .map(|l| stable.get(l).copied().unwrap_or(0))
                 .collect();
             merge_short_runs(&mut clusters, min_run);
             let behaviour = if self.params.refine_by_behaviour {
-                let mut b = behaviour_labels(track, self.params.behaviour_window_ticks);
+                let mut b = behaviour_labels(track, ticks(self.params.behaviour_window_s));
                 merge_short_runs(&mut b, min_run);
+                merge_phases(&mut clusters, &b, ticks(self.params.min_phase_s));
                 b
             } else {
                 vec![0; clusters.len()]
@@ -407,6 +412,31 @@ impl Segmenter {
         self.stats.reclusterings += 1;
         self.stats.recluster_wall_ns +=
             job.wall_ns + solved.wall_ns + started.elapsed().as_nanos() as u64;
+    }
+}
+
+/// The median interval between a robot's ticks, s (0.5 s with fewer than two ticks).
+fn median_tick_s(ticks: &[(i64, f64, f64)]) -> f64 {
+    let mut gaps: Vec<i64> = ticks.windows(2).map(|w| w[1].0 - w[0].0).collect();
+    if gaps.is_empty() {
+        return 0.5;
+    }
+    let mid = gaps.len() / 2;
+    let (_, m, _) = gaps.select_nth_unstable(mid);
+    (*m as f64 * 1e-9).max(1e-3)
+}
+
+/// Within each run of one behaviour, merges cluster runs shorter than `min_run` ticks
+/// into their neighbours ([`merge_short_runs`] on the run's slice).
+fn merge_phases(clusters: &mut [u32], behaviour: &[u32], min_run: usize) {
+    let mut start = 0;
+    for i in 1..=behaviour.len() {
+        if i == behaviour.len() || behaviour[i] != behaviour[start] {
+            if let Some(run) = clusters.get_mut(start..i) {
+                merge_short_runs(run, min_run);
+            }
+            start = i;
+        }
     }
 }
 

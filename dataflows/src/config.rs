@@ -191,9 +191,25 @@ impl Config {
         c.positive("hammer.explore_range_m", h.explore_range_m);
         c.angle("hammer.search_cone_rad", h.search_cone_rad);
         c.positive("hammer.search_horizon_m", h.search_horizon_m);
-        c.non_negative("hammer.min_baseline_s", h.min_baseline_s);
+        // Ticks wait a baseline for their comparison pose: a minute bounds the wait.
+        let b = h.min_baseline_s;
+        c.that(
+            (0.0..=60.0).contains(&b),
+            "hammer.min_baseline_s",
+            b,
+            "0 ..= 60",
+        );
         c.non_negative("hammer.noise_sigmas", h.noise_sigmas);
-        c.non_negative("hammer.drift_margin_per_m", h.drift_margin_per_m);
+        let d = h.drift_margin_per_m;
+        c.that(
+            (0.0..=1.0).contains(&d),
+            "hammer.drift_margin_per_m",
+            d,
+            "0 ..= 1",
+        );
+        c.non_negative("hammer.approach_memory_s", h.approach_memory_s);
+        let f = h.push_follow;
+        c.that((0.0..=1.0).contains(&f), "hammer.push_follow", f, "0 ..= 1");
 
         // Upper bounds keep a typo from sizing an allocation or a loop beyond any use:
         // each is at least a hundred times the default.

@@ -77,8 +77,8 @@ pub fn families() -> Vec<Family> {
         ),
         family(
             "drift",
-            "1 % odometry scale error, heading drift growing with distance",
-            with(|c| c.variation.drift = Some(0.01)),
+            "3 % odometry scale error, heading drift growing with distance",
+            with(|c| c.variation.drift = Some(0.03)),
         ),
         family(
             "three-robots",

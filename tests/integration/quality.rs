@@ -140,3 +140,68 @@ fn a_fleet_of_100_robots_finds_its_coalitions() {
         out.stats.last_groups
     );
 }
+
+/// Recognition over families of demonstrations unlike the trials (tick rates with pose
+/// jitter, odometry drift, a searcher who never pushes, mirrored, turned and resized
+/// arenas, other search patterns, two teams), three seeds each, trials 1–4 included:
+/// each family's frame accuracy, the mean edit score, fragmentation, per-action recall
+/// and joint Push in every run. `app::families::score_run` gives the recognizer the
+/// observations and the task map only; the truth is read afterwards, for scoring.
+#[test]
+fn recognition_holds_across_demonstration_families() {
+    use jointplan_app::families::{evaluate, table};
+    use jointplan_datasets::families::families;
+    use jointplan_schemas::Hypothesis;
+
+    /// Recall every action must reach in every family, except Approach.
+    const MIN_RECALL: f64 = 0.8;
+    /// Approach's recall holds this line, short of `MIN_RECALL`: a mate told where the
+    /// box is drives to it before it sees it, which its own data cannot show.
+    const MIN_APPROACH_RECALL: f64 = 0.45;
+
+    let all = families();
+    assert!(all.len() >= 8);
+    let results: Vec<_> = all
+        .iter()
+        .map(|f| evaluate(f, 0, 3, &Config::default(), 2).expect("family runs"))
+        .collect();
+    eprintln!("{}", table(&results));
+    let mut failures = Vec::new();
+    let n = results.len() as f64;
+    let edit = results.iter().map(|r| r.edit_score()).sum::<f64>() / n;
+    let steps = results.iter().map(|r| r.steps_per_segment()).sum::<f64>() / n;
+    if edit < 0.85 {
+        failures.push(format!("mean edit score {edit:.3} below 0.85"));
+    }
+    if steps > 1.3 {
+        failures.push(format!("{steps:.2} plan steps per true segment, above 1.3"));
+    }
+    for r in &results {
+        assert!(r.runs.len() >= 3, "{}: {} runs", r.name, r.runs.len());
+        if r.frame_accuracy() < MIN_MEAN_ACCURACY {
+            failures.push(format!(
+                "{}: frame accuracy {:.3}",
+                r.name,
+                r.frame_accuracy()
+            ));
+        }
+        for (h, recall) in r.recall() {
+            let min = if h == Hypothesis::Approach {
+                MIN_APPROACH_RECALL
+            } else {
+                MIN_RECALL
+            };
+            if recall < min {
+                failures.push(format!(
+                    "{}: {} recall {recall:.3} below {min}",
+                    r.name,
+                    h.as_str()
+                ));
+            }
+        }
+        for c in r.missed_joint_push() {
+            failures.push(format!("{}: seed {} misses the joint Push", r.name, c.seed));
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}

@@ -365,7 +365,7 @@ fn patterned_walk(
     let mut pass = 0usize;
     while len < WALK_LEN_M && path.len() < 10_000 {
         let before = len;
-        let targets: Vec<usize> = if pass % 2 == 0 {
+        let targets: Vec<usize> = if pass.is_multiple_of(2) {
             order.clone()
         } else {
             order.iter().rev().copied().collect()

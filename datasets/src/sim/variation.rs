@@ -88,7 +88,7 @@ impl Default for MapTransform {
 impl MapTransform {
     /// Whether this transform changes nothing.
     pub fn is_identity(&self) -> bool {
-        !self.mirror && self.quarter_turns % 4 == 0 && self.scale == 1.0
+        !self.mirror && self.quarter_turns.is_multiple_of(4) && self.scale == 1.0
     }
 
     /// A point of the original arena in the transformed one.

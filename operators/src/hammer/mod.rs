@@ -209,7 +209,11 @@ impl Hammer {
             if !params.approach_kinds.contains(&p.kind) {
                 continue;
             }
-            match robot.sightings.iter_mut().find(|s| s.object_id == p.object_id) {
+            match robot
+                .sightings
+                .iter_mut()
+                .find(|s| s.object_id == p.object_id)
+            {
                 Some(s) => *s = p.clone(),
                 None => robot.sightings.push(p.clone()),
             }
@@ -375,7 +379,11 @@ mod tests {
         }
         // Skip the ticks before the noise estimate has its samples.
         let late: Vec<Coherence> = out.into_iter().skip(5 * 50).collect();
-        assert!(share(&late, Hypothesis::Idle) > 0.95, "{}", share(&late, Hypothesis::Idle));
+        assert!(
+            share(&late, Hypothesis::Idle) > 0.95,
+            "{}",
+            share(&late, Hypothesis::Idle)
+        );
         assert!(share(&late, Hypothesis::Push) < 0.02);
         // The same robot without the noise floor: the jitter is read as motion.
         let params = HammerParams {
@@ -414,7 +422,11 @@ mod tests {
             hammer.observe(tick(t, Pose2::new(x, 5.0, west), 0.4, vec![]), &mut out);
             t += 500_000_000;
         }
-        assert!(share(&out, Hypothesis::Dock) > 0.9, "{}", share(&out, Hypothesis::Dock));
+        assert!(
+            share(&out, Hypothesis::Dock) > 0.9,
+            "{}",
+            share(&out, Hypothesis::Dock)
+        );
     }
 
     /// Failure mode: driving round a box out of view read as Search, and the last
@@ -428,7 +440,12 @@ mod tests {
         // west of it (the destination lies east).
         let dt = 500_000_000;
         hammer.observe(
-            tick(0, Pose2::new(8.0, 3.0, 0.0), 0.3, vec![seen(0, 10.0, 5.0, true)]),
+            tick(
+                0,
+                Pose2::new(8.0, 3.0, 0.0),
+                0.3,
+                vec![seen(0, 10.0, 5.0, true)],
+            ),
             &mut out,
         );
         // Ten seconds later, out of view and past short memory, it drives north-west of
@@ -447,7 +464,10 @@ mod tests {
         for k in 0..6 {
             let x = 9.0 + 0.08 * f64::from(k);
             let pose = Pose2::new(x, 5.0, 0.0);
-            hammer.observe(tick(t, pose, 0.16, vec![seen(t, 10.0, 5.0, true)]), &mut out);
+            hammer.observe(
+                tick(t, pose, 0.16, vec![seen(t, 10.0, 5.0, true)]),
+                &mut out,
+            );
             t += dt;
         }
         assert_eq!(share(&out, Hypothesis::Push), 0.0, "the box did not move");

@@ -312,7 +312,11 @@ fn nearest_known<'a>(state: &State<'a>, kinds: &[ObjectKind]) -> Option<&'a Perc
     }
 }
 
-fn closest<'a>(state: &State<'a>, among: &'a [Percept], kinds: &[ObjectKind]) -> Option<&'a Percept> {
+fn closest<'a>(
+    state: &State<'a>,
+    among: &'a [Percept],
+    kinds: &[ObjectKind],
+) -> Option<&'a Percept> {
     among
         .iter()
         .filter(|p| kinds.contains(&p.kind))
@@ -564,9 +568,7 @@ impl HammerParams {
         percepts: &[Percept],
     ) -> Option<bool> {
         let (id, x0, y0) = pushed?;
-        let now = percepts
-            .iter()
-            .find(|p| p.in_view && &p.object_id == id)?;
+        let now = percepts.iter().find(|p| p.in_view && &p.object_id == id)?;
         let moved = (now.x - x0).hypot(now.y - y0);
         Some(moved >= self.push_follow * (to.x - from.x).hypot(to.y - from.y))
     }
@@ -827,7 +829,10 @@ mod tests {
             drift_margin_m: 0.0,
         };
         assert!(p.inverse(Hypothesis::Dock, &s).is_none());
-        let s = State { returned: true, ..s };
+        let s = State {
+            returned: true,
+            ..s
+        };
         assert!(p.inverse(Hypothesis::Dock, &s).is_some());
     }
 }

@@ -208,6 +208,7 @@ impl Config {
             "0 ..= 1",
         );
         c.non_negative("hammer.approach_memory_s", h.approach_memory_s);
+        c.non_negative("hammer.team_radius_m", h.team_radius_m);
         let f = h.push_follow;
         c.that((0.0..=1.0).contains(&f), "hammer.push_follow", f, "0 ..= 1");
 

@@ -24,7 +24,7 @@ use std::time::Instant;
 
 use differential_dataflow::{AsCollection, VecCollection};
 use jointplan_operators::confidence::confidence;
-use jointplan_operators::hammer::Hammer;
+use jointplan_operators::hammer::{Hammer, HammerInput};
 use jointplan_operators::memory::{Memory, Perceived};
 use jointplan_operators::odometry::{Odometry, Posed};
 use jointplan_operators::ordered::InOrder;
@@ -38,7 +38,7 @@ use jointplan_schemas::{
 use timely::dataflow::channels::pact::Pipeline;
 use timely::dataflow::operators::core::{Concat, OkErr};
 use timely::dataflow::operators::generic::Operator;
-use timely::dataflow::operators::vec::{Filter, Map};
+use timely::dataflow::operators::vec::{Broadcast, Filter, Map};
 use timely::dataflow::StreamVec;
 
 use crate::config::Config;
@@ -122,11 +122,41 @@ pub fn build<'scope>(
         table.tag(&p, &mut out);
         out
     });
-    let coherences: StreamVec<'scope, u64, Coherence> = perceived.clone().in_order(
-        "Hammer",
-        Pipeline,
-        Hammer::new(config.hammer.clone(), config.task.clone()),
-    );
+    // Each robot's ticks stay on its worker; what any robot sees of the task's objects
+    // goes to every worker, so a robot's Approach may target what a teammate saw.
+    let hammer_params = config.hammer.clone();
+    let sightings = perceived
+        .clone()
+        .flat_map(move |p| {
+            p.percepts
+                .into_iter()
+                .filter(|q| q.in_view && hammer_params.is_task_object(q.kind))
+                .collect::<Vec<_>>()
+        })
+        .broadcast()
+        .map(HammerInput::Sighting);
+    // Each robot's first pose, to every worker: robots that set out together are a team.
+    // Memory emits a robot's ticks in time order on the robot's worker, so the first one
+    // it emits is the robot's first.
+    let mut started = std::collections::HashSet::new();
+    let starts = perceived
+        .clone()
+        .flat_map(move |p| {
+            started
+                .insert(p.pose.robot.clone())
+                .then(|| HammerInput::Start(p.pose.robot.clone(), p.pose.pose()))
+        })
+        .broadcast();
+    let coherences: StreamVec<'scope, u64, Coherence> = perceived
+        .clone()
+        .map(HammerInput::Tick)
+        .concat(sightings)
+        .concat(starts)
+        .in_order(
+            "Hammer",
+            Pipeline,
+            Hammer::new(config.hammer.clone(), config.task.clone()),
+        );
     let poses = perceived.clone().map(|p| p.pose);
     let percepts = perceived.clone().flat_map(|p| p.percepts);
 

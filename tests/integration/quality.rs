@@ -153,11 +153,8 @@ fn recognition_holds_across_demonstration_families() {
     use jointplan_datasets::families::families;
     use jointplan_schemas::Hypothesis;
 
-    /// Recall every action must reach in every family, except Approach.
+    /// Recall every action must reach in every family.
     const MIN_RECALL: f64 = 0.8;
-    /// Approach's recall holds this line, short of `MIN_RECALL`: a mate told where the
-    /// box is drives to it before it sees it, which its own data cannot show.
-    const MIN_APPROACH_RECALL: f64 = 0.45;
 
     let all = families();
     assert!(all.len() >= 8);
@@ -185,18 +182,16 @@ fn recognition_holds_across_demonstration_families() {
                 r.frame_accuracy()
             ));
         }
-        for (h, recall) in r.recall() {
-            let min = if h == Hypothesis::Approach {
-                MIN_APPROACH_RECALL
-            } else {
-                MIN_RECALL
-            };
-            if recall < min {
-                failures.push(format!(
-                    "{}: {} recall {recall:.3} below {min}",
+        let recall = r.recall();
+        for h in Hypothesis::ALL {
+            match recall.get(&h) {
+                Some(&v) if v >= MIN_RECALL => {}
+                Some(v) => failures.push(format!(
+                    "{}: {} recall {v:.3} below {MIN_RECALL}",
                     r.name,
                     h.as_str()
-                ));
+                )),
+                None => failures.push(format!("{}: no {} in the truth", r.name, h.as_str())),
             }
         }
         for c in r.missed_joint_push() {

@@ -13,6 +13,8 @@
 use std::fmt::Debug;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 
+use jointplan_operators::hammer::HammerInput;
+use jointplan_operators::memory::Perceived;
 use jointplan_operators::plan::coupling::Motion;
 use jointplan_operators::plan::{CountTriple, PlanInput};
 use jointplan_operators::segment::{AssignmentTriple, SegKey, SegmentInput, Tick};
@@ -190,6 +192,18 @@ fn every_exchanged_type_round_trips() {
 
     // Source to Validate: exchanged by robot.
     check(&mut failed, observations());
+    // Into HAMMER: ticks stay, sightings and starts are broadcast.
+    check(
+        &mut failed,
+        vec![
+            HammerInput::Tick(Perceived {
+                pose: pose(),
+                percepts: vec![percept()],
+            }),
+            HammerInput::Sighting(percept()),
+            HammerInput::Start("r2".into(), Pose2::new(1.0, 2.0, 0.5)),
+        ],
+    );
     // Into Segment: exchanged to worker 0.
     check(
         &mut failed,

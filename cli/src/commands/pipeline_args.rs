@@ -246,6 +246,7 @@ mod tests {
             ("[hammer]\ndrift_margin_per_m = 2.0", "hammer.drift_margin_per_m"),
             ("[hammer]\napproach_memory_s = nan", "hammer.approach_memory_s"),
             ("[hammer]\npush_follow = -0.5", "hammer.push_follow"),
+            ("[hammer]\nteam_radius_m = -3.0", "hammer.team_radius_m"),
             ("[segment]\nbehaviour_window_s = -1.0", "segment.behaviour_window_s"),
             ("[segment]\nmin_step_s = inf", "segment.min_step_s"),
             ("[segment]\nmin_phase_s = -30.0", "segment.min_phase_s"),

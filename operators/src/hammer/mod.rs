@@ -49,9 +49,23 @@ use jointplan_schemas::{Coherence, Command, Hypothesis, Percept, Pose2, PoseReco
 
 pub use models::{ExploredGrid, HammerParams, Noise, State};
 
+use serde::{Deserialize, Serialize};
+
 use crate::memory::Perceived;
 use crate::odometry::wrap_angle;
 use crate::ordered::Step;
+
+/// What the HAMMER operator consumes: each robot's ticks, exchanged by robot, and the
+/// sightings of objects of approach kinds by every robot, broadcast to every worker.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum HammerInput {
+    /// One tick of one robot.
+    Tick(Perceived),
+    /// An object of an approach kind in some robot's view.
+    Sighting(Percept),
+    /// A robot's first pose: robots that set out together are a team.
+    Start(String, Pose2),
+}
 
 /// Samples of still motion kept per robot for its noise estimate.
 const NOISE_SAMPLES: usize = 64;
@@ -137,12 +151,18 @@ struct RobotHammer {
 }
 
 /// The HAMMER operator state: per robot, the ticks waiting for their comparison pose,
-/// what it explored, and its noise.
+/// what it explored, and its noise; for the team, the latest sighting of each object of
+/// an approach kind outside the destination.
 #[derive(Debug)]
 pub struct Hammer {
     params: HammerParams,
     task: Option<TaskMap>,
     robots: HashMap<String, RobotHammer>,
+    team: Vec<Percept>,
+    /// Every robot's first pose.
+    starts: HashMap<String, Pose2>,
+    /// This tick's team sightings within `approach_memory_s` (a scratch list).
+    told: Vec<Percept>,
 }
 
 fn commanded_still(p: &PoseRecord) -> bool {
@@ -156,12 +176,44 @@ impl Hammer {
             params,
             task,
             robots: HashMap::new(),
+            team: Vec::new(),
+            starts: HashMap::new(),
+            told: Vec::new(),
+        }
+    }
+
+    /// Records a robot's first pose.
+    pub fn start(&mut self, robot: String, pose: Pose2) {
+        self.starts.entry(robot).or_insert(pose);
+    }
+
+    /// Records a sighting by any robot of the team: what a teammate saw, a robot may be
+    /// told. A box seen inside the destination is delivered and no longer a target.
+    pub fn sighting(&mut self, p: Percept) {
+        if !self.params.is_task_object(p.kind) {
+            return;
+        }
+        let delivered = self
+            .task
+            .as_ref()
+            .is_some_and(|t| t.destination.contains(p.x, p.y));
+        let at = self.team.iter().position(|s| s.object_id == p.object_id);
+        match (at, delivered) {
+            (Some(i), true) => {
+                self.team.swap_remove(i);
+            }
+            (Some(i), false) if self.team[i].last_seen_ns <= p.last_seen_ns => self.team[i] = p,
+            (None, false) => self.team.push(p),
+            _ => {}
         }
     }
 
     /// Consumes the next tick of one robot, pushing the coherences of its earlier ticks
     /// that now have a pose at least `min_baseline_s` after them.
     pub fn observe(&mut self, now: Perceived, out: &mut Vec<Coherence>) {
+        self.starts
+            .entry(now.pose.robot.clone())
+            .or_insert_with(|| now.pose.pose());
         let params = &self.params;
         let task = self.task.as_ref();
         let pose = now.pose.pose();
@@ -206,7 +258,7 @@ impl Hammer {
         robot.delivered |= params.sees_delivery(&now.percepts, task, margin_m);
         robot.searched |= task.is_some_and(|t| t.search.contains(pose.x, pose.y));
         for p in now.percepts.iter().filter(|p| p.in_view) {
-            if !params.approach_kinds.contains(&p.kind) {
+            if !params.is_task_object(p.kind) {
                 continue;
             }
             match robot
@@ -220,14 +272,21 @@ impl Hammer {
         }
         let memory_ns = (params.approach_memory_s * 1e9) as i64;
         robot.known.clear();
+        self.told.clear();
         if !robot.delivered {
-            robot.known.extend(
-                robot
-                    .sightings
-                    .iter()
-                    .filter(|s| t_ns - s.last_seen_ns <= memory_ns)
-                    .cloned(),
-            );
+            let recent = |s: &&Percept| t_ns - s.last_seen_ns <= memory_ns;
+            robot
+                .known
+                .extend(robot.sightings.iter().filter(recent).cloned());
+            let me = now.pose.robot.as_str();
+            let told = self.team.iter().filter(recent).filter(|s| {
+                s.robot != me
+                    && match (self.starts.get(me), self.starts.get(&s.robot)) {
+                        (Some(p), Some(q)) => (p.x - q.x).hypot(p.y - q.y) <= params.team_radius_m,
+                        _ => false,
+                    }
+            });
+            self.told.extend(told.cloned());
         }
 
         // The pending ticks whose baseline this tick completes.
@@ -261,6 +320,7 @@ impl Hammer {
             pose,
             percepts: &now.percepts,
             known: &robot.known,
+            told: &self.told,
             task,
             explored: &robot.explored,
             home: robot.home,
@@ -286,15 +346,28 @@ impl Hammer {
 }
 
 impl Step for Hammer {
-    type In = Perceived;
+    type In = HammerInput;
     type Out = Coherence;
 
-    fn step(&mut self, _time: u64, record: Perceived, out: &mut Vec<Coherence>) {
-        self.observe(record, out);
+    fn step(&mut self, _time: u64, record: HammerInput, out: &mut Vec<Coherence>) {
+        match record {
+            HammerInput::Tick(p) => self.observe(p, out),
+            HammerInput::Sighting(p) => self.sighting(p),
+            HammerInput::Start(robot, pose) => self.start(robot, pose),
+        }
     }
 
-    fn sort(records: &mut [Perceived]) {
-        records.sort_by(|a, b| (a.pose.t_ns, &a.pose.robot).cmp(&(b.pose.t_ns, &b.pose.robot)));
+    /// Starts, then sightings, so a robot's tick knows who set out with it and what they
+    /// saw up to its time; then by time and robot.
+    fn sort(records: &mut [HammerInput]) {
+        fn key(r: &HammerInput) -> (u8, i64, &str, &str) {
+            match r {
+                HammerInput::Start(robot, _) => (0, 0, robot, ""),
+                HammerInput::Sighting(p) => (1, p.t_ns, &p.robot, &p.object_id),
+                HammerInput::Tick(p) => (2, p.pose.t_ns, &p.pose.robot, ""),
+            }
+        }
+        records.sort_by(|a, b| key(a).cmp(&key(b)));
     }
 }
 
@@ -483,5 +556,32 @@ mod tests {
         }
         assert!(share(&out, Hypothesis::Push) > 0.8);
         assert_eq!(share(&out, Hypothesis::Approach), 0.0);
+    }
+
+    /// Failure mode: a mate told where the box is drove to it before seeing it, which
+    /// read as Search. What a teammate (a robot that set out with it) saw, it may
+    /// approach; what a robot of another team saw, it does not.
+    #[test]
+    fn a_mate_approaches_a_box_its_teammate_saw() {
+        let run = |observer_start: Pose2| {
+            let mut hammer = Hammer::new(HammerParams::default(), Some(task()));
+            let mut out = Vec::new();
+            hammer.start("r1".into(), Pose2::new(1.0, 5.0, 0.0));
+            hammer.start("r2".into(), observer_start);
+            let mut finder = seen(0, 10.0, 8.0, true);
+            finder.robot = "r2".into();
+            hammer.step(0, HammerInput::Sighting(finder), &mut out);
+            // r1 drives from (8, 3) straight for the push position west of the box.
+            let heading = (8.0f64 - 3.0).atan2(9.3 - 8.0);
+            for k in 0..10 {
+                let d = 0.15 * f64::from(k);
+                let pose = Pose2::new(8.0 + d * heading.cos(), 3.0 + d * heading.sin(), heading);
+                let t = 1_000_000_000 + i64::from(k) * 500_000_000;
+                hammer.step(0, HammerInput::Tick(tick(t, pose, 0.3, vec![])), &mut out);
+            }
+            share(&out, Hypothesis::Approach)
+        };
+        assert!(run(Pose2::new(1.0, 7.0, 0.0)) > 0.8, "a teammate saw it");
+        assert_eq!(run(Pose2::new(1.0, 19.0, 0.0)), 0.0, "another team saw it");
     }
 }

@@ -10,7 +10,7 @@
 //! |---|---|---|---|
 //! | Idle | none | none | stop |
 //! | Search | no object to approach or push is remembered or known, and the task is not yet done | unexplored space ahead: centroid of unexplored cells of the search area in a forward cone (nearest unexplored cell when the cone holds none) | follow a clamped cubic spline at search speed |
-//! | Approach | an object of an approach kind is remembered or known (seen within `approach_memory_s`), farther than `approach_stop_m` | for boxes the push position behind the box (opposite the destination), else the object | spline at approach speed, arriving facing the object |
+//! | Approach | an object of an approach kind is remembered or known (seen within `approach_memory_s`; failing that, seen by a teammate then), farther than `approach_stop_m` | for boxes the push position behind the box (opposite the destination), else the object | spline at approach speed, arriving facing the object |
 //! | Push | a pushable object is remembered within `push_max_distance_m`, in front within `push_max_bearing_rad` | the destination area | spline at push speed |
 //! | Dock | no pushable object within push distance, and the task is done or the robot's search is over (with `dock_after_delivery`) | the base centre; within `dock_radius_m` of the base area (of its centre without a task map) the model stops: docked | spline at dock speed |
 //!
@@ -101,13 +101,16 @@ pub struct HammerParams {
     /// Odometry drift allowed per metre driven, m/m: a robot's estimates of where the
     /// destination and the base are may be off by this times its path length.
     pub drift_margin_per_m: f64,
-    /// How long a robot keeps knowing where an object of an approach kind is after it
-    /// last saw it, s: while it drives round a box to its push position, the box is out
+    /// How long a robot keeps knowing where a task object (of a kind both approached
+    /// and pushed) is after it last saw it, s: while it drives round a box to its push position, the box is out
     /// of view longer than short memory lasts. Until the task is done.
     pub approach_memory_s: f64,
     /// Push is coherent only if the pushed object, in view at both ends of the
     /// baseline, moved at least this fraction of the robot's displacement with it.
     pub push_follow: f64,
+    /// Robots whose first poses lie within this distance set out together and are a
+    /// team, m: what one sees of an approach kind, the others may be told and approach.
+    pub team_radius_m: f64,
 }
 
 impl Default for HammerParams {
@@ -139,6 +142,7 @@ impl Default for HammerParams {
             drift_margin_per_m: 0.02,
             approach_memory_s: 30.0,
             push_follow: 0.5,
+            team_radius_m: 3.0,
         }
     }
 }
@@ -271,6 +275,11 @@ pub struct State<'a> {
     /// Objects of approach kinds the robot saw within `approach_memory_s` (its own
     /// longer knowledge of where the box is); empty once the task is done.
     pub known: &'a [Percept],
+    /// Objects of approach kinds its teammates (robots that set out within
+    /// `team_radius_m` of it) saw within `approach_memory_s`, outside
+    /// the destination: where a mate may be told to go. Approach may target them;
+    /// Search's precondition does not look at them (a robot not yet told searches on).
+    pub told: &'a [Percept],
     /// A priori task knowledge, if any.
     pub task: Option<&'a TaskMap>,
     /// Where the robot has been.
@@ -341,6 +350,14 @@ impl HammerParams {
 
     fn drive_to(&self, state: &State<'_>, target: (f64, f64), arrive: f64, v: f64) -> Command {
         follow(state.pose, target, arrive, v, self.steering())
+    }
+
+    /// Whether objects of `kind` are the task's objects: approached and pushed (boxes).
+    /// Only these are known beyond short memory and shared with teammates: they stay
+    /// where they were seen until pushed, unlike robots, and a robot goes to find them,
+    /// unlike landmarks.
+    pub fn is_task_object(&self, kind: ObjectKind) -> bool {
+        self.approach_kinds.contains(&kind) && self.push_kinds.contains(&kind)
     }
 
     /// The pushable object in push position, if any.
@@ -480,7 +497,8 @@ impl HammerParams {
                 Some(self.drive_to(state, target, arrive, v_search))
             }
             Hypothesis::Approach => {
-                let obj = nearest_known(state, &self.approach_kinds)?;
+                let obj = nearest_known(state, &self.approach_kinds)
+                    .or_else(|| closest(state, state.told, &self.approach_kinds))?;
                 let d = (obj.x - state.pose.x).hypot(obj.y - state.pose.y);
                 if d < self.approach_stop_m {
                     return None;
@@ -699,6 +717,7 @@ mod tests {
             pose: now,
             percepts: &[],
             known: &[],
+            told: &[],
             task: Some(&t),
             explored: &grid,
             home,
@@ -734,6 +753,7 @@ mod tests {
             pose: Pose2::new(12.0, 5.0, 0.0),
             percepts: &boxes,
             known: &[],
+            told: &[],
             task: Some(&t),
             explored: &grid,
             home: Pose2::default(),
@@ -761,6 +781,7 @@ mod tests {
             pose: now,
             percepts: &boxes,
             known: &[],
+            told: &[],
             task: Some(&t),
             explored: &grid,
             home: now,
@@ -821,6 +842,7 @@ mod tests {
             pose: Pose2::new(6.0, 5.0, std::f64::consts::PI),
             percepts: &[],
             known: &[],
+            told: &[],
             task: Some(&t),
             explored: &grid,
             home: Pose2::default(),

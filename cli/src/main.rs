@@ -83,3 +83,16 @@ fn main() -> ExitCode {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use clap::CommandFactory;
+
+    /// Clap's own consistency checks over every subcommand: two flattened argument
+    /// sets that name the same flag (`publish` takes the input and simulator flags)
+    /// fail here, not when a user runs the command.
+    #[test]
+    fn the_command_line_is_consistent() {
+        super::Cli::command().debug_assert();
+    }
+}

@@ -17,7 +17,8 @@ pub struct InputArgs {
     /// pose (ground truth then informs the start pose only, and the summary says so).
     #[arg(long, default_value = "origin", value_parser = ["origin", "groundtruth"])]
     pub initial_pose: String,
-    /// MRCLAM: the observation tick the ~67 Hz command stream is aggregated into.
+    /// MRCLAM: the observation tick the ~67 Hz command stream is aggregated into. With
+    /// `publish --simulate`: the simulated team's logging period.
     #[arg(long, value_name = "SECONDS", default_value_t = 0.5)]
     pub tick: f64,
 }

@@ -277,7 +277,7 @@ pub fn publish_run(args: PublishArgs) -> anyhow::Result<()> {
     );
     let observations = match (&args.file, args.simulate) {
         (_, true) => {
-            let config = args.sim.config();
+            let config = args.sim.config(args.read.tick);
             simulate(&config).context("simulation failed")?.observations
         }
         (Some(path), false) if args.read.is_mrclam() => args.read.load_mrclam(path)?.observations,

@@ -37,9 +37,6 @@ pub struct SimArgs {
     /// Number of boxes (1–1000), one team and one band of the arena each.
     #[arg(long, default_value_t = 1)]
     pub boxes: usize,
-    /// Logging period in seconds (0.05–10; the trials log at 0.5 s, 2 Hz).
-    #[arg(long, default_value_t = 0.5, value_name = "S")]
-    pub tick: f64,
     /// White noise on every logged position, standard deviation in metres.
     #[arg(long, default_value_t = 0.0, value_name = "M")]
     pub pose_jitter: f64,
@@ -74,14 +71,14 @@ fn parse_pattern(s: &str) -> Result<SearchPattern, String> {
 }
 
 impl SimArgs {
-    /// The simulator's configuration.
-    pub fn config(&self) -> SimConfig {
+    /// The simulator's configuration, logging every `tick_s` seconds.
+    pub fn config(&self, tick_s: f64) -> SimConfig {
         SimConfig {
             trial: self.trial,
             seed: self.seed,
             robots: self.robots,
             boxes: self.boxes,
-            tick_ns: (self.tick * 1e9).round() as i64,
+            tick_ns: (tick_s * 1e9).round() as i64,
             variation: Variation {
                 pose_jitter_m: self.pose_jitter,
                 heading_jitter_rad: self.heading_jitter,
@@ -104,6 +101,9 @@ impl SimArgs {
 pub struct Args {
     #[command(flatten)]
     pub sim: SimArgs,
+    /// Logging period in seconds (0.05–10; the trials log at 0.5 s, 2 Hz).
+    #[arg(long, default_value_t = 0.5, value_name = "S")]
+    pub tick: f64,
     /// Output file: `.mcap`, `.arrow` or `.parquet`; the ground truth goes beside it
     /// as `<stem>.truth.csv`.
     #[arg(long, default_value = "trial.mcap")]
@@ -148,7 +148,7 @@ fn write_simulation(sim: &Simulation, out: &Path) -> anyhow::Result<()> {
 
 /// Runs `jointplan simulate`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let config = args.sim.config();
+    let config = args.sim.config(args.tick);
     let started = Instant::now();
     let sim = simulate(&config).context("simulation failed")?;
     let simulated = started.elapsed();

@@ -373,19 +373,10 @@ impl Step for Hammer {
 
 #[cfg(test)]
 mod tests {
+    use super::models::tests::area;
     use super::*;
     use jointplan_schemas::rng::SplitMix64;
-    use jointplan_schemas::{Area, ObjectKind};
-
-    fn area(name: &str, x0: f64, y0: f64, x1: f64, y1: f64) -> Area {
-        Area {
-            name: name.into(),
-            x_min: x0,
-            y_min: y0,
-            x_max: x1,
-            y_max: y1,
-        }
-    }
+    use jointplan_schemas::ObjectKind;
 
     /// Base west, search area in the middle, destination east.
     fn task() -> TaskMap {

@@ -626,7 +626,7 @@ impl HammerParams {
 }
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use super::*;
     use jointplan_schemas::Area;
 
@@ -660,7 +660,7 @@ mod tests {
         }
     }
 
-    fn area(name: &str, x0: f64, y0: f64, x1: f64, y1: f64) -> Area {
+    pub(in crate::hammer) fn area(name: &str, x0: f64, y0: f64, x1: f64, y1: f64) -> Area {
         Area {
             name: name.into(),
             x_min: x0,

@@ -39,11 +39,12 @@
 //! assert!(out.iter().any(|c| c.hypothesis == Hypothesis::Idle && c.coherent));
 //! ```
 
+mod grid;
 pub mod models;
 pub mod spline;
 
 use std::collections::hash_map::Entry;
-use std::collections::{HashMap, VecDeque};
+use std::collections::{BTreeMap, HashMap, VecDeque};
 
 use jointplan_schemas::{Coherence, Command, Hypothesis, Percept, Pose2, PoseRecord, TaskMap};
 
@@ -150,6 +151,14 @@ struct RobotHammer {
     known: Vec<Percept>,
 }
 
+/// The latest sighting of one task object, with where its observer set out (looked up
+/// once here, not on every tick that reads it).
+#[derive(Debug)]
+struct TeamSighting {
+    seen: Percept,
+    observer_start: Option<Pose2>,
+}
+
 /// The HAMMER operator state: per robot, the ticks waiting for their comparison pose,
 /// what it explored, and its noise; for the team, the latest sighting of each object of
 /// an approach kind outside the destination.
@@ -158,7 +167,7 @@ pub struct Hammer {
     params: HammerParams,
     task: Option<TaskMap>,
     robots: HashMap<String, RobotHammer>,
-    team: Vec<Percept>,
+    team: BTreeMap<String, TeamSighting>,
     /// Every robot's first pose.
     starts: HashMap<String, Pose2>,
     /// This tick's team sightings within `approach_memory_s` (a scratch list).
@@ -176,7 +185,7 @@ impl Hammer {
             params,
             task,
             robots: HashMap::new(),
-            team: Vec::new(),
+            team: BTreeMap::new(),
             starts: HashMap::new(),
             told: Vec::new(),
         }
@@ -197,15 +206,25 @@ impl Hammer {
             .task
             .as_ref()
             .is_some_and(|t| t.destination.contains(p.x, p.y));
-        let at = self.team.iter().position(|s| s.object_id == p.object_id);
-        match (at, delivered) {
-            (Some(i), true) => {
-                self.team.swap_remove(i);
-            }
-            (Some(i), false) if self.team[i].last_seen_ns <= p.last_seen_ns => self.team[i] = p,
-            (None, false) => self.team.push(p),
-            _ => {}
+        if delivered {
+            self.team.remove(&p.object_id);
+            return;
         }
+        if self
+            .team
+            .get(&p.object_id)
+            .is_some_and(|t| t.seen.last_seen_ns > p.last_seen_ns)
+        {
+            return;
+        }
+        let observer_start = self.starts.get(&p.robot).copied();
+        self.team.insert(
+            p.object_id.clone(),
+            TeamSighting {
+                seen: p,
+                observer_start,
+            },
+        );
     }
 
     /// Consumes the next tick of one robot, pushing the coherences of its earlier ticks
@@ -279,14 +298,16 @@ impl Hammer {
                 .known
                 .extend(robot.sightings.iter().filter(recent).cloned());
             let me = now.pose.robot.as_str();
-            let told = self.team.iter().filter(recent).filter(|s| {
-                s.robot != me
-                    && match (self.starts.get(me), self.starts.get(&s.robot)) {
+            let my_start = self.starts.get(me).copied();
+            let told = self.team.values().filter(|t| {
+                recent(&&t.seen)
+                    && t.seen.robot != me
+                    && match (my_start, t.observer_start) {
                         (Some(p), Some(q)) => (p.x - q.x).hypot(p.y - q.y) <= params.team_radius_m,
                         _ => false,
                     }
             });
-            self.told.extend(told.cloned());
+            self.told.extend(told.map(|t| t.seen.clone()));
         }
 
         // The pending ticks whose baseline this tick completes.

@@ -1,0 +1,180 @@
+//! The exploration grid: cells a robot has had in view, which Search steers away from.
+
+use std::collections::HashSet;
+use std::hash::{BuildHasherDefault, Hasher};
+
+use jointplan_schemas::Pose2;
+
+use crate::odometry::wrap_angle;
+
+/// A multiply-rotate hasher for grid cells (two small integers): the default
+/// SipHash costs more than everything else the Search model does per cell.
+#[derive(Clone, Copy, Debug, Default)]
+struct CellHasher(u64);
+
+impl Hasher for CellHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.write_u64(u64::from(b));
+        }
+    }
+
+    fn write_i32(&mut self, v: i32) {
+        // Sign-extend: keeps negative cells apart from positive ones.
+        self.write_u64(i64::from(v) as u64);
+    }
+
+    fn write_u64(&mut self, v: u64) {
+        self.0 = (self.0.rotate_left(5) ^ v).wrapping_mul(0x51_7c_c1_b7_27_22_0a_95);
+    }
+}
+
+/// Below this distance from the cone's edge (in cosine), [`within_cone`] decides by the
+/// angle itself.
+pub(super) const CONE_MARGIN: f64 = 1e-9;
+
+/// Whether the direction `(dx, dy)`, at distance `d > 0`, lies within `cone` of
+/// the heading `theta` (`heading = (cos θ, sin θ)`): exactly
+/// `|wrap(atan2(dy, dx) - θ)| ≤ cone`. The cosine of the angle decides the clear
+/// cases without `atan2`; only directions within a hair of the cone's edge take
+/// the exact test, so the answer is always the exact test's.
+pub(super) fn within_cone(
+    dx: f64,
+    dy: f64,
+    d: f64,
+    theta: f64,
+    heading: (f64, f64),
+    cone: f64,
+) -> bool {
+    if (0.0..=std::f64::consts::PI).contains(&cone) && d > 0.0 {
+        let cos_angle = (dx * heading.0 + dy * heading.1) / d;
+        let cos_cone = cone.cos();
+        if cos_angle > cos_cone + CONE_MARGIN {
+            return true;
+        }
+        if cos_angle < cos_cone - CONE_MARGIN {
+            return false;
+        }
+    }
+    wrap_angle(dy.atan2(dx) - theta).abs() <= cone
+}
+
+/// Cells a robot has had in view.
+#[derive(Clone, Debug, Default)]
+pub struct ExploredGrid {
+    pub(super) cell_m: f64,
+    cells: HashSet<(i32, i32), BuildHasherDefault<CellHasher>>,
+}
+
+impl ExploredGrid {
+    /// An empty grid of the given cell size.
+    pub fn new(cell_m: f64) -> Self {
+        Self {
+            cell_m: cell_m.max(0.05),
+            cells: HashSet::default(),
+        }
+    }
+
+    pub(super) fn cell_of(&self, x: f64, y: f64) -> (i32, i32) {
+        (
+            (x / self.cell_m).floor() as i32,
+            (y / self.cell_m).floor() as i32,
+        )
+    }
+
+    pub(super) fn centre(&self, c: (i32, i32)) -> (f64, f64) {
+        (
+            (f64::from(c.0) + 0.5) * self.cell_m,
+            (f64::from(c.1) + 0.5) * self.cell_m,
+        )
+    }
+
+    /// Whether cell `c` was explored.
+    pub(super) fn contains_cell(&self, c: (i32, i32)) -> bool {
+        self.cells.contains(&c)
+    }
+
+    /// Whether the cell containing a point was explored.
+    pub fn is_explored(&self, x: f64, y: f64) -> bool {
+        self.cells.contains(&self.cell_of(x, y))
+    }
+
+    /// Marks the cells in view from a pose as explored.
+    pub fn observe(&mut self, pose: Pose2, fov_rad: f64, range_m: f64) {
+        let r = (range_m / self.cell_m).ceil() as i32 + 1;
+        let here = self.cell_of(pose.x, pose.y);
+        self.cells.insert(here);
+        let heading = (pose.theta.cos(), pose.theta.sin());
+        for dx in -r..=r {
+            for dy in -r..=r {
+                let c = (here.0 + dx, here.1 + dy);
+                let (cx, cy) = self.centre(c);
+                let (ex, ey) = (cx - pose.x, cy - pose.y);
+                let d = ex.hypot(ey);
+                if d > range_m {
+                    continue;
+                }
+                if d < self.cell_m || within_cone(ex, ey, d, pose.theta, heading, fov_rad) {
+                    self.cells.insert(c);
+                }
+            }
+        }
+    }
+
+    /// Number of explored cells.
+    pub fn len(&self) -> usize {
+        self.cells.len()
+    }
+
+    /// Whether nothing was explored.
+    pub fn is_empty(&self) -> bool {
+        self.cells.is_empty()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cone_test_agrees_with_atan2_everywhere() {
+        let mut rng = jointplan_schemas::rng::SplitMix64::new(9);
+        for checked in 0..200_000 {
+            let theta = (rng.next_f64() - 0.5) * 20.0;
+            let cone = match checked % 4 {
+                0 => rng.next_f64() * 4.0 - 0.5,
+                1 => 0.0,
+                2 => std::f64::consts::PI,
+                _ => 1.05,
+            };
+            // Directions near the cone's edges as well as anywhere.
+            let phi = if checked % 2 == 0 {
+                theta + cone + (rng.next_f64() - 0.5) * 1e-6
+            } else {
+                rng.next_f64() * 7.0
+            };
+            let r = 0.1 + rng.next_f64() * 10.0;
+            let (dx, dy) = (r * phi.cos(), r * phi.sin());
+            let d = dx.hypot(dy);
+            let exact = wrap_angle(dy.atan2(dx) - theta).abs() <= cone;
+            let heading = (theta.cos(), theta.sin());
+            assert_eq!(
+                within_cone(dx, dy, d, theta, heading, cone),
+                exact,
+                "{dx} {dy} {theta} {cone}"
+            );
+        }
+    }
+
+    #[test]
+    fn explored_grid_marks_the_view_cone() {
+        let mut g = ExploredGrid::new(0.5);
+        g.observe(Pose2::new(0.0, 0.0, 0.0), 0.8, 2.0);
+        assert!(g.is_explored(1.5, 0.1));
+        assert!(!g.is_explored(-1.5, 0.1));
+    }
+}

@@ -211,6 +211,22 @@ impl Config {
         c.non_negative("hammer.team_radius_m", h.team_radius_m);
         let f = h.push_follow;
         c.that((0.0..=1.0).contains(&f), "hammer.push_follow", f, "0 ..= 1");
+        let g = h.dock_progress;
+        c.that(
+            (0.0..=1.0).contains(&g),
+            "hammer.dock_progress",
+            g,
+            "0 ..= 1",
+        );
+        c.non_negative("hammer.search_again_m", h.search_again_m);
+        let w = h.home_window_s;
+        c.that(
+            (0.0..=3600.0).contains(&w),
+            "hammer.home_window_s",
+            w,
+            "0 ..= 3600",
+        );
+        c.non_negative("hammer.home_window_path_m", h.home_window_path_m);
 
         // Upper bounds keep a typo from sizing an allocation or a loop beyond any use:
         // each is at least a hundred times the default.

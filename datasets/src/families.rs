@@ -15,11 +15,21 @@ pub struct Family {
     pub name: &'static str,
     /// What differs from the trials.
     pub about: &'static str,
+    /// Why recognition does not yet reach the targets on this family, if it does not:
+    /// such a family is measured and held to its present level, not to the targets.
+    pub open: Option<&'static str>,
     /// The run of one seed (the trial number is ignored unless the family is `trials`).
     base: SimConfig,
 }
 
 impl Family {
+    fn open(self, why: &'static str) -> Self {
+        Self {
+            open: Some(why),
+            ..self
+        }
+    }
+
     /// The runs of this family for seeds `0..seeds` (offset by `first_seed`).
     pub fn configs(&self, first_seed: u64, seeds: u64) -> Vec<SimConfig> {
         let seeds = first_seed..first_seed + seeds;
@@ -41,8 +51,18 @@ impl Family {
 const MS: i64 = 1_000_000;
 
 fn family(name: &'static str, about: &'static str, base: SimConfig) -> Family {
-    Family { name, about, base }
+    Family {
+        name,
+        about,
+        open: None,
+        base,
+    }
 }
+
+/// A second search after a delivery that sweeps towards the base reads as Dock until
+/// the robot turns away from home (see `HammerParams::search_again_m`).
+const SECOND_SEARCH: &str =
+    "a second search that sweeps towards the base reads as Dock until it turns away";
 
 fn with(f: impl FnOnce(&mut SimConfig)) -> SimConfig {
     let mut c = SimConfig::default();
@@ -144,6 +164,31 @@ pub fn families() -> Vec<Family> {
                 c.tick_ns = 100 * MS;
                 c.variation.drift = Some(0.01);
                 c.variation.pose_jitter_m = 0.01;
+            }),
+        ),
+        family(
+            "two-in-turn",
+            "one team delivers two boxes, searching again after the first",
+            with(|c| c.variation.later_boxes = 1),
+        )
+        .open(SECOND_SEARCH),
+        family(
+            "three-in-turn",
+            "three boxes one after another, a third robot searching, 4 Hz logging",
+            with(|c| {
+                c.robots = 3;
+                c.tick_ns = 250 * MS;
+                c.variation.later_boxes = 2;
+            }),
+        )
+        .open(SECOND_SEARCH),
+        family(
+            "waiting-mate",
+            "the mate waits in the base until the box is found, 0.5 cm jitter at 5 Hz",
+            with(|c| {
+                c.tick_ns = 200 * MS;
+                c.variation.waiting_mate = true;
+                c.variation.pose_jitter_m = 0.005;
             }),
         ),
     ]

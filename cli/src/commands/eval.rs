@@ -79,7 +79,10 @@ fn families_report(args: &Args, names: &[String]) -> anyhow::Result<()> {
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
     let mut results = Vec::new();
     for f in &chosen {
-        eprintln!("{}: {}", f.name, f.about);
+        match f.open {
+            None => eprintln!("{}: {}", f.name, f.about),
+            Some(why) => eprintln!("{}: {} (open, below the targets: {why})", f.name, f.about),
+        }
         results.push(evaluate(f, args.first_seed, args.seeds, &config, threads)?);
     }
     print!("{}", table(&results));

@@ -61,6 +61,15 @@ pub struct SimArgs {
     /// Scale every length (arena, robots, box, sensor ranges) by this factor.
     #[arg(long, default_value_t = 1.0, value_name = "X")]
     pub scale: f64,
+    /// Boxes each team delivers one after another (1–3): after each delivery both
+    /// pushers search again. Band m's boxes are numbered m·K+1 .. m·K+K.
+    #[arg(long, default_value_t = 1, value_name = "K",
+          value_parser = clap::value_parser!(u8).range(1..=3))]
+    pub boxes_per_team: u8,
+    /// The pusher that does not find the box waits in the base until its mate has
+    /// found it, then drives straight there.
+    #[arg(long)]
+    pub waiting_mate: bool,
 }
 
 fn parse_pattern(s: &str) -> Result<SearchPattern, String> {
@@ -89,6 +98,8 @@ impl SimArgs {
                     quarter_turns: self.quarter_turns,
                     scale: self.scale,
                 },
+                later_boxes: usize::from(self.boxes_per_team.saturating_sub(1)),
+                waiting_mate: self.waiting_mate,
             },
             ..SimConfig::default()
         }

@@ -98,7 +98,8 @@ pub(crate) struct RobotFrame {
     pub cmd: Command,
     /// Behaviour state after this tick's decisions.
     pub phase: Phase,
-    /// The band whose box this robot is pushing, while in Push.
+    /// The box (its index, band by band in delivery order) this robot is pushing,
+    /// while in Push.
     pub joint: Option<usize>,
 }
 
@@ -141,6 +142,8 @@ struct Agent {
     tight: usize,
     goal_heading: Option<f64>,
     at_position: bool,
+    /// Waiting in the base for the mate to find the box.
+    waiting: bool,
     jitter: Rng,
 }
 
@@ -279,6 +282,8 @@ struct PushState {
 
 #[derive(Clone, Debug)]
 struct BandState {
+    /// Which of the band's boxes is being dealt with: 0 for the first.
+    stage: usize,
     found_at: Option<f64>,
     notified: bool,
     slots: [Pose2; 2],
@@ -358,7 +363,10 @@ pub(crate) struct Engine<'s> {
     substep: u64,
     last_decision_s: Option<f64>,
     agents: Vec<Agent>,
+    /// Every box, band by band in delivery order.
     boxes: Vec<BoxState>,
+    /// Index in `boxes` of each band's first box.
+    first_box: Vec<usize>,
     bands: Vec<BandState>,
     /// Robot indices of each band.
     band_members: Vec<Vec<usize>>,
@@ -386,7 +394,9 @@ impl<'s> Engine<'s> {
                 let mut route = plan.exit_route.clone();
                 let band = &scen.bands[plan.band];
                 let finder = matches!(plan.role, Role::Pusher(k) if k == band.finder);
-                if finder {
+                if plan.waits {
+                    route.clear();
+                } else if finder {
                     let len = knobs.search_len_m + band.search_offset_m;
                     route.extend(polyline_prefix(&plan.walk, len));
                     route.push((band.box_start.x, band.box_start.y));
@@ -395,28 +405,37 @@ impl<'s> Engine<'s> {
                 }
                 Agent {
                     body,
-                    phase: Phase::Search,
+                    phase: if plan.waits {
+                        Phase::Idle
+                    } else {
+                        Phase::Search
+                    },
                     tight: plan.exit_route.len(),
                     route,
                     wp: 0,
                     goal_heading: None,
                     at_position: false,
+                    waiting: plan.waits,
                     jitter: Rng::stream(scen.seed, stream_id(STREAM_JITTER, i)),
                 }
             })
             .collect();
-        let boxes = scen
-            .bands
-            .iter()
-            .map(|b| BoxState {
-                pose: b.box_start,
-                push_heading: 0.0,
-            })
-            .collect();
+        let mut boxes = Vec::new();
+        let mut first_box = Vec::with_capacity(scen.bands.len());
+        for b in &scen.bands {
+            first_box.push(boxes.len());
+            for pose in std::iter::once(b.box_start).chain(b.later.iter().map(|l| l.start)) {
+                boxes.push(BoxState {
+                    pose,
+                    push_heading: 0.0,
+                });
+            }
+        }
         let bands = scen
             .bands
             .iter()
             .map(|b| BandState {
+                stage: 0,
                 found_at: None,
                 notified: false,
                 slots: [Pose2::default(); 2],
@@ -440,6 +459,7 @@ impl<'s> Engine<'s> {
             last_decision_s: None,
             agents,
             boxes,
+            first_box,
             bands,
             band_members,
             frames: Vec::new(),
@@ -523,7 +543,7 @@ impl<'s> Engine<'s> {
                     continue;
                 }
                 let m = self.scen.robots[i].band;
-                let b = self.boxes[m].pose;
+                let b = self.boxes[self.target(m).0].pose;
                 if camera_sees(&self.scen.world, &self.agents[i].body.pose, (b.x, b.y)) {
                     self.on_sighting(m, i, t);
                 }
@@ -597,11 +617,23 @@ impl<'s> Engine<'s> {
         best
     }
 
+    /// The box band `m` works on now (its index in `boxes`) and where it goes.
+    fn target(&self, m: usize) -> (usize, P2) {
+        let plan = &self.scen.bands[m];
+        let stage = self.bands[m].stage;
+        let goal = match stage.checked_sub(1) {
+            None => plan.goal,
+            Some(k) => plan.later.get(k).map_or(plan.goal, |l| l.goal),
+        };
+        (self.first_box[m] + stage, goal)
+    }
+
     fn on_sighting(&mut self, m: usize, i: usize, t: f64) {
         if self.bands[m].found_at.is_none() {
-            let b = self.boxes[m].pose;
+            let (k, goal) = self.target(m);
+            let b = self.boxes[k].pose;
             self.bands[m].found_at = Some(t);
-            self.bands[m].slots = push_slots((b.x, b.y), self.scen.bands[m].goal);
+            self.bands[m].slots = push_slots((b.x, b.y), goal);
         }
         if let Role::Pusher(k) = self.scen.robots[i].role {
             self.start_approach(i, k);
@@ -611,11 +643,40 @@ impl<'s> Engine<'s> {
     fn start_approach(&mut self, i: usize, k: usize) {
         let plan = &self.scen.robots[i];
         let slot = self.bands[plan.band].slots[k];
-        let b = self.boxes[plan.band].pose;
+        let b = self.boxes[self.target(plan.band).0].pose;
         let agent = &mut self.agents[i];
-        let route = approach_route(agent.body.xy(), (b.x, b.y), &slot, plan);
-        agent.set_route(route, 0, Some(slot.theta));
+        // A robot that waited in the base first drives out through the corridor.
+        let (mut route, from) = match (agent.waiting, plan.exit_route.last()) {
+            (true, Some(&last)) => (plan.exit_route.clone(), last),
+            _ => (Vec::new(), agent.body.xy()),
+        };
+        let tight = route.len();
+        route.extend(approach_route(from, (b.x, b.y), &slot, plan));
+        agent.set_route(route, tight, Some(slot.theta));
         agent.phase = Phase::Approach;
+        agent.waiting = false;
+    }
+
+    /// Sends pusher `i` out on the search for its band's next box, `stage` (1 for the
+    /// second box), after peeling off to its side (`peel` as in [`Self::start_dock`]).
+    fn start_search(&mut self, i: usize, stage: usize, peel: f64) {
+        let plan = &self.scen.robots[i];
+        let (Some(next), Some(walk)) = (
+            self.scen.bands[plan.band].later.get(stage - 1),
+            plan.later_walks.get(stage - 1),
+        ) else {
+            return self.start_dock(i, Some(peel));
+        };
+        let agent = &mut self.agents[i];
+        let mut route = vec![agent.body.pose.transform_point(-0.5, peel)];
+        if matches!(plan.role, Role::Pusher(k) if k == next.finder) {
+            route.extend(polyline_prefix(walk, next.search_len_m));
+            route.push((next.start.x, next.start.y));
+        } else {
+            route.extend(walk.iter().copied());
+        }
+        agent.set_route(route, 0, None);
+        agent.phase = Phase::Search;
     }
 
     /// Sends robot `i` home. A pusher first peels off to its own side (`peel`: +1
@@ -641,7 +702,7 @@ impl<'s> Engine<'s> {
             if !self.bands[m].notified && t >= t0 + plan.talk_delay_s {
                 self.bands[m].notified = true;
                 for (k, &p) in plan.pushers.iter().enumerate() {
-                    if self.agents[p].phase == Phase::Search {
+                    if self.agents[p].phase == Phase::Search || self.agents[p].waiting {
                         self.start_approach(p, k);
                     }
                 }
@@ -653,7 +714,7 @@ impl<'s> Engine<'s> {
             }
         }
         if self.bands[m].push.is_some() {
-            let b = self.boxes[m].pose;
+            let b = self.boxes[self.target(m).0].pose;
             let dest = &self.scen.world.task.destination;
             if b.x >= dest.x_min + 0.8 && dest.contains(b.x, b.y) {
                 self.end_push(m);
@@ -680,7 +741,8 @@ impl<'s> Engine<'s> {
         for &p in &plan.pushers {
             self.agents[p].phase = Phase::Push;
         }
-        self.boxes[m].push_heading = self.bands[m].slots[0].theta;
+        let k = self.target(m).0;
+        self.boxes[k].push_heading = self.bands[m].slots[0].theta;
         let first_check = self.bands[m].rng.uniform(5.0, 9.0);
         self.bands[m].push = Some(PushState {
             t_start: t,
@@ -692,13 +754,25 @@ impl<'s> Engine<'s> {
         });
     }
 
+    /// The box is in: the pushers go home, or search for the band's next box.
     fn end_push(&mut self, m: usize) {
         let tick = self.frames.len();
+        let later = self.scen.bands[m].later.len();
         let band = &mut self.bands[m];
         band.push = None;
+        let [left, right] = self.scen.bands[m].pushers;
+        if band.stage < later {
+            band.stage += 1;
+            band.found_at = None;
+            band.notified = false;
+            band.arrived = [None; 2];
+            let stage = band.stage;
+            self.start_search(left, stage, 1.0);
+            self.start_search(right, stage, -1.0);
+            return;
+        }
         band.done = true;
         band.push_done_tick = Some(tick);
-        let [left, right] = self.scen.bands[m].pushers;
         self.start_dock(left, Some(1.0));
         self.start_dock(right, Some(-1.0));
     }
@@ -763,12 +837,13 @@ impl<'s> Engine<'s> {
     /// The joint push: one team command, shared out so the pair moves rigidly.
     fn command_push(&mut self, m: usize, t: f64, dt_cmd: f64) {
         let plan = &self.scen.bands[m];
-        let bx = self.boxes[m].clone();
+        let (k, goal) = self.target(m);
+        let bx = self.boxes[k].clone();
         let band = &mut self.bands[m];
         let Some(st) = band.push.as_mut() else {
             return;
         };
-        let to = sub(plan.goal, (bx.pose.x, bx.pose.y));
+        let to = sub(goal, (bx.pose.x, bx.pose.y));
         let err = wrap_angle(to.1.atan2(to.0) - bx.push_heading);
         let (v_team, w_team) = if t < st.correction_until {
             let w = if t < st.correction_flip {
@@ -841,7 +916,7 @@ impl<'s> Engine<'s> {
             if band.push.is_none() {
                 continue;
             }
-            let bx = &self.boxes[m];
+            let bx = &self.boxes[self.target(m).0];
             let contacts = self
                 .neighbourhood(m)
                 .filter(|&j| Self::touches(&self.agents[j].body, bx))
@@ -866,7 +941,8 @@ impl<'s> Engine<'s> {
             let (b0, b1) = (&self.agents[p0].body, &self.agents[p1].body);
             let mid1 = add_scaled(b0.front(), sub(b1.front(), b0.front()), 0.5);
             let d = sub(mid1, mid0);
-            let bx = &mut self.boxes[m];
+            let k = self.target(m).0;
+            let bx = &mut self.boxes[k];
             if dot(d, unit(bx.push_heading)) <= 0.0 {
                 continue;
             }
@@ -897,7 +973,7 @@ impl<'s> Engine<'s> {
                 odom: a.body.odom,
                 cmd: a.body.cmd,
                 phase: a.phase,
-                joint: (a.phase == Phase::Push).then_some(self.scen.robots[i].band),
+                joint: (a.phase == Phase::Push).then(|| self.target(self.scen.robots[i].band).0),
             })
             .collect();
         let boxes = self.boxes.iter().map(|b| b.pose).collect();

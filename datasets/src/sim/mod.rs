@@ -38,6 +38,9 @@
 //! who search their band's half and dock once its box is found, never pushing.
 //! Each band has its own corridor, box (`box1`..`boxM`), base marker (`base`,
 //! `base2`, ...) and landmarks (`lm1`..`lm6` in band 1, `lm7`.. in band 2, ...).
+//! With [`Variation::later_boxes`] a band holds one to three boxes, which its team
+//! delivers one after another, searching again after each delivery; the boxes
+//! are then numbered band by band in delivery order.
 //!
 //! Bands are grouped into *sites* of consecutive bands, of 3, 1, 2, 1 and 2 bands,
 //! repeating (`--boxes 500`: 278 sites). Within a site the bands touch, 12 m
@@ -317,6 +320,7 @@ impl SimConfig {
             ("heading jitter", v.heading_jitter_rad, 0.0..=0.5),
             ("drift", v.drift.unwrap_or(0.0), 0.0..=0.2),
             ("map scale", v.map.scale, 0.1..=10.0),
+            ("later boxes", v.later_boxes as f64, 0.0..=2.0),
         ];
         for (knob, value, range) in knobs {
             if !range.contains(&value) {
@@ -409,6 +413,8 @@ fn motion(cfg: &SimConfig) -> Result<Motion> {
         tuned: target.is_some(),
         pattern: cfg.variation.pattern,
         drift: cfg.variation.drift,
+        later_boxes: cfg.variation.later_boxes,
+        waiting_mate: cfg.variation.waiting_mate,
     };
     let max_ticks = (MAX_DURATION_S / (cfg.tick_ns as f64 * 1e-9)).ceil() as usize;
     let mut placement_error = None;

@@ -45,6 +45,10 @@ pub(crate) const STREAM_WALK: u64 = 2;
 pub(crate) const STREAM_BODY: u64 = 3;
 pub(crate) const STREAM_TELEOP: u64 = 4;
 pub(crate) const STREAM_SENSE: u64 = 6;
+/// Later boxes draw from their own kind, so runs with one box per team are unchanged.
+const STREAM_LATER: u64 = 9;
+/// x at which a delivered box comes to rest (the push ends 0.8 m inside the destination).
+const DELIVERED_X: f64 = 17.4;
 
 /// The stream number of part `index` of kind `kind`.
 pub(crate) fn stream_id(kind: u64, index: usize) -> u64 {
@@ -115,6 +119,22 @@ pub(crate) struct BandPlan {
     pub push_speed: f64,
     /// Seed of the band's own stream (pushing disturbances).
     pub stream: u64,
+    /// The boxes the team delivers after its first, in order (none unless the run
+    /// asks for more boxes per team).
+    pub later: Vec<LaterBox>,
+}
+
+/// A box that a team searches for after delivering the one before it.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct LaterBox {
+    /// The box's start pose.
+    pub start: Pose2,
+    /// Where it is pushed to.
+    pub goal: P2,
+    /// Which pusher (0 or 1) finds it.
+    pub finder: usize,
+    /// How far the finder walks its next search route before heading for it, m.
+    pub search_len_m: f64,
 }
 
 /// The plan of one robot.
@@ -138,6 +158,12 @@ pub(crate) struct RobotPlan {
     pub exit_route: Vec<P2>,
     /// The search walk, from its first grid waypoint on.
     pub walk: Vec<P2>,
+    /// One walk per later box of the band, starting at the grid's column nearest
+    /// the destination.
+    pub later_walks: Vec<Vec<P2>>,
+    /// Whether this robot waits in the base until its mate has found the box
+    /// (then drives straight to it) instead of searching.
+    pub waits: bool,
     /// Cruise speed while searching, m/s.
     pub v_search: f64,
     /// Cruise speed while approaching, m/s.
@@ -458,6 +484,10 @@ pub(crate) struct Shape {
     pub pattern: SearchPattern,
     /// Odometry scale error of this size, if set (else the trials' random one).
     pub drift: Option<f64>,
+    /// Boxes each team delivers after its first.
+    pub later_boxes: usize,
+    /// Whether the pusher that does not find the first box waits in the base.
+    pub waiting_mate: bool,
 }
 
 impl Scenario {
@@ -472,7 +502,37 @@ impl Scenario {
         for m in 0..bands_n {
             box_poses.push(place_box(m, &mut layout).ok_or(SimError::Placement { seed, band: m })?);
         }
-        let box_xy: Vec<P2> = box_poses.iter().map(|p| (p.x, p.y)).collect();
+        // Each band's goals, and the boxes it delivers after its first.
+        let mut goals = Vec::with_capacity(bands_n);
+        let mut later: Vec<Vec<LaterBox>> = vec![Vec::new(); bands_n];
+        for (m, first) in box_poses.iter().enumerate() {
+            let g = sequence_goals(band_centre_y(m), first.y, shape.later_boxes + 1);
+            if shape.later_boxes > 0 {
+                let mut lrng = Rng::stream(seed, stream_id(STREAM_LATER, m));
+                let mut placed = vec![(*first, g[0])];
+                for &goal in g.iter().skip(1) {
+                    let b = place_later_box(m, &placed, goal, &mut lrng)
+                        .ok_or(SimError::Placement { seed, band: m })?;
+                    placed.push((b, goal));
+                    later[m].push(LaterBox {
+                        start: b,
+                        goal,
+                        finder: if b.y > band_centre_y(m) { 0 } else { 1 },
+                        search_len_m: lrng.uniform(6.0, 30.0),
+                    });
+                }
+            }
+            goals.push(g[0]);
+        }
+        let box_xy: Vec<Vec<P2>> = box_poses
+            .iter()
+            .zip(&later)
+            .map(|(b, l)| {
+                std::iter::once((b.x, b.y))
+                    .chain(l.iter().map(|l| (l.start.x, l.start.y)))
+                    .collect()
+            })
+            .collect();
         // The boxes a band's walks must keep clear of: its own and its neighbours'
         // (the boxes of farther bands are more than `BOX_CLEARANCE_M` from its grid).
         let near_boxes = |m: usize| -> Vec<P2> {
@@ -480,7 +540,7 @@ impl Scenario {
             box_xy
                 .get(lo..(m + 2).min(box_xy.len()))
                 .unwrap_or_default()
-                .to_vec()
+                .concat()
         };
 
         let mut members: Vec<Vec<usize>> = vec![Vec::new(); bands_n];
@@ -520,7 +580,7 @@ impl Scenario {
             };
             bands.push(BandPlan {
                 box_start: bp,
-                goal: (18.0, yc),
+                goal: goals[m],
                 pushers,
                 extras: mem.iter().skip(2).copied().collect(),
                 finder,
@@ -528,6 +588,7 @@ impl Scenario {
                 talk_delay_s: brng.uniform(1.5, 4.0),
                 push_speed: brng.uniform(0.22, 0.28),
                 stream: brng.next_u64(),
+                later: later[m].clone(),
             });
 
             let cells = band_cells(m);
@@ -565,14 +626,38 @@ impl Scenario {
                 } else {
                     2.0
                 };
-                let walk = match shape.pattern {
-                    SearchPattern::Coverage => random_walk(
-                        &cells, &free, start_cell, side, stray_cost, yc, &box_xy, &mut wrng,
-                    ),
-                    pattern => {
-                        patterned_walk(pattern, &cells, &free, start_cell, side, &box_xy, &mut wrng)
+                let mut walk_from = |free: &[bool], boxes: &[P2], start: usize| match shape.pattern
+                {
+                    SearchPattern::Coverage => {
+                        random_walk(&cells, free, start, side, stray_cost, yc, boxes, &mut wrng)
                     }
+                    pattern => patterned_walk(pattern, &cells, free, start, side, boxes, &mut wrng),
                 };
+                let walk = walk_from(&free, &box_xy, start_cell);
+                // A later search keeps clear of the boxes still to find, not of those
+                // delivered, and starts from the cell of the robot's half nearest the
+                // destination from which most of the grid is reachable.
+                let mut later_walks = Vec::with_capacity(later[m].len());
+                for k in 0..later[m].len() {
+                    let delivered: Vec<P2> = std::iter::once((bp.x, bp.y))
+                        .chain(later[m][..k].iter().map(|l| (l.start.x, l.start.y)))
+                        .collect();
+                    let boxes: Vec<P2> = box_xy
+                        .iter()
+                        .copied()
+                        .filter(|b| !delivered.contains(b))
+                        .collect();
+                    let free: Vec<bool> =
+                        cells.iter().map(|&c| clear_of_boxes(c, &boxes)).collect();
+                    let start = (0..CELL_COLS)
+                        .rev()
+                        .flat_map(|i| [2, 1, 3, 0].map(|j| cell_index(i, j * side as i32)))
+                        .map(|c| (reachable(&cells, &free, c, &boxes), c))
+                        .find(|&(n, _)| n >= 10)
+                        .map(|(_, c)| c)
+                        .ok_or(SimError::Placement { seed, band: m })?;
+                    later_walks.push(walk_from(&free, &boxes, start));
+                }
                 let mut trng = Rng::stream(seed, stream_id(STREAM_TELEOP, i));
                 let v_search = shape.base_speed * trng.uniform(0.92, 1.08);
                 robots[i] = Some(RobotPlan {
@@ -585,6 +670,8 @@ impl Scenario {
                     creep_goal: spot,
                     exit_route,
                     walk,
+                    later_walks,
+                    waits: shape.waiting_mate && role == Role::Pusher(1 - finder),
                     v_search,
                     v_approach: v_search * trng.uniform(0.85, 0.95),
                     omega_max: trng.uniform(0.7, 0.9),
@@ -649,6 +736,49 @@ fn place_box(m: usize, rng: &mut Rng) -> Option<Pose2> {
     None
 }
 
+/// The goals of a band's `n` boxes, in delivery order: the destination's centre for
+/// one box; otherwise side by side across the destination, the first on the side of
+/// the first box (at `first_y`), so no push crosses a delivered box.
+fn sequence_goals(yc: f64, first_y: f64, n: usize) -> Vec<P2> {
+    let s = if first_y > yc { 1.0 } else { -1.0 };
+    let offsets: &[f64] = match n {
+        0 | 1 => &[0.0],
+        2 => &[1.3, -1.3],
+        _ => &[1.6, -1.6, 0.0],
+    };
+    offsets.iter().map(|&o| (18.0, yc + s * o)).collect()
+}
+
+/// A box pose in band `m` for the next box of a sequence: placed like the first
+/// ([`place_box`]), away from the boxes `placed` before it (start and goal each), off
+/// their push lines, with its own push line clear of where they come to rest, and
+/// with the band's grid still open between all of them.
+fn place_later_box(m: usize, placed: &[(Pose2, P2)], goal: P2, rng: &mut Rng) -> Option<Pose2> {
+    let cells = band_cells(m);
+    for _ in 0..200 {
+        let b = place_box(m, rng)?;
+        let p = (b.x, b.y);
+        let apart = placed.iter().all(|(q, g)| {
+            let q = (q.x, q.y);
+            dist(p, q) >= 2.5
+                && point_segment_distance(p, q, *g) >= 1.3
+                && point_segment_distance((DELIVERED_X, g.1), p, goal) >= 1.2
+        });
+        if !apart {
+            continue;
+        }
+        let all: Vec<P2> = placed.iter().map(|(q, _)| (q.x, q.y)).chain([p]).collect();
+        let free: Vec<bool> = cells.iter().map(|&c| clear_of_boxes(c, &all)).collect();
+        let open = [2, -2]
+            .into_iter()
+            .all(|j| reachable(&cells, &free, cell_index(0, j), &all) >= 8);
+        if open {
+            return Some(b);
+        }
+    }
+    None
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used, reason = "tests may unwrap")]
 mod tests {
@@ -663,6 +793,8 @@ mod tests {
             tuned: false,
             pattern: SearchPattern::Coverage,
             drift: None,
+            later_boxes: 0,
+            waiting_mate: false,
         }
     }
 

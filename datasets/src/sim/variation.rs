@@ -12,6 +12,8 @@
 //! | [`Variation::pattern`] | how teleoperators search: the default coverage walk, a lawnmower, a spiral or a random walk | search routes |
 //! | [`Variation::map`] | the arena mirrored (east–west), turned by quarter turns about the origin and scaled | after the run |
 //! | `SimConfig::robots` | 3 or 4 robots per box: searchers who never push | scenario |
+//! | [`Variation::later_boxes`] | each team delivers up to two more boxes, one after another, searching again after each delivery | scenario, engine |
+//! | [`Variation::waiting_mate`] | the pusher that does not find the box waits in the base until told where it is | scenario, engine |
 //!
 //! A map transform changes the world the robots live in, not what they do: every
 //! logged pose and the task map are transformed; detections, which are in the robot
@@ -206,6 +208,13 @@ pub struct Variation {
     pub pattern: SearchPattern,
     /// The arena's transform.
     pub map: MapTransform,
+    /// Boxes each team delivers after its first (0 ..= 2), in order: after each
+    /// delivery both pushers search again. Band `m`'s boxes are `box{mK+1}` ..
+    /// `box{mK+K}` with `K = later_boxes + 1`.
+    pub later_boxes: usize,
+    /// The pusher that does not find the first box waits (Idle) in the base instead
+    /// of searching, and drives to the box once its mate has found it.
+    pub waiting_mate: bool,
 }
 
 /// Stream kind of the pose jitter (after the scenario's kinds).

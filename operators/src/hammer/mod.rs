@@ -129,6 +129,8 @@ struct Pending {
     commands: [Option<Command>; 5],
     /// The object Push would push, when it is in view: its id and position.
     pushed: Option<(String, f64, f64)>,
+    /// Distance to the base, m.
+    base_m: f64,
 }
 
 #[derive(Debug)]
@@ -147,8 +149,17 @@ struct RobotHammer {
     anchor: Pose2,
     /// The last sighting of each object of an approach kind.
     sightings: Vec<Percept>,
-    /// Those seen within `approach_memory_s`, while the task is not done.
+    /// Those seen within `approach_memory_s`, not delivered.
     known: Vec<Percept>,
+    /// The least distance to the base since the robot last saw a delivered object
+    /// (`None` before it has seen one), m.
+    closest_since_delivery_m: Option<f64>,
+    /// Whether it has since gone `search_again_m` farther from the base than that, or
+    /// driven a window's path without coming home.
+    searching_again: bool,
+    /// The last `home_window_s` of ticks since then: time, distance to the base and
+    /// path length.
+    home_track: VecDeque<(i64, f64, f64)>,
 }
 
 /// The latest sighting of one task object, with where its observer set out (looked up
@@ -268,16 +279,49 @@ impl Hammer {
                 anchor: pose,
                 sightings: Vec::new(),
                 known: Vec::new(),
+                closest_since_delivery_m: None,
+                searching_again: false,
+                home_track: VecDeque::new(),
             }),
         };
         robot
             .explored
             .observe(pose, params.explore_fov_rad, params.explore_range_m);
         let margin_m = params.drift_margin_per_m * robot.travelled_m;
-        robot.delivered |= params.sees_delivery(&now.percepts, task, margin_m);
+        let base_m = HammerParams::base_distance(task, robot.home, pose);
+        // After a delivery: going home, or searching again? Searching again once,
+        // since it last saw a delivered object, the robot is `search_again_m` farther
+        // from the base than the closest it came, or it drove `home_window_path_m` in
+        // `home_window_s` without coming closer by `dock_progress` of that path.
+        if params.sees_delivery(&now.percepts, task, margin_m) {
+            robot.delivered = true;
+            robot.closest_since_delivery_m = Some(base_m);
+            robot.searching_again = false;
+            robot.home_track.clear();
+        } else if let Some(least) = robot.closest_since_delivery_m.as_mut() {
+            *least = least.min(base_m);
+            let track = &mut robot.home_track;
+            track.push_back((t_ns, base_m, robot.travelled_m));
+            let window_ns = (params.home_window_s * 1e9) as i64;
+            while track.get(1).is_some_and(|&(t, _, _)| t_ns - t >= window_ns) {
+                track.pop_front();
+            }
+            let wandering = track.front().is_some_and(|&(t0, d0, path0)| {
+                let path = robot.travelled_m - path0;
+                t_ns - t0 >= window_ns
+                    && path >= params.home_window_path_m
+                    && !params.made_progress_home(d0, base_m, path)
+            });
+            robot.searching_again |= wandering || base_m - *least >= params.search_again_m;
+        }
         robot.searched |= task.is_some_and(|t| t.search.contains(pose.x, pose.y));
         for p in now.percepts.iter().filter(|p| p.in_view) {
             if !params.is_task_object(p.kind) {
+                continue;
+            }
+            // A delivered object is no longer one to find.
+            if params.sees_delivery(std::slice::from_ref(p), task, margin_m) {
+                robot.sightings.retain(|s| s.object_id != p.object_id);
                 continue;
             }
             match robot
@@ -290,25 +334,23 @@ impl Hammer {
             }
         }
         let memory_ns = (params.approach_memory_s * 1e9) as i64;
+        let recent = |s: &&Percept| t_ns - s.last_seen_ns <= memory_ns;
         robot.known.clear();
+        robot
+            .known
+            .extend(robot.sightings.iter().filter(recent).cloned());
+        let me = now.pose.robot.as_str();
+        let my_start = self.starts.get(me).copied();
+        let told = self.team.values().filter(|t| {
+            recent(&&t.seen)
+                && t.seen.robot != me
+                && match (my_start, t.observer_start) {
+                    (Some(p), Some(q)) => (p.x - q.x).hypot(p.y - q.y) <= params.team_radius_m,
+                    _ => false,
+                }
+        });
         self.told.clear();
-        if !robot.delivered {
-            let recent = |s: &&Percept| t_ns - s.last_seen_ns <= memory_ns;
-            robot
-                .known
-                .extend(robot.sightings.iter().filter(recent).cloned());
-            let me = now.pose.robot.as_str();
-            let my_start = self.starts.get(me).copied();
-            let told = self.team.values().filter(|t| {
-                recent(&&t.seen)
-                    && t.seen.robot != me
-                    && match (my_start, t.observer_start) {
-                        (Some(p), Some(q)) => (p.x - q.x).hypot(p.y - q.y) <= params.team_radius_m,
-                        _ => false,
-                    }
-            });
-            self.told.extend(told.map(|t| t.seen.clone()));
-        }
+        self.told.extend(told.map(|t| t.seen.clone()));
 
         // The pending ticks whose baseline this tick completes.
         let baseline_ns = (params.min_baseline_s * 1e9) as i64;
@@ -319,10 +361,14 @@ impl Hammer {
             }
             let dt_s = (t_ns - p.t_ns) as f64 * 1e-9;
             let followed = params.box_followed(p.pose, p.pushed.as_ref(), pose, &now.percepts);
+            let moved_m = pose.distance(&p.pose);
+            let homeward = moved_m < params.still_m(dt_s, noise)
+                || params.made_progress_home(p.base_m, base_m, moved_m);
             for (h, cmd) in Hypothesis::ALL.into_iter().zip(p.commands) {
                 let consistent = match h {
                     Hypothesis::Push => followed != Some(false),
                     Hypothesis::Approach => followed != Some(true),
+                    Hypothesis::Dock => homeward,
                     _ => true,
                 };
                 let coherent = consistent
@@ -350,6 +396,7 @@ impl Hammer {
                 && task.is_some_and(|t| {
                     !t.search.contains(pose.x, pose.y) && !t.destination.contains(pose.x, pose.y)
                 }),
+            searching_again: robot.searching_again,
             drift_margin_m: margin_m,
         };
         let commands = Hypothesis::ALL.map(|h| params.inverse(h, &state));
@@ -362,6 +409,7 @@ impl Hammer {
             pose,
             commands,
             pushed,
+            base_m,
         });
     }
 }
@@ -511,6 +559,59 @@ mod tests {
             share(&out, Hypothesis::Dock) > 0.9,
             "{}",
             share(&out, Hypothesis::Dock)
+        );
+    }
+
+    /// Failure mode: with boxes delivered one after another, the search for the next
+    /// read as Dock. After a delivery, a robot heading home is docking; once it has gone
+    /// `search_again_m` farther from the base than the closest it came, it is searching.
+    #[test]
+    fn after_a_delivery_a_robot_either_docks_or_searches_again() {
+        let west = std::f64::consts::PI;
+        let run = |turn_back: bool| {
+            let mut hammer = Hammer::new(HammerParams::default(), Some(task()));
+            let mut out = Vec::new();
+            let mut t = 0;
+            // The delivered box in view, at the destination's edge.
+            let b = seen(t, 16.5, 5.0, true);
+            hammer.observe(tick(t, Pose2::new(15.8, 5.0, 0.0), 0.0, vec![b]), &mut out);
+            // Westwards, to the middle of the search area.
+            for k in 1..20 {
+                t += 500_000_000;
+                let x = 15.8 - 0.2 * f64::from(k);
+                hammer.observe(tick(t, Pose2::new(x, 5.0, west), 0.4, vec![]), &mut out);
+            }
+            out.clear();
+            // Then on home, or back across the search area.
+            for k in 1..25 {
+                t += 500_000_000;
+                let pose = if turn_back {
+                    // North-east, into space it has not seen.
+                    let (dy, dx) = 1.0f64.sin_cos();
+                    Pose2::new(
+                        12.0 + 0.2 * dx * f64::from(k),
+                        5.0 + 0.2 * dy * f64::from(k),
+                        1.0,
+                    )
+                } else {
+                    Pose2::new(12.0 - 0.2 * f64::from(k), 5.0, west)
+                };
+                hammer.observe(tick(t, pose, 0.4, vec![]), &mut out);
+            }
+            (
+                share(&out, Hypothesis::Dock),
+                share(&out, Hypothesis::Search),
+            )
+        };
+        let (dock, search) = run(false);
+        assert!(
+            dock > 0.9 && search == 0.0,
+            "home: Dock {dock}, Search {search}"
+        );
+        let (dock, search) = run(true);
+        assert!(
+            dock == 0.0 && search > 0.6,
+            "again: Dock {dock}, Search {search}"
         );
     }
 

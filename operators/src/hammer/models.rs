@@ -9,17 +9,30 @@
 //! | hypothesis | precondition | target | command |
 //! |---|---|---|---|
 //! | Idle | none | none | stop |
-//! | Search | no object to approach or push is remembered or known, and the task is not yet done | unexplored space ahead: centroid of unexplored cells of the search area in a forward cone (nearest unexplored cell when the cone holds none) | follow a clamped cubic spline at search speed |
-//! | Approach | an object of an approach kind is remembered or known (seen within `approach_memory_s`; failing that, seen by a teammate then), farther than `approach_stop_m` | for boxes the push position behind the box (opposite the destination), else the object | spline at approach speed, arriving facing the object |
+//! | Search | no object to approach or push is remembered, none to approach known (delivered ones aside), and the task is not done unless the robot is searching again | unexplored space ahead: centroid of unexplored cells of the search area in a forward cone (nearest unexplored cell when the cone holds none) | follow a clamped cubic spline at search speed |
+//! | Approach | an object of an approach kind, not delivered, is remembered or known (seen within `approach_memory_s`; failing that, seen by a teammate then), farther than `approach_stop_m` | for boxes the push position behind the box (opposite the destination), else the object | spline at approach speed, arriving facing the object |
 //! | Push | a pushable object is remembered within `push_max_distance_m`, in front within `push_max_bearing_rad` | the destination area | spline at push speed |
-//! | Dock | no pushable object within push distance, and the task is done or the robot's search is over (with `dock_after_delivery`) | the base centre; within `dock_radius_m` of the base area (of its centre without a task map) the model stops: docked | spline at dock speed |
+//! | Dock | no pushable object within push distance, and the task is done or the robot's search is over (with `dock_after_delivery`); the baseline brings it closer to the base by `dock_progress` of its displacement | the base centre; within `dock_radius_m` of the base area (of its centre without a task map) the model stops: docked | spline at dock speed |
 //!
 //! "The task is done" is the robot's own long-term knowledge: it has had a pushable
 //! object in view inside the destination area, or within `drift_margin_per_m` times its
-//! path length of it (its estimate of the object drifts with its odometry). "Its
-//! search is over" is the robot having been in the search area and now being outside it
-//! and the destination: a searcher who never pushed, going home. Without a task map
-//! neither holds, Search is always allowed, and Dock targets the robot's first pose.
+//! path length of it (its estimate of the object drifts with its odometry). Such an
+//! object is *delivered*: no longer a target of Approach, and no reason not to search.
+//! "Its search is over" is the robot having been in the search area and now being
+//! outside it and the destination: a searcher who never pushed, going home. Without a
+//! task map neither holds, Search is always allowed, and Dock targets the robot's first
+//! pose.
+//!
+//! A delivery does not tell whether another box is to be found: a team may deliver
+//! several in turn. What tells a robot going home from one searching again is where
+//! it goes. A robot going home comes ever closer to the base area. One that, since it
+//! last saw a delivered object, has gone `search_again_m` farther from the base area
+//! than the closest it came, or has driven `home_window_path_m` within
+//! `home_window_s` without coming closer by `dock_progress` of that path, is
+//! *searching again*, and only then is Search allowed after a delivery. Dock is itself coherent only when the baseline's
+//! displacement brings the robot closer to the base by at least `dock_progress` of
+//! its length (a robot docking moves home, whatever its heading; one crossing the
+//! search area does not).
 //!
 //! Coherence (all thresholds are [`HammerParams`] fields; `dt` is the baseline, at least
 //! `min_baseline_s`, and σ the robot's measured pose noise):
@@ -91,6 +104,17 @@ pub struct HammerParams {
     /// area, and Dock only after that or once it has left the search area it searched
     /// (needs a task map).
     pub dock_after_delivery: bool,
+    /// Dock needs each baseline's displacement to bring the robot closer to the base by
+    /// at least this fraction of its length.
+    pub dock_progress: f64,
+    /// After a delivery, a robot that has gone this much farther from the base than it
+    /// has been since it last saw a delivered object is searching again, m.
+    pub search_again_m: f64,
+    /// ... or that has driven at least `home_window_path_m` within `home_window_s`
+    /// without coming closer to the base by `dock_progress` of that path, s.
+    pub home_window_s: f64,
+    /// See `home_window_s`, m.
+    pub home_window_path_m: f64,
     /// Coherence compares a tick's prediction with the first pose at least this long
     /// after it, s: one tick at the trials' 2 Hz, several at higher rates.
     pub min_baseline_s: f64,
@@ -136,6 +160,10 @@ impl Default for HammerParams {
             search_cone_rad: 1.05,
             search_horizon_m: 8.0,
             dock_after_delivery: true,
+            dock_progress: 0.5,
+            search_again_m: 1.0,
+            home_window_s: 10.0,
+            home_window_path_m: 2.0,
             min_baseline_s: 0.45,
             noise_sigmas: 3.0,
             drift_margin_per_m: 0.02,
@@ -173,6 +201,10 @@ pub struct State<'a> {
     /// Whether the robot has been inside the search area and is now outside it and
     /// the destination: its search is over.
     pub returned: bool,
+    /// Whether, since it last saw a delivered object, the robot has gone
+    /// `search_again_m` farther from the base than it had come: searching again
+    /// rather than going home.
+    pub searching_again: bool,
     /// How far off the robot's estimates of fixed places may be after the path it has
     /// driven (odometry drift), m.
     pub drift_margin_m: f64,
@@ -191,16 +223,37 @@ fn nearest<'a>(state: &State<'a>, kinds: &[ObjectKind]) -> Option<&'a Percept> {
     closest(state, state.percepts, kinds)
 }
 
-/// The nearest object of `kinds` in short memory or in the robot's longer knowledge.
+/// Whether `p` lies in the destination, within the robot's drift margin: delivered.
+fn delivered(state: &State<'_>, p: &Percept) -> bool {
+    state
+        .task
+        .is_some_and(|t| t.destination.distance(p.x, p.y) <= state.drift_margin_m)
+}
+
+/// The nearest object of `kinds` not delivered, in short memory or in the robot's
+/// longer knowledge.
 fn nearest_known<'a>(state: &State<'a>, kinds: &[ObjectKind]) -> Option<&'a Percept> {
-    let known = closest(state, state.known, kinds);
-    match (nearest(state, kinds), known) {
+    let known = closest_undelivered(state, state.known, kinds);
+    match (closest_undelivered(state, state.percepts, kinds), known) {
         (Some(a), Some(b)) => {
             let d = |p: &Percept| (p.x - state.pose.x).hypot(p.y - state.pose.y);
             Some(if d(b) < d(a) { b } else { a })
         }
         (a, b) => a.or(b),
     }
+}
+
+/// The closest object of `kinds` among `among` that is not delivered.
+fn closest_undelivered<'a>(
+    state: &State<'a>,
+    among: &'a [Percept],
+    kinds: &[ObjectKind],
+) -> Option<&'a Percept> {
+    let d = |p: &Percept| (p.x - state.pose.x).hypot(p.y - state.pose.y);
+    among
+        .iter()
+        .filter(|p| kinds.contains(&p.kind) && !delivered(state, p))
+        .min_by(|a, b| d(a).total_cmp(&d(b)))
 }
 
 fn closest<'a>(
@@ -368,7 +421,8 @@ impl HammerParams {
         match h {
             Hypothesis::Idle => Some(Command::default()),
             Hypothesis::Search => {
-                if (self.dock_after_delivery && state.task.is_some() && state.delivered)
+                let done = state.delivered && !state.searching_again;
+                if (self.dock_after_delivery && state.task.is_some() && done)
                     || nearest_known(state, &self.approach_kinds).is_some()
                     || nearest(state, &self.push_kinds).is_some()
                 {
@@ -380,7 +434,7 @@ impl HammerParams {
             }
             Hypothesis::Approach => {
                 let obj = nearest_known(state, &self.approach_kinds)
-                    .or_else(|| closest(state, state.told, &self.approach_kinds))?;
+                    .or_else(|| closest_undelivered(state, state.told, &self.approach_kinds))?;
                 let d = (obj.x - state.pose.x).hypot(obj.y - state.pose.y);
                 if d < self.approach_stop_m {
                     return None;
@@ -440,6 +494,21 @@ impl HammerParams {
         }
     }
 
+    /// How far `pose` is from the base: from the base area with a task map, else from
+    /// the robot's first pose `home`.
+    pub fn base_distance(task: Option<&TaskMap>, home: Pose2, pose: Pose2) -> f64 {
+        match task {
+            Some(t) => t.base.distance(pose.x, pose.y),
+            None => pose.distance(&home),
+        }
+    }
+
+    /// Whether a displacement of `moved_m` that took the robot from `from_m` to `to_m`
+    /// from the base brought it home by at least `dock_progress` of its length.
+    pub fn made_progress_home(&self, from_m: f64, to_m: f64, moved_m: f64) -> bool {
+        from_m - to_m >= self.dock_progress * moved_m
+    }
+
     /// Whether a robot's percepts show a pushable object delivered to the destination,
     /// allowing the robot's estimate to be `margin_m` off (odometry drift).
     pub fn sees_delivery(
@@ -473,6 +542,11 @@ impl HammerParams {
         Some(moved >= self.push_follow * (to.x - from.x).hypot(to.y - from.y))
     }
 
+    /// The largest displacement over `dt_s` that counts as standing still, m.
+    pub fn still_m(&self, dt_s: f64, noise: Noise) -> f64 {
+        (self.idle_max_speed * dt_s).max(self.noise_sigmas * noise.position_m)
+    }
+
     /// Binary coherence of a command's forward prediction with the pose observed
     /// `dt_s` later. Displacements within `noise_sigmas` standard deviations of the
     /// measured `noise` are not told apart from standing still (a 2-D displacement of
@@ -487,7 +561,7 @@ impl HammerParams {
         let obs_turn = wrap_angle(next.theta - now.theta);
         let pred_d = (predicted.x - now.x, predicted.y - now.y);
         let pred_dist = pred_d.0.hypot(pred_d.1);
-        let still_m = (self.idle_max_speed * dt_s).max(self.noise_sigmas * noise.position_m);
+        let still_m = self.still_m(dt_s, noise);
         let move_m = (self.move_min_speed * dt_s).max(self.noise_sigmas * noise.position_m);
         let turn_rad = (self.idle_max_turn * dt_s).max(self.noise_sigmas * noise.heading_rad);
         let still = obs_dist < still_m;
@@ -575,6 +649,7 @@ pub(super) mod tests {
             home,
             delivered: false,
             returned: false,
+            searching_again: false,
             drift_margin_m: 0.0,
         };
         let cmd = p.inverse(Hypothesis::Search, &s).unwrap();
@@ -595,6 +670,61 @@ pub(super) mod tests {
         assert!(p.coherent(back, cmd, step(back, 0.4, -0.1), 0.5, Noise::default()));
     }
 
+    /// Failure mode: with boxes delivered one after another, the second search read as
+    /// Dock. A delivery no longer ends searching for good: a robot that goes on
+    /// searching (it is `searching_again`) may Search, and a delivered box is no target.
+    #[test]
+    fn a_delivery_does_not_end_the_search_for_the_next_box() {
+        let p = HammerParams::default();
+        let t = task();
+        let grid = ExploredGrid::new(p.grid_cell_m);
+        let now = Pose2::new(8.0, 5.0, 0.0);
+        // The delivered box, still in short memory, inside the destination.
+        let delivered = [percept(ObjectKind::Box, 12.0, 13.0)];
+        let s = State {
+            pose: now,
+            percepts: &[],
+            known: &delivered,
+            told: &delivered,
+            task: Some(&t),
+            explored: &grid,
+            home: Pose2::default(),
+            delivered: true,
+            returned: false,
+            searching_again: false,
+            drift_margin_m: 0.0,
+        };
+        assert!(p.inverse(Hypothesis::Search, &s).is_none(), "going home");
+        assert!(p.inverse(Hypothesis::Approach, &s).is_none(), "no target");
+        let s = State {
+            searching_again: true,
+            ..s
+        };
+        let cmd = p.inverse(Hypothesis::Search, &s).unwrap();
+        assert!(p.coherent(now, cmd, step(now, 0.4, 0.0), 0.5, Noise::default()));
+        // A box not delivered is approached, whatever was delivered before.
+        let next = [percept(ObjectKind::Box, 12.0, 5.0)];
+        let s = State { known: &next, ..s };
+        assert!(p.inverse(Hypothesis::Approach, &s).is_some());
+        assert!(p.inverse(Hypothesis::Search, &s).is_none());
+    }
+
+    /// Dock's progress test: a displacement must bring the robot home by
+    /// `dock_progress` of its length; crossing the search area does not.
+    #[test]
+    fn docking_moves_home() {
+        let p = HammerParams::default();
+        let t = task();
+        let at =
+            |x, y| HammerParams::base_distance(Some(&t), Pose2::default(), Pose2::new(x, y, 0.0));
+        // Level with the base (y 0..2): straight towards it, and at 45°, is home.
+        assert!(p.made_progress_home(at(8.0, 1.0), at(7.6, 1.0), 0.4));
+        assert!(p.made_progress_home(at(8.0, 1.0), at(7.7, 1.3), 0.3 * 2f64.sqrt()));
+        // Across, or away: not.
+        assert!(!p.made_progress_home(at(8.0, 1.0), at(8.0, 1.4), 0.4));
+        assert!(!p.made_progress_home(at(8.0, 1.0), at(8.4, 1.0), 0.4));
+    }
+
     #[test]
     fn search_needs_no_remembered_box() {
         let p = HammerParams::default();
@@ -611,6 +741,7 @@ pub(super) mod tests {
             home: Pose2::default(),
             delivered: false,
             returned: false,
+            searching_again: false,
             drift_margin_m: 0.0,
         };
         assert!(p.inverse(Hypothesis::Search, &s).is_none());
@@ -639,6 +770,7 @@ pub(super) mod tests {
             home: now,
             delivered: false,
             returned: false,
+            searching_again: false,
             drift_margin_m: 0.0,
         };
         let cmd = p.inverse(Hypothesis::Push, &s).unwrap();
@@ -692,6 +824,7 @@ pub(super) mod tests {
             home: Pose2::default(),
             delivered: false,
             returned: false,
+            searching_again: false,
             drift_margin_m: 0.0,
         };
         assert!(p.inverse(Hypothesis::Dock, &s).is_none());

@@ -227,6 +227,7 @@ impl Config {
             "0 ..= 3600",
         );
         c.non_negative("hammer.home_window_path_m", h.home_window_path_m);
+        c.non_negative("hammer.tell_delay_s", h.tell_delay_s);
 
         // Upper bounds keep a typo from sizing an allocation or a loop beyond any use:
         // each is at least a hundred times the default.

@@ -251,6 +251,7 @@ mod tests {
             ("[hammer]\nsearch_again_m = -1.0", "hammer.search_again_m"),
             ("[hammer]\nhome_window_s = 1e9", "hammer.home_window_s"),
             ("[hammer]\nhome_window_path_m = nan", "hammer.home_window_path_m"),
+            ("[hammer]\ntell_delay_s = -5.0", "hammer.tell_delay_s"),
             ("[segment]\nbehaviour_window_s = -1.0", "segment.behaviour_window_s"),
             ("[segment]\nmin_step_s = inf", "segment.min_step_s"),
             ("[segment]\nmin_phase_s = -30.0", "segment.min_phase_s"),

@@ -44,6 +44,8 @@ const AVOID_BEARING: f64 = 1.4;
 const AVOID_CLEARANCE_M: f64 = 0.75;
 /// A robot waits while a moving robot of higher priority is closer than this in front, m.
 const YIELD_RANGE_M: f64 = 1.2;
+/// How long a teleoperator remembers where a box it saw is, s.
+const TELEOP_MEMORY_S: f64 = 60.0;
 /// Stream kind of teleoperator hand jitter.
 const STREAM_JITTER: u64 = 7;
 
@@ -284,6 +286,12 @@ struct PushState {
 struct BandState {
     /// Which of the band's boxes is being dealt with: 0 for the first.
     stage: usize,
+    /// The band's boxes (indices in `boxes`) in the order they are dealt with: the
+    /// plan's order, except that a box seen early is taken next.
+    order: Vec<usize>,
+    /// When a box of the band not yet dealt with was last seen by one of its robots,
+    /// and by whom, by position in `order` (unused with one box per band).
+    seen: Vec<Option<(f64, usize)>>,
     found_at: Option<f64>,
     notified: bool,
     slots: [Pose2; 2],
@@ -434,8 +442,11 @@ impl<'s> Engine<'s> {
         let bands = scen
             .bands
             .iter()
-            .map(|b| BandState {
+            .zip(&first_box)
+            .map(|(b, &first)| BandState {
                 stage: 0,
+                order: (first..first + 1 + b.later.len()).collect(),
+                seen: vec![None; 1 + b.later.len()],
                 found_at: None,
                 notified: false,
                 slots: [Pose2::default(); 2],
@@ -539,10 +550,11 @@ impl<'s> Engine<'s> {
         self.last_decision_s = Some(t);
         if at_tick {
             for i in 0..self.agents.len() {
+                let m = self.scen.robots[i].band;
+                self.look_for_later_boxes(m, i, t);
                 if self.agents[i].phase != Phase::Search {
                     continue;
                 }
-                let m = self.scen.robots[i].band;
                 let b = self.boxes[self.target(m).0].pose;
                 if camera_sees(&self.scen.world, &self.agents[i].body.pose, (b.x, b.y)) {
                     self.on_sighting(m, i, t);
@@ -625,7 +637,34 @@ impl<'s> Engine<'s> {
             None => plan.goal,
             Some(k) => plan.later.get(k).map_or(plan.goal, |l| l.goal),
         };
-        (self.first_box[m] + stage, goal)
+        let k = self.bands[m].order.get(stage).copied();
+        (k.unwrap_or(self.first_box[m] + stage), goal)
+    }
+
+    /// With several boxes per band: notes which of the band's boxes still to come robot
+    /// `i` sees, and a searcher that sees one takes it as the box it searches for (a
+    /// teleoperator goes for the box in view).
+    fn look_for_later_boxes(&mut self, m: usize, i: usize, t: f64) {
+        let band = &self.bands[m];
+        if band.order.len() <= 1 || band.done {
+            return;
+        }
+        let pose = self.agents[i].body.pose;
+        let searching = self.agents[i].phase == Phase::Search;
+        for j in band.stage + 1..band.order.len() {
+            let b = self.boxes[self.bands[m].order[j]].pose;
+            if !camera_sees(&self.scen.world, &pose, (b.x, b.y)) {
+                continue;
+            }
+            let band = &mut self.bands[m];
+            band.seen[j] = Some((t, i));
+            if searching && band.found_at.is_none() {
+                let stage = band.stage;
+                band.order.swap(stage, j);
+                band.seen.swap(stage, j);
+                return;
+            }
+        }
     }
 
     fn on_sighting(&mut self, m: usize, i: usize, t: f64) {
@@ -717,7 +756,7 @@ impl<'s> Engine<'s> {
             let b = self.boxes[self.target(m).0].pose;
             let dest = &self.scen.world.task.destination;
             if b.x >= dest.x_min + 0.8 && dest.contains(b.x, b.y) {
-                self.end_push(m);
+                self.end_push(m, t);
             }
         }
     }
@@ -754,8 +793,9 @@ impl<'s> Engine<'s> {
         });
     }
 
-    /// The box is in: the pushers go home, or search for the band's next box.
-    fn end_push(&mut self, m: usize) {
+    /// The box is in: the pushers go home, or search for the band's next box; one a
+    /// robot of the band saw within [`TELEOP_MEMORY_S`] is approached at once.
+    fn end_push(&mut self, m: usize, t: f64) {
         let tick = self.frames.len();
         let later = self.scen.bands[m].later.len();
         let band = &mut self.bands[m];
@@ -767,8 +807,19 @@ impl<'s> Engine<'s> {
             band.notified = false;
             band.arrived = [None; 2];
             let stage = band.stage;
+            let recent = (stage..band.order.len())
+                .filter_map(|j| band.seen[j].map(|(at, by)| (at, by, j)))
+                .filter(|&(at, _, _)| t - at <= TELEOP_MEMORY_S)
+                .max_by(|a, b| a.0.total_cmp(&b.0));
+            if let Some((_, _, j)) = recent {
+                band.order.swap(stage, j);
+                band.seen.swap(stage, j);
+            }
             self.start_search(left, stage, 1.0);
             self.start_search(right, stage, -1.0);
+            if let Some((_, by, _)) = recent {
+                self.on_sighting(m, by, t);
+            }
             return;
         }
         band.done = true;

@@ -328,6 +328,80 @@ fn extra_robots_search_then_dock() {
 }
 
 #[test]
+fn a_team_delivers_its_boxes_in_turn() {
+    for seed in 0..4 {
+        let mut cfg = SimConfig::team(3, 1, seed);
+        cfg.variation.later_boxes = 2;
+        let run = run(&cfg).unwrap_or_else(|e| panic!("seed {seed}: {e}"));
+        let sim = &run.simulation;
+        // Each box is pushed once, jointly by both pushers, one after another; between
+        // pushes the pushers search again, or go straight for a box one of them saw.
+        let seqs = action_sequences(&sim.truth);
+        use Hypothesis::{Dock, Push};
+        for r in ["r1", "r2"] {
+            let s = &seqs[r];
+            let pushes = s.iter().filter(|&&h| h == Push).count();
+            assert_eq!(pushes, 3, "seed {seed} {r}: {s:?}");
+            let last_push = s.iter().rposition(|&h| h == Push).unwrap();
+            assert_eq!(&s[last_push + 1..], [Dock], "seed {seed} {r}: {s:?}");
+            assert!(!s[..last_push].contains(&Dock), "seed {seed} {r}: {s:?}");
+        }
+        let mut groups: Vec<&str> = Vec::new();
+        for row in sim.truth.iter().filter(|r| r.action == Push) {
+            if groups.last() != Some(&row.group.as_str()) {
+                groups.push(&row.group);
+            }
+        }
+        groups.dedup();
+        let mut sorted = groups.clone();
+        sorted.sort_unstable();
+        sorted.dedup();
+        assert_eq!(sorted, ["push-box1", "push-box2", "push-box3"], "seed {seed}");
+        assert_eq!(groups.len(), 3, "seed {seed}: pushes interleave: {groups:?}");
+        let last = run.frames.last().unwrap();
+        assert_eq!(last.boxes.len(), 3);
+        for b in &last.boxes {
+            assert!(sim.task.destination.contains(b.x, b.y), "seed {seed}");
+        }
+        assert!(run
+            .box_moves
+            .iter()
+            .all(|m| m.contacts >= 2 && m.pushing == 2));
+    }
+}
+
+#[test]
+fn a_waiting_mate_idles_in_the_base_until_the_box_is_found() {
+    for seed in 0..4 {
+        let mut cfg = SimConfig::team(2, 1, seed);
+        cfg.variation.waiting_mate = true;
+        let run = run(&cfg).unwrap();
+        let sim = &run.simulation;
+        let seqs = action_sequences(&sim.truth);
+        use Hypothesis::{Approach, Idle, Search};
+        let (waiter, finder) = if seqs["r1"][0] == Idle {
+            ("r1", "r2")
+        } else {
+            ("r2", "r1")
+        };
+        assert_eq!(seqs[waiter][..2], [Idle, Approach], "seed {seed}");
+        assert_eq!(seqs[finder][0], Search, "seed {seed}");
+        // It waits where it started, in the base, until its mate has seen the box.
+        let idx = usize::from(waiter == "r2");
+        let waited = run
+            .frames
+            .iter()
+            .take_while(|f| f.robots[idx].phase == Phase::Idle)
+            .count();
+        assert!(waited > 20, "seed {seed}: {waited} ticks");
+        for f in &run.frames[..waited] {
+            let p = f.robots[idx].pose;
+            assert!(sim.task.base.contains(p.x, p.y), "seed {seed}: {p:?}");
+        }
+    }
+}
+
+#[test]
 fn rejects_bad_configs() {
     assert!(matches!(
         simulate(&SimConfig::trial(5, 0)),

@@ -131,6 +131,8 @@ struct Pending {
     pushed: Option<(String, f64, f64)>,
     /// Distance to the base, m.
     base_m: f64,
+    /// Approach's target, if it has one.
+    approach_to: Option<(f64, f64)>,
 }
 
 #[derive(Debug)]
@@ -157,8 +159,11 @@ struct RobotHammer {
     /// Whether it has since gone `search_again_m` farther from the base than that, or
     /// driven a window's path without coming home.
     searching_again: bool,
-    /// The last `home_window_s` of ticks since then: time, distance to the base and
-    /// path length.
+    /// When it last saw a delivered object before setting out again.
+    delivered_at_ns: i64,
+    /// The objects it has seen delivered.
+    delivered_ids: Vec<String>,
+    /// The last `home_window_s` of ticks: time, distance to the base and path length.
     home_track: VecDeque<(i64, f64, f64)>,
 }
 
@@ -168,6 +173,8 @@ struct RobotHammer {
 struct TeamSighting {
     seen: Percept,
     observer_start: Option<Pose2>,
+    /// When the team first saw the object.
+    first_seen_ns: i64,
 }
 
 /// The HAMMER operator state: per robot, the ticks waiting for their comparison pose,
@@ -221,19 +228,18 @@ impl Hammer {
             self.team.remove(&p.object_id);
             return;
         }
-        if self
-            .team
-            .get(&p.object_id)
-            .is_some_and(|t| t.seen.last_seen_ns > p.last_seen_ns)
-        {
+        let before = self.team.get(&p.object_id);
+        if before.is_some_and(|t| t.seen.last_seen_ns > p.last_seen_ns) {
             return;
         }
+        let first_seen_ns = before.map_or(p.last_seen_ns, |t| t.first_seen_ns);
         let observer_start = self.starts.get(&p.robot).copied();
         self.team.insert(
             p.object_id.clone(),
             TeamSighting {
                 seen: p,
                 observer_start,
+                first_seen_ns,
             },
         );
     }
@@ -281,6 +287,8 @@ impl Hammer {
                 known: Vec::new(),
                 closest_since_delivery_m: None,
                 searching_again: false,
+                delivered_at_ns: t_ns,
+                delivered_ids: Vec::new(),
                 home_track: VecDeque::new(),
             }),
         };
@@ -289,30 +297,52 @@ impl Hammer {
             .observe(pose, params.explore_fov_rad, params.explore_range_m);
         let margin_m = params.drift_margin_per_m * robot.travelled_m;
         let base_m = HammerParams::base_distance(task, robot.home, pose);
+        // The last `home_window_s` of path: whether the robot drove
+        // `home_window_path_m` at least, and whether that brought it home.
+        let window_ns = (params.home_window_s * 1e9) as i64;
+        let track = &mut robot.home_track;
+        track.push_back((t_ns, base_m, robot.travelled_m));
+        while track.get(1).is_some_and(|&(t, _, _)| t_ns - t >= window_ns) {
+            track.pop_front();
+        }
+        let window = track
+            .front()
+            .filter(|&&(t0, _, _)| t_ns - t0 >= window_ns)
+            .map(|&(t0, d0, path0)| {
+                let path = robot.travelled_m - path0;
+                let home = params.made_progress_home(d0, base_m, path);
+                (t0, path >= params.home_window_path_m, home)
+            });
         // After a delivery: going home, or searching again? Searching again once,
-        // since it last saw a delivered object, the robot is `search_again_m` farther
-        // from the base than the closest it came, or it drove `home_window_path_m` in
-        // `home_window_s` without coming closer by `dock_progress` of that path.
-        if params.sees_delivery(&now.percepts, task, margin_m) {
+        // since the delivery, the robot is `search_again_m` farther from the base than
+        // the closest it came, or has wandered for a window. An object seen delivered
+        // for the first time, or a delivered one seen again before the robot set out
+        // searching, restarts this, and with it the exploration: a new search is for
+        // a new object.
+        let mut restart = false;
+        for p in now.percepts.iter() {
+            if !params.sees_delivery(std::slice::from_ref(p), task, margin_m) {
+                continue;
+            }
+            if !robot.delivered_ids.contains(&p.object_id) {
+                robot.delivered_ids.push(p.object_id.clone());
+                restart = true;
+            } else if !robot.searching_again {
+                restart = true;
+            }
+        }
+        if restart {
             robot.delivered = true;
             robot.closest_since_delivery_m = Some(base_m);
+            robot.delivered_at_ns = t_ns;
             robot.searching_again = false;
-            robot.home_track.clear();
+            robot.explored = ExploredGrid::new(params.grid_cell_m);
         } else if let Some(least) = robot.closest_since_delivery_m.as_mut() {
             *least = least.min(base_m);
-            let track = &mut robot.home_track;
-            track.push_back((t_ns, base_m, robot.travelled_m));
-            let window_ns = (params.home_window_s * 1e9) as i64;
-            while track.get(1).is_some_and(|&(t, _, _)| t_ns - t >= window_ns) {
-                track.pop_front();
-            }
-            let wandering = track.front().is_some_and(|&(t0, d0, path0)| {
-                let path = robot.travelled_m - path0;
-                t_ns - t0 >= window_ns
-                    && path >= params.home_window_path_m
-                    && !params.made_progress_home(d0, base_m, path)
+            let wandered = window.is_some_and(|(t0, drove, home)| {
+                t0 >= robot.delivered_at_ns && drove && !home
             });
-            robot.searching_again |= wandering || base_m - *least >= params.search_again_m;
+            robot.searching_again |= wandered || base_m - *least >= params.search_again_m;
         }
         robot.searched |= task.is_some_and(|t| t.search.contains(pose.x, pose.y));
         for p in now.percepts.iter().filter(|p| p.in_view) {
@@ -350,7 +380,12 @@ impl Hammer {
                 }
         });
         self.told.clear();
-        self.told.extend(told.map(|t| t.seen.clone()));
+        let tell_ns = (params.tell_delay_s * 1e9) as i64;
+        let mut has_been_told = false;
+        for t in told {
+            has_been_told |= t_ns - t.first_seen_ns >= tell_ns;
+            self.told.push(t.seen.clone());
+        }
 
         // The pending ticks whose baseline this tick completes.
         let baseline_ns = (params.min_baseline_s * 1e9) as i64;
@@ -362,12 +397,18 @@ impl Hammer {
             let dt_s = (t_ns - p.t_ns) as f64 * 1e-9;
             let followed = params.box_followed(p.pose, p.pushed.as_ref(), pose, &now.percepts);
             let moved_m = pose.distance(&p.pose);
-            let homeward = moved_m < params.still_m(dt_s, noise)
-                || params.made_progress_home(p.base_m, base_m, moved_m);
+            let barely = moved_m < params.still_m(dt_s, noise);
+            let homeward = barely || params.made_progress_home(p.base_m, base_m, moved_m);
+            // Approaching never takes the robot farther from its target.
+            let towards = barely
+                || p.approach_to.is_some_and(|(x, y)| {
+                    let d = |q: Pose2| (q.x - x).hypot(q.y - y);
+                    d(pose) <= d(p.pose)
+                });
             for (h, cmd) in Hypothesis::ALL.into_iter().zip(p.commands) {
                 let consistent = match h {
                     Hypothesis::Push => followed != Some(false),
-                    Hypothesis::Approach => followed != Some(true),
+                    Hypothesis::Approach => followed != Some(true) && towards,
                     Hypothesis::Dock => homeward,
                     _ => true,
                 };
@@ -397,6 +438,7 @@ impl Hammer {
                     !t.search.contains(pose.x, pose.y) && !t.destination.contains(pose.x, pose.y)
                 }),
             searching_again: robot.searching_again,
+            has_been_told,
             drift_margin_m: margin_m,
         };
         let commands = Hypothesis::ALL.map(|h| params.inverse(h, &state));
@@ -410,6 +452,7 @@ impl Hammer {
             commands,
             pushed,
             base_m,
+            approach_to: params.approach_target(&state).map(|(t, _)| t),
         });
     }
 }
@@ -696,5 +739,45 @@ mod tests {
         };
         assert!(run(Pose2::new(1.0, 7.0, 0.0)) > 0.8, "a teammate saw it");
         assert_eq!(run(Pose2::new(1.0, 19.0, 0.0)), 0.0, "another team saw it");
+    }
+
+    /// Failure mode: a third robot going home past the box its teammates push read as
+    /// Approach, and as Search, all the way. Driving away from a box is not approaching
+    /// it, and a robot told of the box (`tell_delay_s` after the team first saw it) no
+    /// longer searches.
+    #[test]
+    fn a_robot_driving_away_from_a_told_box_neither_approaches_nor_searches() {
+        let run = |towards: bool| {
+            let mut hammer = Hammer::new(HammerParams::default(), Some(task()));
+            let mut out = Vec::new();
+            hammer.start("r1".into(), Pose2::new(1.0, 5.0, 0.0));
+            hammer.start("r2".into(), Pose2::new(1.0, 7.0, 0.0));
+            let west = std::f64::consts::PI;
+            for k in 0..30 {
+                let t = i64::from(k) * 500_000_000;
+                // r2 keeps the box at (12, 8) in view.
+                let mut finder = seen(t, 12.0, 8.0, true);
+                finder.robot = "r2".into();
+                hammer.step(0, HammerInput::Sighting(finder), &mut out);
+                // r1 drives west from (10, 5), away from the box, or east towards it.
+                let d = 0.15 * f64::from(k);
+                let pose = if towards {
+                    Pose2::new(7.0 + d, 5.0 + 0.3 * d, 0.3)
+                } else {
+                    Pose2::new(10.0 - d, 5.0, west)
+                };
+                hammer.step(0, HammerInput::Tick(tick(t, pose, 0.3, vec![])), &mut out);
+            }
+            // The ticks after `tell_delay_s`.
+            let late: Vec<Coherence> = out.into_iter().filter(|c| c.t_ns >= 5_500_000_000).collect();
+            (
+                share(&late, Hypothesis::Approach),
+                share(&late, Hypothesis::Search),
+            )
+        };
+        let (approach, search) = run(false);
+        assert_eq!((approach, search), (0.0, 0.0), "driving away");
+        let (approach, search) = run(true);
+        assert!(approach > 0.8 && search == 0.0, "towards: {approach}, {search}");
     }
 }

@@ -9,8 +9,8 @@
 //! | hypothesis | precondition | target | command |
 //! |---|---|---|---|
 //! | Idle | none | none | stop |
-//! | Search | no object to approach or push is remembered, none to approach known (delivered ones aside), and the task is not done unless the robot is searching again | unexplored space ahead: centroid of unexplored cells of the search area in a forward cone (nearest unexplored cell when the cone holds none) | follow a clamped cubic spline at search speed |
-//! | Approach | an object of an approach kind, not delivered, is remembered or known (seen within `approach_memory_s`; failing that, seen by a teammate then), farther than `approach_stop_m` | for boxes the push position behind the box (opposite the destination), else the object | spline at approach speed, arriving facing the object |
+//! | Search | no object to approach or push is remembered, none to approach known (delivered ones aside), the robot has not been told of one (a teammate's sighting `tell_delay_s` old), and the task is not done unless the robot is searching again | unexplored space ahead: centroid of unexplored cells of the search area in a forward cone (nearest unexplored cell when the cone holds none) | follow a clamped cubic spline at search speed |
+//! | Approach | an object of an approach kind, not delivered, is remembered or known (seen within `approach_memory_s`; failing that, seen by a teammate then), farther than `approach_stop_m`; the baseline does not take the robot farther from its target | for boxes the push position behind the box (opposite the destination), else the object | spline at approach speed, arriving facing the object |
 //! | Push | a pushable object is remembered within `push_max_distance_m`, in front within `push_max_bearing_rad` | the destination area | spline at push speed |
 //! | Dock | no pushable object within push distance, and the task is done or the robot's search is over (with `dock_after_delivery`); the baseline brings it closer to the base by `dock_progress` of its displacement | the base centre; within `dock_radius_m` of the base area (of its centre without a task map) the model stops: docked | spline at dock speed |
 //!
@@ -29,10 +29,17 @@
 //! last saw a delivered object, has gone `search_again_m` farther from the base area
 //! than the closest it came, or has driven `home_window_path_m` within
 //! `home_window_s` without coming closer by `dock_progress` of that path, is
-//! *searching again*, and only then is Search allowed after a delivery. Dock is itself coherent only when the baseline's
-//! displacement brings the robot closer to the base by at least `dock_progress` of
-//! its length (a robot docking moves home, whatever its heading; one crossing the
-//! search area does not).
+//! *searching again*, and only then is Search allowed after a delivery.
+//!
+//! The spline an inverse model follows leaves along the robot's heading, so far from
+//! its target every model predicts "straight on" and is coherent with any steady
+//! drive. What tells them apart there is where the drive leads: Dock is coherent only
+//! when the baseline's displacement brings the robot closer to the base by at least
+//! `dock_progress` of its length (a robot docking moves home; one crossing the search
+//! area does not), and Approach only when the displacement does not take it farther
+//! from its target (a robot driving past a box to go home is not approaching it).
+//! Likewise a teammate's sighting first made `tell_delay_s` ago has reached the robot:
+//! it is told, and no longer searches.
 //!
 //! Coherence (all thresholds are [`HammerParams`] fields; `dt` is the baseline, at least
 //! `min_baseline_s`, and σ the robot's measured pose noise):
@@ -134,6 +141,9 @@ pub struct HammerParams {
     /// Robots whose first poses lie within this distance set out together and are a
     /// team, m: what one sees of an approach kind, the others may be told and approach.
     pub team_radius_m: f64,
+    /// A robot has been told where a box a teammate saw is once the teammate's first
+    /// sighting is this old: then it no longer searches, s.
+    pub tell_delay_s: f64,
 }
 
 impl Default for HammerParams {
@@ -170,6 +180,7 @@ impl Default for HammerParams {
             approach_memory_s: 30.0,
             push_follow: 0.5,
             team_radius_m: 3.0,
+            tell_delay_s: 5.0,
         }
     }
 }
@@ -205,6 +216,9 @@ pub struct State<'a> {
     /// `search_again_m` farther from the base than it had come: searching again
     /// rather than going home.
     pub searching_again: bool,
+    /// Whether a teammate first saw a task object in `told` at least `tell_delay_s`
+    /// ago: the robot has been told where it is, and no longer searches.
+    pub has_been_told: bool,
     /// How far off the robot's estimates of fixed places may be after the path it has
     /// driven (odometry drift), m.
     pub drift_margin_m: f64,
@@ -414,6 +428,38 @@ impl HammerParams {
         (sx, sy, n, closest)
     }
 
+    /// Approach's target and the heading to arrive with: for a box (with a task map)
+    /// the push position behind it, opposite the destination, and the box itself once
+    /// close to that; else the object. `None` when nothing not delivered is remembered,
+    /// known or told, or the object is closer than `approach_stop_m`.
+    pub fn approach_target(&self, state: &State<'_>) -> Option<((f64, f64), f64)> {
+        let obj = nearest_known(state, &self.approach_kinds)
+            .or_else(|| closest_undelivered(state, state.told, &self.approach_kinds))?;
+        let d = (obj.x - state.pose.x).hypot(obj.y - state.pose.y);
+        if d < self.approach_stop_m {
+            return None;
+        }
+        Some(match (obj.kind, state.task) {
+            (ObjectKind::Box, Some(task)) => {
+                let dest = task.destination.centre();
+                let push_dir = (dest.1 - obj.y).atan2(dest.0 - obj.x);
+                let (s, c) = push_dir.sin_cos();
+                let behind = (
+                    obj.x - c * self.approach_offset_m,
+                    obj.y - s * self.approach_offset_m,
+                );
+                // Close to the push position, head for the box itself.
+                let to_behind = (behind.0 - state.pose.x).hypot(behind.1 - state.pose.y);
+                if to_behind < 0.5 * self.approach_offset_m {
+                    ((obj.x, obj.y), push_dir)
+                } else {
+                    (behind, push_dir)
+                }
+            }
+            _ => ((obj.x, obj.y), heading_to(state.pose, (obj.x, obj.y))),
+        })
+    }
+
     /// The inverse model of a hypothesis: its command, or `None` when its preconditions
     /// do not hold (then it is not coherent).
     pub fn inverse(&self, h: Hypothesis, state: &State<'_>) -> Option<Command> {
@@ -423,6 +469,7 @@ impl HammerParams {
             Hypothesis::Search => {
                 let done = state.delivered && !state.searching_again;
                 if (self.dock_after_delivery && state.task.is_some() && done)
+                    || state.has_been_told
                     || nearest_known(state, &self.approach_kinds).is_some()
                     || nearest(state, &self.push_kinds).is_some()
                 {
@@ -433,31 +480,7 @@ impl HammerParams {
                 Some(self.drive_to(state, target, arrive, v_search))
             }
             Hypothesis::Approach => {
-                let obj = nearest_known(state, &self.approach_kinds)
-                    .or_else(|| closest_undelivered(state, state.told, &self.approach_kinds))?;
-                let d = (obj.x - state.pose.x).hypot(obj.y - state.pose.y);
-                if d < self.approach_stop_m {
-                    return None;
-                }
-                let (target, arrive) = match (obj.kind, state.task) {
-                    (ObjectKind::Box, Some(task)) => {
-                        let dest = task.destination.centre();
-                        let push_dir = (dest.1 - obj.y).atan2(dest.0 - obj.x);
-                        let (s, c) = push_dir.sin_cos();
-                        let behind = (
-                            obj.x - c * self.approach_offset_m,
-                            obj.y - s * self.approach_offset_m,
-                        );
-                        // Close to the push position, head for the box itself.
-                        let to_behind = (behind.0 - state.pose.x).hypot(behind.1 - state.pose.y);
-                        if to_behind < 0.5 * self.approach_offset_m {
-                            ((obj.x, obj.y), push_dir)
-                        } else {
-                            (behind, push_dir)
-                        }
-                    }
-                    _ => ((obj.x, obj.y), heading_to(state.pose, (obj.x, obj.y))),
-                };
+                let (target, arrive) = self.approach_target(state)?;
                 Some(self.drive_to(state, target, arrive, v_approach))
             }
             Hypothesis::Push => {
@@ -470,7 +493,7 @@ impl HammerParams {
                 Some(self.drive_to(state, target, arrive, v_push))
             }
             Hypothesis::Dock => {
-                let done = state.delivered || state.returned;
+                let done = state.delivered || state.returned || !state.told.is_empty();
                 if self.object_to_push(state).is_some()
                     || (self.dock_after_delivery && state.task.is_some() && !done)
                 {
@@ -650,6 +673,7 @@ pub(super) mod tests {
             delivered: false,
             returned: false,
             searching_again: false,
+            has_been_told: false,
             drift_margin_m: 0.0,
         };
         let cmd = p.inverse(Hypothesis::Search, &s).unwrap();
@@ -692,6 +716,7 @@ pub(super) mod tests {
             delivered: true,
             returned: false,
             searching_again: false,
+            has_been_told: false,
             drift_margin_m: 0.0,
         };
         assert!(p.inverse(Hypothesis::Search, &s).is_none(), "going home");
@@ -742,6 +767,7 @@ pub(super) mod tests {
             delivered: false,
             returned: false,
             searching_again: false,
+            has_been_told: false,
             drift_margin_m: 0.0,
         };
         assert!(p.inverse(Hypothesis::Search, &s).is_none());
@@ -771,6 +797,7 @@ pub(super) mod tests {
             delivered: false,
             returned: false,
             searching_again: false,
+            has_been_told: false,
             drift_margin_m: 0.0,
         };
         let cmd = p.inverse(Hypothesis::Push, &s).unwrap();
@@ -825,6 +852,7 @@ pub(super) mod tests {
             delivered: false,
             returned: false,
             searching_again: false,
+            has_been_told: false,
             drift_margin_m: 0.0,
         };
         assert!(p.inverse(Hypothesis::Dock, &s).is_none());

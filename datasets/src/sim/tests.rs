@@ -356,8 +356,16 @@ fn a_team_delivers_its_boxes_in_turn() {
         let mut sorted = groups.clone();
         sorted.sort_unstable();
         sorted.dedup();
-        assert_eq!(sorted, ["push-box1", "push-box2", "push-box3"], "seed {seed}");
-        assert_eq!(groups.len(), 3, "seed {seed}: pushes interleave: {groups:?}");
+        assert_eq!(
+            sorted,
+            ["push-box1", "push-box2", "push-box3"],
+            "seed {seed}"
+        );
+        assert_eq!(
+            groups.len(),
+            3,
+            "seed {seed}: pushes interleave: {groups:?}"
+        );
         let last = run.frames.last().unwrap();
         assert_eq!(last.boxes.len(), 3);
         for b in &last.boxes {

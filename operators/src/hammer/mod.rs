@@ -339,9 +339,8 @@ impl Hammer {
             robot.explored = ExploredGrid::new(params.grid_cell_m);
         } else if let Some(least) = robot.closest_since_delivery_m.as_mut() {
             *least = least.min(base_m);
-            let wandered = window.is_some_and(|(t0, drove, home)| {
-                t0 >= robot.delivered_at_ns && drove && !home
-            });
+            let wandered = window
+                .is_some_and(|(t0, drove, home)| t0 >= robot.delivered_at_ns && drove && !home);
             robot.searching_again |= wandered || base_m - *least >= params.search_again_m;
         }
         robot.searched |= task.is_some_and(|t| t.search.contains(pose.x, pose.y));
@@ -769,7 +768,10 @@ mod tests {
                 hammer.step(0, HammerInput::Tick(tick(t, pose, 0.3, vec![])), &mut out);
             }
             // The ticks after `tell_delay_s`.
-            let late: Vec<Coherence> = out.into_iter().filter(|c| c.t_ns >= 5_500_000_000).collect();
+            let late: Vec<Coherence> = out
+                .into_iter()
+                .filter(|c| c.t_ns >= 5_500_000_000)
+                .collect();
             (
                 share(&late, Hypothesis::Approach),
                 share(&late, Hypothesis::Search),
@@ -778,6 +780,9 @@ mod tests {
         let (approach, search) = run(false);
         assert_eq!((approach, search), (0.0, 0.0), "driving away");
         let (approach, search) = run(true);
-        assert!(approach > 0.8 && search == 0.0, "towards: {approach}, {search}");
+        assert!(
+            approach > 0.8 && search == 0.0,
+            "towards: {approach}, {search}"
+        );
     }
 }

@@ -167,6 +167,11 @@ pub fn families() -> Vec<Family> {
             }),
         ),
         family(
+            "short-2hz",
+            "runs tuned to 270 observations (135 s) at 2 Hz, shorter than any trial",
+            with(|c| c.observations = Some(270)),
+        ),
+        family(
             "two-in-turn",
             "one team delivers two boxes, searching again after the first",
             with(|c| c.variation.later_boxes = 1),

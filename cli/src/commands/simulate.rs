@@ -28,6 +28,10 @@ pub struct SimArgs {
     /// One of the four original trials (1–4: 502, 534, 729, 425 observations per robot).
     #[arg(long, value_parser = clap::value_parser!(u8).range(1..=4))]
     pub trial: Option<u8>,
+    /// Exactly this many observations per robot (50–100000), the run tuned to that
+    /// length as a trial is (overrides the trial's count).
+    #[arg(long, value_name = "N")]
+    pub observations: Option<usize>,
     /// Seed for routes, timing, noise and box placement.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -101,6 +105,7 @@ impl SimArgs {
                 later_boxes: usize::from(self.boxes_per_team.saturating_sub(1)),
                 waiting_mate: self.waiting_mate,
             },
+            observations: self.observations,
             ..SimConfig::default()
         }
     }

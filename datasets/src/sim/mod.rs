@@ -167,12 +167,11 @@ pub enum SimError {
         band: usize,
     },
     /// No derived seed could be tuned to the trial's length.
-    #[error(
-        "trial {trial}, seed {seed}: no run fits {target} observations after {attempts} attempts"
-    )]
+    #[error("{}seed {seed}: no run fits {target} observations after {attempts} attempts",
+        trial.map_or(String::new(), |t| format!("trial {t}, ")))]
     NoFit {
-        /// Trial number.
-        trial: u8,
+        /// Trial number, if the length is a trial's.
+        trial: Option<u8>,
         /// Seed asked for.
         seed: u64,
         /// Observations per robot required.
@@ -251,6 +250,9 @@ pub struct SimConfig {
     pub start_ns: i64,
     /// How the run differs from the recorded trials (none by default).
     pub variation: Variation,
+    /// Exactly this many observations per robot (50 ..= 100 000), tuned like a trial's
+    /// length (overrides the trial's count).
+    pub observations: Option<usize>,
 }
 
 impl Default for SimConfig {
@@ -263,6 +265,7 @@ impl Default for SimConfig {
             tick_ns: DEFAULT_TICK_NS,
             start_ns: DEFAULT_START_NS,
             variation: Variation::default(),
+            observations: None,
         }
     }
 }
@@ -289,9 +292,11 @@ impl SimConfig {
 
     /// The number of observations per robot this config demands, if it is a trial.
     pub fn target_observations(&self) -> Option<usize> {
-        self.trial
-            .and_then(|t| TRIAL_OBSERVATIONS.get(usize::from(t).wrapping_sub(1)))
-            .copied()
+        self.observations.or_else(|| {
+            self.trial
+                .and_then(|t| TRIAL_OBSERVATIONS.get(usize::from(t).wrapping_sub(1)))
+                .copied()
+        })
     }
 
     fn validate(&self) -> Result<()> {
@@ -321,6 +326,11 @@ impl SimConfig {
             ("drift", v.drift.unwrap_or(0.0), 0.0..=0.2),
             ("map scale", v.map.scale, 0.1..=10.0),
             ("later boxes", v.later_boxes as f64, 0.0..=2.0),
+            (
+                "observations",
+                self.observations.map_or(50.0, |n| n as f64),
+                50.0..=100_000.0,
+            ),
         ];
         for (knob, value, range) in knobs {
             if !range.contains(&value) {
@@ -465,7 +475,7 @@ fn motion(cfg: &SimConfig) -> Result<Motion> {
         });
     }
     match (target, cfg.trial, placement_error) {
-        (Some(n), Some(trial), _) => Err(SimError::NoFit {
+        (Some(n), trial, _) => Err(SimError::NoFit {
             trial,
             seed: cfg.seed,
             target: n,

@@ -328,6 +328,34 @@ fn extra_robots_search_then_dock() {
 }
 
 #[test]
+fn a_run_can_be_tuned_to_any_length_like_a_trial() {
+    for seed in 0..3 {
+        let cfg = SimConfig {
+            observations: Some(270),
+            seed,
+            ..SimConfig::default()
+        };
+        let sim = simulate(&cfg).unwrap();
+        let counts = per_robot_counts(&sim);
+        assert!(
+            counts.values().all(|&c| c == 270),
+            "seed {seed}: {counts:?}"
+        );
+        let seqs = action_sequences(&sim.truth);
+        assert_eq!(seqs["r1"].first(), Some(&Hypothesis::Search));
+        assert_eq!(seqs["r1"].last(), Some(&Hypothesis::Dock));
+    }
+    let too_short = SimConfig {
+        observations: Some(10),
+        ..SimConfig::default()
+    };
+    assert!(matches!(
+        simulate(&too_short),
+        Err(SimError::Variation { .. })
+    ));
+}
+
+#[test]
 fn a_team_delivers_its_boxes_in_turn() {
     for seed in 0..4 {
         let mut cfg = SimConfig::team(3, 1, seed);

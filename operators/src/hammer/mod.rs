@@ -20,8 +20,13 @@
 //! the baseline, Push is coherent only if it moved with the robot (`push_follow`) and
 //! Approach only if it did not: driving up to a box is not pushing it. A robot knows where a box it saw is for `approach_memory_s`
 //! (longer than short memory), so that Approach holds while it drives round the box
-//! out of view. See [`models`] for each model's preconditions, target and
-//! coherence test.
+//! out of view. Dock is coherent only when the baseline brings the robot home
+//! (`dock_progress`), Approach only when it does not lead away from Approach's target.
+//! A box seen in the destination is delivered: no longer a target; after a delivery
+//! the robot is going home until it goes farther from the base (`search_again_m`) or
+//! wanders (`home_window_s`), and then it is searching again, with its exploration
+//! begun afresh. See [`models`] for each model's preconditions, target and coherence
+//! test.
 //!
 //! # Examples
 //!

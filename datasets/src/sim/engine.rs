@@ -698,19 +698,31 @@ impl<'s> Engine<'s> {
 
     /// Sends pusher `i` out on the search for its band's next box, `stage` (1 for the
     /// second box), after peeling off to its side (`peel` as in [`Self::start_dock`]).
+    /// Searchers may have come upon the boxes in another order than the scenario's:
+    /// the search is for the box the band works on now, on the walk made for the boxes
+    /// that remain.
     fn start_search(&mut self, i: usize, stage: usize, peel: f64) {
         let plan = &self.scen.robots[i];
-        let (Some(next), Some(walk)) = (
-            self.scen.bands[plan.band].later.get(stage - 1),
-            plan.later_walks.get(stage - 1),
+        let m = plan.band;
+        let first = self.first_box[m];
+        let band = &self.bands[m];
+        let remaining = band.order.get(stage..).unwrap_or_default();
+        let mask = remaining
+            .iter()
+            .fold(0u8, |mask, &k| mask | 1 << (k - first));
+        let (Some(&next), Some((_, walk))) = (
+            remaining.first(),
+            plan.later_walks.iter().find(|(set, _)| *set == mask),
         ) else {
             return self.start_dock(i, Some(peel));
         };
+        let (finder, search_len_m) = self.scen.bands[m].searched_again(next - first);
+        let b = self.boxes[next].pose;
         let agent = &mut self.agents[i];
         let mut route = vec![agent.body.pose.transform_point(-0.5, peel)];
-        if matches!(plan.role, Role::Pusher(k) if k == next.finder) {
-            route.extend(polyline_prefix(walk, next.search_len_m));
-            route.push((next.start.x, next.start.y));
+        if matches!(plan.role, Role::Pusher(k) if k == finder) {
+            route.extend(polyline_prefix(walk, search_len_m));
+            route.push((b.x, b.y));
         } else {
             route.extend(walk.iter().copied());
         }

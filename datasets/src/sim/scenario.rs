@@ -123,6 +123,20 @@ pub(crate) struct BandPlan {
     /// The boxes the team delivers after its first, in order (none unless the run
     /// asks for more boxes per team).
     pub later: Vec<LaterBox>,
+    /// Who finds the first box, and after how long a walk, when a later box is
+    /// delivered before it (a searcher came upon that one first).
+    pub first_again: (usize, f64),
+}
+
+impl BandPlan {
+    /// Who finds box `j` of the band (0 the first, then `later`) when it is searched
+    /// for after a delivery: the pusher, and how far it walks before heading for it, m.
+    pub fn searched_again(&self, j: usize) -> (usize, f64) {
+        match j.checked_sub(1).and_then(|k| self.later.get(k)) {
+            Some(l) => (l.finder, l.search_len_m),
+            None => self.first_again,
+        }
+    }
 }
 
 /// A box that a team searches for after delivering the one before it.
@@ -159,9 +173,10 @@ pub(crate) struct RobotPlan {
     pub exit_route: Vec<P2>,
     /// The search walk, from its first grid waypoint on.
     pub walk: Vec<P2>,
-    /// One walk per later box of the band, starting at the grid's column nearest
-    /// the destination.
-    pub later_walks: Vec<Vec<P2>>,
+    /// The walks of the searches after a delivery, starting at the grid's column
+    /// nearest the destination: one per set of the band's boxes that can remain
+    /// (bit `j` for box `j`, 0 the first, then the later ones in order).
+    pub later_walks: Vec<(u8, Vec<P2>)>,
     /// Whether this robot waits in the base until its mate has found the box
     /// (then drives straight to it) instead of searching.
     pub waits: bool,
@@ -506,6 +521,7 @@ impl Scenario {
         // Each band's goals, and the boxes it delivers after its first.
         let mut goals = Vec::with_capacity(bands_n);
         let mut later: Vec<Vec<LaterBox>> = vec![Vec::new(); bands_n];
+        let mut first_again = vec![(0, 0.0); bands_n];
         for (m, first) in box_poses.iter().enumerate() {
             let g = sequence_goals(band_centre_y(m), first.y, shape.later_boxes + 1);
             if shape.later_boxes > 0 {
@@ -522,6 +538,8 @@ impl Scenario {
                         search_len_m: lrng.uniform(6.0, 30.0),
                     });
                 }
+                let finder = if first.y > band_centre_y(m) { 0 } else { 1 };
+                first_again[m] = (finder, lrng.uniform(6.0, 30.0));
             }
             goals.push(g[0]);
         }
@@ -590,6 +608,7 @@ impl Scenario {
                 push_speed: brng.uniform(0.22, 0.28),
                 stream: brng.next_u64(),
                 later: later[m].clone(),
+                first_again: first_again[m],
             });
 
             let cells = band_cells(m);
@@ -637,11 +656,18 @@ impl Scenario {
                 let walk = walk_from(&free, &box_xy, start_cell);
                 // A later search keeps clear of the boxes still to find, not of those
                 // delivered, and starts from the cell of the robot's half nearest the
-                // destination from which most of the grid is reachable.
-                let mut later_walks = Vec::with_capacity(later[m].len());
-                for k in 0..later[m].len() {
-                    let delivered: Vec<P2> = std::iter::once((bp.x, bp.y))
-                        .chain(later[m][..k].iter().map(|l| (l.start.x, l.start.y)))
+                // destination from which most of the grid is reachable. Searchers may
+                // come upon the boxes in any order, so there is a walk for every set
+                // of boxes that can remain after a delivery.
+                let band_boxes: Vec<P2> = std::iter::once((bp.x, bp.y))
+                    .chain(later[m].iter().map(|l| (l.start.x, l.start.y)))
+                    .collect();
+                let n = band_boxes.len();
+                let mut later_walks = Vec::new();
+                for remaining in 1u8..(1 << n) - 1 {
+                    let delivered: Vec<P2> = (0..n)
+                        .filter(|j| remaining & (1 << j) == 0)
+                        .map(|j| band_boxes[j])
                         .collect();
                     let boxes: Vec<P2> = box_xy
                         .iter()
@@ -657,7 +683,7 @@ impl Scenario {
                         .find(|&(n, _)| n >= 10)
                         .map(|(_, c)| c)
                         .ok_or(SimError::Placement { seed, band: m })?;
-                    later_walks.push(walk_from(&free, &boxes, start));
+                    later_walks.push((remaining, walk_from(&free, &boxes, start)));
                 }
                 let mut trng = Rng::stream(seed, stream_id(STREAM_TELEOP, i));
                 let v_search = shape.base_speed * trng.uniform(0.92, 1.08);

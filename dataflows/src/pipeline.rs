@@ -86,7 +86,7 @@ pub struct Outputs<'scope> {
 
 /// Attaches each record's timely time and a difference of +1, making a collection.
 fn updates<'scope, D: timely::ExchangeData>(
-    stream: StreamVec<'scope, u64, D>,
+    stream: StreamVec<'scope, u64, (D, isize)>,
 ) -> StreamVec<'scope, u64, (D, u64, isize)> {
     stream.unary(Pipeline, "Updates", |_cap, _info| {
         move |input, output| {
@@ -94,7 +94,7 @@ fn updates<'scope, D: timely::ExchangeData>(
                 let Some(&t) = cap.least() else { return };
                 output
                     .session(&cap)
-                    .give_iterator(data.drain(..).map(|d| (d, t, 1isize)));
+                    .give_iterator(data.drain(..).map(|(d, diff)| (d, t, diff)));
             });
         }
     })
@@ -179,11 +179,15 @@ pub fn build<'scope>(
     );
     let assignments = assignment_updates.clone().as_collection();
 
+    // A coherent tick counts once; a revision flips it (see `Coherence::revised`).
     let coherent: VecCollection<'scope, u64, ((String, i64), Hypothesis), isize> = updates(
         coherences
             .clone()
-            .filter(|c| c.coherent)
-            .map(|c| ((c.robot, c.t_ns), c.hypothesis)),
+            .filter(|c| c.coherent || c.revised)
+            .map(|c| {
+                let diff = if c.coherent { 1 } else { -1 };
+                (((c.robot, c.t_ns), c.hypothesis), diff)
+            }),
     )
     .as_collection();
     let counts = confidence(coherent, assignments.clone());

@@ -587,8 +587,14 @@ where
         exports.events.sort_by(|a, b| {
             (a.t_ns, &a.observer, &a.subject).cmp(&(b.t_ns, &b.observer, &b.subject))
         });
+        // A revision after the judgement it revises.
         exports.coherences.sort_by(|a, b| {
-            (&a.robot, a.t_ns, a.hypothesis).cmp(&(&b.robot, b.t_ns, b.hypothesis))
+            (&a.robot, a.t_ns, a.hypothesis, a.revised).cmp(&(
+                &b.robot,
+                b.t_ns,
+                b.hypothesis,
+                b.revised,
+            ))
         });
         exports
             .assignments

@@ -157,6 +157,7 @@ fn coherences() -> Vec<Coherence> {
             t_ns: T0 + i as i64,
             hypothesis,
             coherent: i % 2 == 0,
+            revised: false,
         })
         .collect()
 }

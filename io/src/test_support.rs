@@ -147,14 +147,20 @@ pub fn event() -> impl Strategy<Value = Event> {
 }
 
 pub fn coherence() -> impl Strategy<Value = Coherence> {
-    (robot_id(), any::<i64>(), hypothesis(), any::<bool>()).prop_map(
-        |(robot, t_ns, hypothesis, coherent)| Coherence {
+    (
+        robot_id(),
+        any::<i64>(),
+        hypothesis(),
+        any::<bool>(),
+        any::<bool>(),
+    )
+        .prop_map(|(robot, t_ns, hypothesis, coherent, revised)| Coherence {
             robot,
             t_ns,
             hypothesis,
             coherent,
-        },
-    )
+            revised,
+        })
 }
 
 pub fn assignment() -> impl Strategy<Value = Assignment> {

@@ -425,7 +425,20 @@ macro_rules! own_row {
     )*};
 }
 
-own_row!(PoseRecord, Percept, Event, Coherence, Assignment);
+own_row!(PoseRecord, Percept, Event, Assignment);
+
+impl Table for Coherence {
+    type Row<'a> = Cow<'a, Coherence>;
+    /// Files written before judgements were revised have no `revised` column.
+    const ADDED_COLUMNS: &'static [&'static str] = &["revised"];
+
+    fn to_row(&self) -> Cow<'_, Coherence> {
+        Cow::Borrowed(self)
+    }
+    fn from_row(row: Cow<'static, Coherence>) -> Result<Self> {
+        Ok(row.into_owned())
+    }
+}
 
 /// One observation as a row: pose, command and joystick as nullable columns of their
 /// parts, detections as a list of structs, laser and sonar as nullable lists (converted
@@ -990,6 +1003,7 @@ mod tests {
             t_ns: 1,
             hypothesis: Hypothesis::Approach,
             coherent: true,
+            revised: false,
         }];
         let batch = Coherence::to_record_batch(&rows).unwrap();
         let names = batch

@@ -388,6 +388,11 @@ impl FromStr for Hypothesis {
 }
 
 /// Whether one hypothesis's prediction matched what one robot did at one tick.
+///
+/// A judgement can be revised once later ticks tell what the robot was doing (HAMMER
+/// revises a drive towards the base after a delivery that turns out to be the next
+/// search): the revision is a second record of the same robot, tick and hypothesis,
+/// with `revised` set and `coherent` flipped. The latest record of a key holds.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Coherence {
     /// Robot id.
@@ -398,6 +403,10 @@ pub struct Coherence {
     pub hypothesis: Hypothesis,
     /// Binary coherence.
     pub coherent: bool,
+    /// Whether this record revises an earlier judgement of the same tick and
+    /// hypothesis (absent in files written before revisions: false).
+    #[serde(default)]
+    pub revised: bool,
 }
 
 /// The cluster one entity belongs to at one time.

@@ -150,6 +150,7 @@ fn coherence() -> Coherence {
         t_ns: 5,
         hypothesis: Hypothesis::Push,
         coherent: true,
+        revised: true,
     }
 }
 

@@ -138,6 +138,11 @@ struct Pending {
     base_m: f64,
     /// Approach's target, if it has one.
     approach_to: Option<(f64, f64)>,
+    /// Whether the robot was going home from a delivery, away from the base: a drive
+    /// that is Dock if it ends there, the next search if the robot sets out again.
+    going_home: bool,
+    /// Search's command had the robot been searching again (with `going_home`).
+    search_again: Option<Command>,
 }
 
 #[derive(Debug)]
@@ -170,6 +175,9 @@ struct RobotHammer {
     delivered_ids: Vec<String>,
     /// The last `home_window_s` of ticks: time, distance to the base and path length.
     home_track: VecDeque<(i64, f64, f64)>,
+    /// The judged ticks of the drive home since the delivery, while it is open: time,
+    /// and whether Dock, and Search had the robot been searching again, were coherent.
+    homeward: Vec<(i64, bool, bool)>,
 }
 
 /// The latest sighting of one task object, with where its observer set out (looked up
@@ -295,6 +303,7 @@ impl Hammer {
                 delivered_at_ns: t_ns,
                 delivered_ids: Vec::new(),
                 home_track: VecDeque::new(),
+                homeward: Vec::new(),
             }),
         };
         robot
@@ -336,6 +345,7 @@ impl Hammer {
                 restart = true;
             }
         }
+        let was_searching_again = robot.searching_again;
         if restart {
             robot.delivered = true;
             robot.closest_since_delivery_m = Some(base_m);
@@ -347,6 +357,28 @@ impl Hammer {
             let wandered = window
                 .is_some_and(|(t0, drove, home)| t0 >= robot.delivered_at_ns && drove && !home);
             robot.searching_again |= wandered || base_m - *least >= params.search_again_m;
+        }
+        // A drive home that turns away before the base was the next search: the
+        // judgements of its ticks so far are revised (Dock was not what the robot did;
+        // Search, had it been searching, may have been).
+        if robot.searching_again && !was_searching_again {
+            for (t, dock, search) in robot.homeward.drain(..) {
+                let mut revise = |hypothesis, coherent| {
+                    out.push(Coherence {
+                        robot: now.pose.robot.clone(),
+                        t_ns: t,
+                        hypothesis,
+                        coherent,
+                        revised: true,
+                    })
+                };
+                if dock {
+                    revise(Hypothesis::Dock, false);
+                }
+                if search {
+                    revise(Hypothesis::Search, true);
+                }
+            }
         }
         robot.searched |= task.is_some_and(|t| t.search.contains(pose.x, pose.y));
         for p in now.percepts.iter().filter(|p| p.in_view) {
@@ -409,21 +441,39 @@ impl Hammer {
                     let d = |q: Pose2| (q.x - x).hypot(q.y - y);
                     d(pose) <= d(p.pose)
                 });
+            let coherent_with = |cmd: Option<Command>| {
+                cmd.is_some_and(|c| params.coherent(p.pose, c, pose, dt_s, noise))
+            };
+            // The drive home of a robot that has since set out again is judged as
+            // the search it was.
+            let set_out = p.going_home && robot.searching_again;
+            let search_again = p.going_home && coherent_with(p.search_again);
+            let mut coherences = [false; 5];
             for (h, cmd) in Hypothesis::ALL.into_iter().zip(p.commands) {
                 let consistent = match h {
                     Hypothesis::Push => followed != Some(false),
                     Hypothesis::Approach => followed != Some(true) && towards,
-                    Hypothesis::Dock => homeward,
+                    Hypothesis::Dock => homeward && !set_out,
                     _ => true,
                 };
-                let coherent = consistent
-                    && cmd.is_some_and(|c| params.coherent(p.pose, c, pose, dt_s, noise));
+                let coherent = match h {
+                    Hypothesis::Search if set_out => search_again,
+                    _ => consistent && coherent_with(cmd),
+                };
+                coherences[h.index()] = coherent;
                 out.push(Coherence {
                     robot: now.pose.robot.clone(),
                     t_ns: p.t_ns,
                     hypothesis: h,
                     coherent,
+                    revised: false,
                 });
+            }
+            if p.going_home && !set_out {
+                let search = search_again && !coherences[Hypothesis::Search.index()];
+                robot
+                    .homeward
+                    .push((p.t_ns, coherences[Hypothesis::Dock.index()], search));
             }
             robot.pending.pop_front();
         }
@@ -446,6 +496,22 @@ impl Hammer {
             drift_margin_m: margin_m,
         };
         let commands = Hypothesis::ALL.map(|h| params.inverse(h, &state));
+        // Home, the drive there is Dock for good; away from it after a delivery, it is
+        // Dock only if it ends there.
+        let docked = params.docked(&state);
+        if docked {
+            robot.homeward.clear();
+        }
+        let going_home = robot.delivered && !robot.searching_again && !docked;
+        let search_again = going_home
+            .then(|| {
+                let searching = State {
+                    searching_again: true,
+                    ..state
+                };
+                params.inverse(Hypothesis::Search, &searching)
+            })
+            .flatten();
         let pushed = params
             .object_to_push(&state)
             .filter(|p| p.in_view)
@@ -457,6 +523,8 @@ impl Hammer {
             pushed,
             base_m,
             approach_to: params.approach_target(&state).map(|(t, _)| t),
+            going_home,
+            search_again,
         });
     }
 }
@@ -659,6 +727,88 @@ mod tests {
         assert!(
             dock == 0.0 && search > 0.6,
             "again: Dock {dock}, Search {search}"
+        );
+    }
+
+    /// Each tick's latest judgement of `h` (a revision replaces what it revises), in
+    /// time order.
+    fn latest(out: &[Coherence], h: Hypothesis) -> Vec<(i64, bool)> {
+        let mut by_tick = BTreeMap::new();
+        for c in out.iter().filter(|c| c.hypothesis == h) {
+            by_tick.insert(c.t_ns, c.coherent);
+        }
+        by_tick.into_iter().collect()
+    }
+
+    /// Failure mode: the next search, leaving the destination westwards, read as Dock
+    /// for as long as it led towards the base. Once the robot sets out searching, the
+    /// judgements of its drive since the delivery are revised: Dock was not coherent,
+    /// Search (as it searches) was. A drive that ends in the base keeps its Dock.
+    #[test]
+    fn a_drive_home_that_turns_away_is_revised_to_the_search_it_was() {
+        let west = std::f64::consts::PI;
+        let run = |turn_back: bool| {
+            let mut hammer = Hammer::new(HammerParams::default(), Some(task()));
+            let mut out = Vec::new();
+            let mut t = 0;
+            let b = seen(t, 16.5, 5.0, true);
+            hammer.observe(tick(t, Pose2::new(15.8, 5.0, 0.0), 0.0, vec![b]), &mut out);
+            // Westwards, 8 m towards the base: Dock, as far as anyone can tell.
+            for k in 1..=40 {
+                t += 500_000_000;
+                let x = 15.8 - 0.2 * f64::from(k);
+                hammer.observe(tick(t, Pose2::new(x, 5.0, west), 0.4, vec![]), &mut out);
+            }
+            let homeward_end = t;
+            let before: Vec<(i64, bool)> = latest(&out, Hypothesis::Dock);
+            // Then on into the base, or back north-east across the search area.
+            for k in 1..=30 {
+                t += 500_000_000;
+                let pose = if turn_back {
+                    let (dy, dx) = 1.0f64.sin_cos();
+                    Pose2::new(
+                        7.8 + 0.2 * dx * f64::from(k),
+                        5.0 + 0.2 * dy * f64::from(k),
+                        1.0,
+                    )
+                } else {
+                    Pose2::new((7.8 - 0.2 * f64::from(k)).max(2.5), 5.0, west)
+                };
+                hammer.observe(tick(t, pose, 0.4, vec![]), &mut out);
+            }
+            let drive = |h| -> Vec<bool> {
+                latest(&out, h)
+                    .into_iter()
+                    .filter(|&(t, _)| t > 2_000_000_000 && t < homeward_end)
+                    .map(|(_, c)| c)
+                    .collect()
+            };
+            let share = |v: &[bool]| v.iter().filter(|&&c| c).count() as f64 / v.len() as f64;
+            let dock_before = before
+                .iter()
+                .filter(|&&(t, _)| t > 2_000_000_000)
+                .filter(|&&(_, c)| c)
+                .count();
+            let revised = out.iter().filter(|c| c.revised).count();
+            (
+                dock_before,
+                share(&drive(Hypothesis::Dock)),
+                share(&drive(Hypothesis::Search)),
+                revised,
+            )
+        };
+        // While heading west the drive is Dock in both runs.
+        let (dock_before, dock, search, revised) = run(false);
+        assert!(dock_before > 25, "home: {dock_before} Dock ticks first");
+        assert!(
+            dock > 0.9 && search == 0.0 && revised == 0,
+            "home: Dock {dock}, Search {search}, {revised} revised"
+        );
+        let (dock_before, dock, search, revised) = run(true);
+        assert!(dock_before > 25, "again: {dock_before} Dock ticks first");
+        assert!(
+            dock == 0.0 && search > 0.6 && revised > 25,
+            "again: Dock {dock}, Search {search}, {revised} revised"
         );
     }
 

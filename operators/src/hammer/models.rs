@@ -499,21 +499,28 @@ impl HammerParams {
                 {
                     return None;
                 }
+                if self.docked(state) {
+                    return Some(Command::default());
+                }
                 let base = match state.task {
                     Some(t) => t.base.centre(),
                     None => (state.home.x, state.home.y),
                 };
-                let d = (base.0 - state.pose.x).hypot(base.1 - state.pose.y);
-                let inside = state.task.is_some_and(|t| {
-                    t.base.distance(state.pose.x, state.pose.y)
-                        <= self.dock_radius_m + state.drift_margin_m
-                });
-                if inside || d <= self.dock_radius_m {
-                    return Some(Command::default());
-                }
                 let arrive = heading_to(state.pose, base);
                 Some(self.drive_to(state, base, arrive, v_dock))
             }
+        }
+    }
+
+    /// Whether the robot is home: within `dock_radius_m` of the base area (plus its drift
+    /// margin), or of its first pose without a task map. There Dock stops.
+    pub fn docked(&self, state: &State<'_>) -> bool {
+        match state.task {
+            Some(t) => {
+                t.base.distance(state.pose.x, state.pose.y)
+                    <= self.dock_radius_m + state.drift_margin_m
+            }
+            None => state.pose.distance(&state.home) <= self.dock_radius_m,
         }
     }
 

@@ -193,14 +193,14 @@ pub struct SegmentStats {
     pub windows_reopened: u64,
 }
 
-fn input_time(i: &SegmentInput) -> (i64, u8, &str, &str, usize) {
+fn input_time(i: &SegmentInput) -> (i64, u8, &str, &str, usize, bool) {
     // A total order, so that arrival order (which differs with the number of workers)
-    // never changes the result.
+    // never changes the result; a revision after the judgement it revises.
     match i {
-        SegmentInput::Pose(p) => (p.t_ns, 0, &p.robot, "", 0),
-        SegmentInput::Object(o) => (o.t_ns, 1, &o.robot, &o.object_id, 0),
-        SegmentInput::Event(e) => (e.t_ns, 2, &e.observer, &e.subject, 0),
-        SegmentInput::Coherence(c) => (c.t_ns, 3, &c.robot, "", c.hypothesis.index()),
+        SegmentInput::Pose(p) => (p.t_ns, 0, &p.robot, "", 0, false),
+        SegmentInput::Object(o) => (o.t_ns, 1, &o.robot, &o.object_id, 0, false),
+        SegmentInput::Event(e) => (e.t_ns, 2, &e.observer, &e.subject, 0, false),
+        SegmentInput::Coherence(c) => (c.t_ns, 3, &c.robot, "", c.hypothesis.index(), c.revised),
     }
 }
 

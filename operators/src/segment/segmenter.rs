@@ -171,6 +171,8 @@ impl Segmenter {
             SegmentInput::Pose(p) => self.reopen(p.t_ns),
             SegmentInput::Object(o) => self.reopen(o.t_ns),
             SegmentInput::Event(e) => self.reopen(e.t_ns),
+            // A revised judgement may fall in a kept window.
+            SegmentInput::Coherence(c) if c.revised => self.reopen(c.t_ns),
             SegmentInput::Coherence(_) => {}
         }
         match input {
@@ -475,6 +477,7 @@ mod tests {
                         Hypothesis::Search
                     },
                     coherent: true,
+                    revised: false,
                 }));
                 if phase.abs() < 0.3 {
                     out.push(SegmentInput::Event(Event {

@@ -429,17 +429,51 @@ fn median_tick_s(ticks: &[(i64, f64, f64)]) -> f64 {
 }
 
 /// Within each run of one behaviour, merges cluster runs shorter than `min_run` ticks
-/// into their neighbours ([`merge_short_runs`] on the run's slice).
+/// into their neighbours ([`merge_short_runs`] on the run's slice). A run of one
+/// behaviour with no cluster run that long takes, whole, the cluster it has most
+/// ticks in (the first of those on ties): robots acting together cross the same
+/// cluster changes at about the same times, so they make the same choice, where
+/// merging the shortest run first follows small differences in where each robot's
+/// behaviour begins and ends.
 fn merge_phases(clusters: &mut [u32], behaviour: &[u32], min_run: usize) {
     let mut start = 0;
     for i in 1..=behaviour.len() {
         if i == behaviour.len() || behaviour[i] != behaviour[start] {
             if let Some(run) = clusters.get_mut(start..i) {
-                merge_short_runs(run, min_run);
+                if longest_run(run) < min_run {
+                    let mut counts: Vec<(u32, usize)> = Vec::new();
+                    for &c in run.iter() {
+                        match counts.iter_mut().find(|(k, _)| *k == c) {
+                            Some((_, n)) => *n += 1,
+                            None => counts.push((c, 1)),
+                        }
+                    }
+                    // The first of the most frequent: `max_by_key` keeps the last.
+                    let most = counts.iter().rev().max_by_key(|(_, n)| *n).map(|(c, _)| *c);
+                    if let Some(c) = most {
+                        run.fill(c);
+                    }
+                } else {
+                    merge_short_runs(run, min_run);
+                }
             }
             start = i;
         }
     }
+}
+
+/// The length of the longest run of equal values.
+fn longest_run(values: &[u32]) -> usize {
+    let (mut best, mut len) = (0, 0);
+    for (i, v) in values.iter().enumerate() {
+        len = if i > 0 && values[i - 1] == *v {
+            len + 1
+        } else {
+            1
+        };
+        best = best.max(len);
+    }
+    best
 }
 
 #[cfg(test)]
@@ -447,6 +481,36 @@ mod tests {
     use super::*;
     use crate::segment::{input_time, sort_inputs};
     use jointplan_schemas::{Coherence, Event, Hypothesis, PoseRecord};
+
+    /// Two pushers cross the same cluster changes, but their Push begins and ends a
+    /// little apart. Merging the shortest run first gave them different clusters (so
+    /// their push was not joint); each phase now takes the cluster it has most of.
+    #[test]
+    fn robots_acting_together_take_the_same_cluster_for_a_phase() {
+        let run = |parts: &[(u32, usize)]| -> Vec<u32> {
+            parts
+                .iter()
+                .flat_map(|&(c, n)| std::iter::repeat_n(c, n))
+                .collect()
+        };
+        let mut first = run(&[(3, 2), (4, 12), (5, 16)]);
+        let mut second = run(&[(3, 4), (4, 12), (5, 15)]);
+        let (b1, b2) = (vec![0; first.len()], vec![0; second.len()]);
+        merge_phases(&mut first, &b1, 30);
+        merge_phases(&mut second, &b2, 30);
+        assert!(first.iter().all(|&c| c == 5), "{first:?}");
+        assert!(second.iter().all(|&c| c == 5), "{second:?}");
+        // A run as long as a phase stands; shorter ones join their neighbours.
+        let mut long = run(&[(3, 2), (4, 30), (5, 6)]);
+        let behaviour = vec![0; long.len()];
+        merge_phases(&mut long, &behaviour, 30);
+        assert!(long.iter().all(|&c| c == 4), "{long:?}");
+        // Each behaviour's run on its own.
+        let mut two = run(&[(1, 5), (2, 3), (2, 10)]);
+        let behaviour = run(&[(0, 8), (1, 10)]);
+        merge_phases(&mut two, &behaviour, 30);
+        assert_eq!(two, run(&[(1, 8), (2, 10)]));
+    }
 
     /// Two robots that meet, part and meet again over `secs` seconds at 2 Hz, seeing
     /// each other while together, with a coherence per tick.

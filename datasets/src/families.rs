@@ -23,6 +23,10 @@ pub struct Family {
 }
 
 impl Family {
+    #[expect(
+        dead_code,
+        reason = "every family reaches the targets now; one added below them is marked with it"
+    )]
     fn open(self, why: &'static str) -> Self {
         Self {
             open: Some(why),
@@ -61,9 +65,6 @@ fn family(name: &'static str, about: &'static str, base: SimConfig) -> Family {
 
 /// A second search after a delivery that sweeps towards the base reads as Dock until
 /// the robot turns away from home (see `HammerParams::search_again_m`).
-const SECOND_SEARCH: &str =
-    "a second search that sweeps towards the base reads as Dock until it turns away";
-
 fn with(f: impl FnOnce(&mut SimConfig)) -> SimConfig {
     let mut c = SimConfig::default();
     f(&mut c);
@@ -175,8 +176,7 @@ pub fn families() -> Vec<Family> {
             "two-in-turn",
             "one team delivers two boxes, searching again after the first",
             with(|c| c.variation.later_boxes = 1),
-        )
-        .open(SECOND_SEARCH),
+        ),
         family(
             "three-in-turn",
             "three boxes one after another, a third robot searching, 4 Hz logging",
@@ -185,8 +185,7 @@ pub fn families() -> Vec<Family> {
                 c.tick_ns = 250 * MS;
                 c.variation.later_boxes = 2;
             }),
-        )
-        .open(SECOND_SEARCH),
+        ),
         family(
             "waiting-mate",
             "the mate waits in the base until the box is found, 0.5 cm jitter at 5 Hz",

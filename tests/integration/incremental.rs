@@ -81,6 +81,57 @@ fn two_workers_give_the_plan_of_one() {
     assert_eq!(one.counts, two.counts);
 }
 
+workers_test!(revised_judgements_give_the_batch_plan, |workers| {
+    // Two boxes in turn: the drive away from the first delivery is judged Dock, then
+    // revised once the robot sets out searching. Windows of 30 s are kept long before
+    // the revisions reach back into them.
+    let mut sim_config = SimConfig {
+        seed: 2,
+        ..SimConfig::default()
+    };
+    sim_config.variation.later_boxes = 1;
+    let sim = simulate(&sim_config).expect("simulates");
+    let mut config = Config {
+        task: Some(sim.task),
+        ..Config::default()
+    };
+    config.segment.window_ms = Some(30_000);
+    let options = |config: &Config| jointplan_dataflows::run::RunOptions {
+        config: config.clone(),
+        timely_args: vec!["-w".into(), workers.to_string()],
+        export: true,
+        ..jointplan_dataflows::run::RunOptions::default()
+    };
+    let source = || {
+        sim.observations
+            .clone()
+            .into_iter()
+            .map(jointplan_dataflows::run::SourceItem::Observation)
+    };
+    let incremental = jointplan_dataflows::run::run(source(), options(&config)).expect("runs");
+    let one_shot = jointplan_dataflows::run::run(source(), options(&batch(&config))).expect("runs");
+    let revised = incremental
+        .exports
+        .as_ref()
+        .expect("exported")
+        .coherences
+        .iter()
+        .filter(|c| c.revised)
+        .count();
+    assert!(revised > 20, "{revised} judgements revised");
+    assert!(
+        incremental.stats.windows_kept >= 4,
+        "{:?}",
+        incremental.stats
+    );
+    assert_eq!(canonical(&incremental.plan), canonical(&one_shot.plan));
+    let mut rebuilt = Plan::empty();
+    for r in &incremental.revisions {
+        rebuilt.apply(r);
+    }
+    assert_eq!(rebuilt, incremental.plan);
+});
+
 /// Random observation streams: two robots wandering, sometimes seeing each other.
 fn random_stream() -> impl Strategy<Value = Vec<Observation>> {
     prop::collection::vec((-0.3f64..0.5, -0.6f64..0.6, any::<bool>()), 20..90).prop_map(|steps| {

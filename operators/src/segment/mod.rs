@@ -64,7 +64,9 @@
 //! cluster runs and behaviour runs shorter than `min_step_s` are merged into the
 //! preceding run; the behaviour of a tick is the hypothesis most often coherent within
 //! `behaviour_window_s` of it; within a run of one behaviour, cluster runs shorter than
-//! `min_phase_s` join their neighbour. Durations become tick counts with each robot's
+//! `min_phase_s` join their neighbour, and a run with none that long takes one cluster,
+//! the one with the most time over the overlapping runs of that behaviour that share
+//! a cluster with it (so pushers get the same). Durations become tick counts with each robot's
 //! median tick length, so a 10 Hz demonstration is cut as a 2 Hz one is.
 //!
 //! # Layout
@@ -73,7 +75,8 @@
 //! [`Segmenter`] state, its `push` and the three parts of a re-clustering;
 //! `window.rs` the windows of event time and each window's clustering problem;
 //! `labels.rs` what turns a window's labels into steps (windows stitched together,
-//! stable cluster ids, [`merge_short_runs`], behaviour labels).
+//! stable cluster ids, [`merge_short_runs`], behaviour labels); `phases.rs` one
+//! cluster per phase of one behaviour, chosen alike by robots acting together.
 
 use jointplan_schemas::{Coherence, Event, ObjectKind, Percept, PoseRecord};
 use serde::{Deserialize, Serialize};
@@ -83,6 +86,7 @@ use crate::spectral::SpectralParams;
 mod groups;
 mod labels;
 mod operator;
+mod phases;
 mod segmenter;
 mod window;
 

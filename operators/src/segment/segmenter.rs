@@ -6,6 +6,7 @@ use std::time::Instant;
 use jointplan_schemas::Event;
 
 use super::labels::{behaviour_labels, merge_short_runs};
+use super::phases::{merge_phases, Labelled};
 use super::window::{ms_of, window_of, Frozen, LinkCache, Window, WindowProblem};
 use super::{AssignmentUpdate, SegKey, SegmentInput, SegmentParams, SegmentStats};
 use crate::spectral::{self, Clustering, SpectralParams};
@@ -366,9 +367,12 @@ impl Segmenter {
 
         let stable = self.stable_ids(&raw);
 
-        // Segments per robot, and the differences against what was emitted.
+        // Clusters and behaviour per robot tick; one cluster per phase, chosen
+        // alike by the robots acting together (see `phases.rs`).
+        let mut names: Vec<String> = Vec::with_capacity(raw.len());
+        let mut labelled: Vec<Labelled> = Vec::with_capacity(raw.len());
         for (robot, labels) in raw {
-            let Some(track) = self.robots.get_mut(&robot) else {
+            let Some(track) = self.robots.get(&robot) else {
                 continue;
             };
             let tick_s = median_tick_s(&track.ticks);
@@ -384,10 +388,35 @@ impl Segmenter {
             let behaviour = if self.params.refine_by_behaviour {
                 let mut b = behaviour_labels(track, ticks(self.params.behaviour_window_s));
                 merge_short_runs(&mut b, min_run);
-                merge_phases(&mut clusters, &b, ticks(self.params.min_phase_s));
                 b
             } else {
                 vec![0; clusters.len()]
+            };
+            labelled.push(Labelled {
+                clusters,
+                behaviour,
+                min_phase: ticks(self.params.min_phase_s),
+                times: track.ticks.iter().map(|t| t.0).collect(),
+                tick_ns: (tick_s * 1e9).round() as i64,
+            });
+            names.push(robot);
+        }
+        if self.params.refine_by_behaviour {
+            merge_phases(&mut labelled);
+        }
+
+        // Segments per robot, and the differences against what was emitted.
+        for (
+            robot,
+            Labelled {
+                clusters,
+                behaviour,
+                ..
+            },
+        ) in names.into_iter().zip(labelled)
+        {
+            let Some(track) = self.robots.get_mut(&robot) else {
+                continue;
             };
             let mut start = 0usize;
             let mut last_key = None;
@@ -428,89 +457,11 @@ fn median_tick_s(ticks: &[(i64, f64, f64)]) -> f64 {
     (*m as f64 * 1e-9).max(1e-3)
 }
 
-/// Within each run of one behaviour, merges cluster runs shorter than `min_run` ticks
-/// into their neighbours ([`merge_short_runs`] on the run's slice). A run of one
-/// behaviour with no cluster run that long takes, whole, the cluster it has most
-/// ticks in (the first of those on ties): robots acting together cross the same
-/// cluster changes at about the same times, so they make the same choice, where
-/// merging the shortest run first follows small differences in where each robot's
-/// behaviour begins and ends.
-fn merge_phases(clusters: &mut [u32], behaviour: &[u32], min_run: usize) {
-    let mut start = 0;
-    for i in 1..=behaviour.len() {
-        if i == behaviour.len() || behaviour[i] != behaviour[start] {
-            if let Some(run) = clusters.get_mut(start..i) {
-                if longest_run(run) < min_run {
-                    let mut counts: Vec<(u32, usize)> = Vec::new();
-                    for &c in run.iter() {
-                        match counts.iter_mut().find(|(k, _)| *k == c) {
-                            Some((_, n)) => *n += 1,
-                            None => counts.push((c, 1)),
-                        }
-                    }
-                    // The first of the most frequent: `max_by_key` keeps the last.
-                    let most = counts.iter().rev().max_by_key(|(_, n)| *n).map(|(c, _)| *c);
-                    if let Some(c) = most {
-                        run.fill(c);
-                    }
-                } else {
-                    merge_short_runs(run, min_run);
-                }
-            }
-            start = i;
-        }
-    }
-}
-
-/// The length of the longest run of equal values.
-fn longest_run(values: &[u32]) -> usize {
-    let (mut best, mut len) = (0, 0);
-    for (i, v) in values.iter().enumerate() {
-        len = if i > 0 && values[i - 1] == *v {
-            len + 1
-        } else {
-            1
-        };
-        best = best.max(len);
-    }
-    best
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::segment::{input_time, sort_inputs};
     use jointplan_schemas::{Coherence, Event, Hypothesis, PoseRecord};
-
-    /// Two pushers cross the same cluster changes, but their Push begins and ends a
-    /// little apart. Merging the shortest run first gave them different clusters (so
-    /// their push was not joint); each phase now takes the cluster it has most of.
-    #[test]
-    fn robots_acting_together_take_the_same_cluster_for_a_phase() {
-        let run = |parts: &[(u32, usize)]| -> Vec<u32> {
-            parts
-                .iter()
-                .flat_map(|&(c, n)| std::iter::repeat_n(c, n))
-                .collect()
-        };
-        let mut first = run(&[(3, 2), (4, 12), (5, 16)]);
-        let mut second = run(&[(3, 4), (4, 12), (5, 15)]);
-        let (b1, b2) = (vec![0; first.len()], vec![0; second.len()]);
-        merge_phases(&mut first, &b1, 30);
-        merge_phases(&mut second, &b2, 30);
-        assert!(first.iter().all(|&c| c == 5), "{first:?}");
-        assert!(second.iter().all(|&c| c == 5), "{second:?}");
-        // A run as long as a phase stands; shorter ones join their neighbours.
-        let mut long = run(&[(3, 2), (4, 30), (5, 6)]);
-        let behaviour = vec![0; long.len()];
-        merge_phases(&mut long, &behaviour, 30);
-        assert!(long.iter().all(|&c| c == 4), "{long:?}");
-        // Each behaviour's run on its own.
-        let mut two = run(&[(1, 5), (2, 3), (2, 10)]);
-        let behaviour = run(&[(0, 8), (1, 10)]);
-        merge_phases(&mut two, &behaviour, 30);
-        assert_eq!(two, run(&[(1, 8), (2, 10)]));
-    }
 
     /// Two robots that meet, part and meet again over `secs` seconds at 2 Hz, seeing
     /// each other while together, with a coherence per tick.

@@ -677,6 +677,23 @@ mod tests {
         );
     }
 
+    /// A robot that sees the box it delivered at the destination's edge, then drives
+    /// `ticks` ticks of 0.2 m westwards from x = 15.8 (towards the base), at 2 Hz.
+    fn delivered_then_west(ticks: u32) -> (Hammer, Vec<Coherence>, i64) {
+        let west = std::f64::consts::PI;
+        let mut hammer = Hammer::new(HammerParams::default(), Some(task()));
+        let mut out = Vec::new();
+        let mut t = 0;
+        let b = seen(t, 16.5, 5.0, true);
+        hammer.observe(tick(t, Pose2::new(15.8, 5.0, 0.0), 0.0, vec![b]), &mut out);
+        for k in 1..=ticks {
+            t += 500_000_000;
+            let x = 15.8 - 0.2 * f64::from(k);
+            hammer.observe(tick(t, Pose2::new(x, 5.0, west), 0.4, vec![]), &mut out);
+        }
+        (hammer, out, t)
+    }
+
     /// Failure mode: with boxes delivered one after another, the search for the next
     /// read as Dock. After a delivery, a robot heading home is docking; once it has gone
     /// `search_again_m` farther from the base than the closest it came, it is searching.
@@ -684,18 +701,8 @@ mod tests {
     fn after_a_delivery_a_robot_either_docks_or_searches_again() {
         let west = std::f64::consts::PI;
         let run = |turn_back: bool| {
-            let mut hammer = Hammer::new(HammerParams::default(), Some(task()));
-            let mut out = Vec::new();
-            let mut t = 0;
-            // The delivered box in view, at the destination's edge.
-            let b = seen(t, 16.5, 5.0, true);
-            hammer.observe(tick(t, Pose2::new(15.8, 5.0, 0.0), 0.0, vec![b]), &mut out);
             // Westwards, to the middle of the search area.
-            for k in 1..20 {
-                t += 500_000_000;
-                let x = 15.8 - 0.2 * f64::from(k);
-                hammer.observe(tick(t, Pose2::new(x, 5.0, west), 0.4, vec![]), &mut out);
-            }
+            let (mut hammer, mut out, mut t) = delivered_then_west(19);
             out.clear();
             // Then on home, or back across the search area.
             for k in 1..25 {
@@ -748,17 +755,8 @@ mod tests {
     fn a_drive_home_that_turns_away_is_revised_to_the_search_it_was() {
         let west = std::f64::consts::PI;
         let run = |turn_back: bool| {
-            let mut hammer = Hammer::new(HammerParams::default(), Some(task()));
-            let mut out = Vec::new();
-            let mut t = 0;
-            let b = seen(t, 16.5, 5.0, true);
-            hammer.observe(tick(t, Pose2::new(15.8, 5.0, 0.0), 0.0, vec![b]), &mut out);
             // Westwards, 8 m towards the base: Dock, as far as anyone can tell.
-            for k in 1..=40 {
-                t += 500_000_000;
-                let x = 15.8 - 0.2 * f64::from(k);
-                hammer.observe(tick(t, Pose2::new(x, 5.0, west), 0.4, vec![]), &mut out);
-            }
+            let (mut hammer, mut out, mut t) = delivered_then_west(40);
             let homeward_end = t;
             let before: Vec<(i64, bool)> = latest(&out, Hypothesis::Dock);
             // Then on into the base, or back north-east across the search area.

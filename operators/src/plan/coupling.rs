@@ -205,6 +205,80 @@ pub(crate) fn insert(track: &mut Vec<Tick>, tick: Tick) {
     }
 }
 
+/// A robot pair and a span `(start_ns, end_ns)`, the lower robot id first.
+type SpanKey = (u32, u32, i64, i64);
+
+/// [`evidence`] already worked out, by robot pair and span.
+///
+/// The evidence of a span depends only on both robots' ticks inside it. The plan asks
+/// about a span only once it holds every tick up to the span's end (a step ends at a
+/// tick it has applied, and ticks come in time order), so an answer stays right for as
+/// long as no tick is added inside a span after the fact: [`EvidenceCache::tick_at`]
+/// forgets everything when a tick comes at or before the end of a span asked about,
+/// whatever the order of calls. Most spans recur from one revision to the next: a step that is over,
+/// against any step that overlaps it, keeps its span while the open steps grow, so only
+/// spans between two open steps are worked out afresh.
+///
+/// Memory stays bounded by generations: every revision is one, and once the cache has
+/// doubled since its last sweep, a sweep drops what no revision since the last sweep
+/// asked for.
+#[derive(Debug, Default)]
+pub(crate) struct EvidenceCache {
+    entries: std::collections::HashMap<SpanKey, (Option<JointEvidence>, u64)>,
+    generation: u64,
+    swept_at: u64,
+    kept: usize,
+    /// The latest end of a span asked about.
+    latest_end: i64,
+}
+
+impl EvidenceCache {
+    /// Starts the next generation, sweeping first if the cache has doubled.
+    pub(crate) fn next_generation(&mut self) {
+        if self.entries.len() > (2 * self.kept).max(4096) {
+            let since = self.swept_at;
+            self.entries.retain(|_, (_, g)| *g >= since);
+            self.kept = self.entries.len();
+            self.swept_at = self.generation + 1;
+        }
+        self.generation += 1;
+    }
+
+    /// Takes note of a tick at `t_ns` added to a track: every answer is forgotten if it
+    /// may fall inside a span already asked about.
+    pub(crate) fn tick_at(&mut self, t_ns: i64) {
+        if t_ns <= self.latest_end && !self.entries.is_empty() {
+            self.entries.clear();
+            self.kept = 0;
+        }
+    }
+
+    /// [`evidence`] for robots `a` (id `ia`) and `b` (id `ib`) over `span`, naming
+    /// `other`, from the cache when it is there.
+    pub(crate) fn evidence(
+        &mut self,
+        (a, ia, ta): (&str, u32, &[Tick]),
+        (b, ib, tb): (&str, u32, &[Tick]),
+        span: (i64, i64),
+        other: &str,
+        params: &CouplingParams,
+    ) -> Option<JointEvidence> {
+        let key = (ia.min(ib), ia.max(ib), span.0, span.1);
+        self.latest_end = self.latest_end.max(span.1);
+        let generation = self.generation;
+        let (found, used) = self
+            .entries
+            .entry(key)
+            .or_insert_with(|| (evidence((a, ta), (b, tb), span, other, params), generation));
+        *used = generation;
+        let mut found = found.clone()?;
+        if found.robot != other {
+            found.robot = other.to_string();
+        }
+        Some(found)
+    }
+}
+
 /// The smallest absolute difference of two angles, rad.
 fn angle_diff(a: f64, b: f64) -> f64 {
     let d = (a - b).rem_euclid(std::f64::consts::TAU);
@@ -403,5 +477,56 @@ mod tests {
         let a = track(2, |_| (0.0, 0.0, 0.0, 0.0, Some("box1")));
         let b = track(2, |_| (0.0, 0.5, 0.0, 0.0, Some("box1")));
         assert_eq!(evidence(("a", &a), ("b", &b), (0, S), "b", &p), None);
+    }
+
+    #[test]
+    fn the_cache_answers_as_evidence_does_and_forgets_when_a_tick_lands_inside() {
+        let p = CouplingParams::default();
+        let a = track(20, |k| (k as f64 * 0.1, 0.0, 0.0, 0.2, Some("box1")));
+        let b = track(20, |k| (k as f64 * 0.1, 0.7, 0.0, 0.2, Some("box1")));
+        let mut cache = EvidenceCache::default();
+        let span = (0, 10 * S);
+        let direct = evidence(("a", &a), ("b", &b), span, "b", &p);
+        assert!(direct.is_some());
+        let asked = |cache: &mut EvidenceCache, a: &[Tick], b: &[Tick], other| {
+            cache.evidence(("a", 0, a), ("b", 1, b), span, other, &p)
+        };
+        assert_eq!(asked(&mut cache, &a, &b, "b"), direct);
+        // Asked the other way round, it names the other robot.
+        let from_b = cache.evidence(("b", 1, &b), ("a", 0, &a), span, "a", &p);
+        assert_eq!(from_b, evidence(("b", &b), ("a", &a), span, "a", &p));
+        assert_eq!(from_b.map(|e| e.robot), Some("a".to_string()));
+        // b turns out to have been elsewhere: a tick after the span changes nothing,
+        // one inside it makes the cache work the span out again.
+        let away: Vec<Tick> = b
+            .iter()
+            .map(|t| Tick {
+                near: None,
+                y: 9.0,
+                ..t.clone()
+            })
+            .collect();
+        cache.tick_at(11 * S);
+        assert_eq!(asked(&mut cache, &a, &away, "b"), direct);
+        cache.tick_at(5 * S);
+        assert_eq!(asked(&mut cache, &a, &away, "b"), None);
+        // Generations keep what is asked for and drop the rest once the cache grows:
+        // with 5 000 new spans asked about per revision, it holds at most five
+        // revisions' worth, the latest among them.
+        let key = |g: i64, k: i64| (0, 1, g * 10_000 + k, 10 * S);
+        for g in 0..8 {
+            cache.next_generation();
+            for k in 0..5000 {
+                let (_, _, start, end) = key(g, k);
+                cache.evidence(("a", 0, &a), ("b", 1, &b), (start, end), "b", &p);
+            }
+            assert!(
+                cache.entries.len() <= 5 * 5000 + 2,
+                "revision {g}: {}",
+                cache.entries.len()
+            );
+        }
+        assert!(!cache.entries.contains_key(&key(0, 0)));
+        assert!(cache.entries.contains_key(&key(7, 4999)));
     }
 }

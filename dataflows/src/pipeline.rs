@@ -29,12 +29,10 @@ use jointplan_operators::memory::{Memory, Perceived};
 use jointplan_operators::odometry::{Odometry, Posed};
 use jointplan_operators::ordered::InOrder;
 use jointplan_operators::plan::coupling::Motion;
-use jointplan_operators::plan::{build_plan, PlanInput};
+use jointplan_operators::plan::{build_plan, PlanInput, PlanState};
 use jointplan_operators::segment::{segment, SegKey, SegmentInput, SegmentStats};
 use jointplan_operators::validate::{Rejected, Validate};
-use jointplan_schemas::{
-    Coherence, Event, Hypothesis, Observation, Percept, Plan, PoseRecord, Revision,
-};
+use jointplan_schemas::{Coherence, Event, Hypothesis, Observation, Percept, PoseRecord, Revision};
 use timely::dataflow::channels::pact::Pipeline;
 use timely::dataflow::operators::core::{Concat, OkErr};
 use timely::dataflow::operators::generic::Operator;
@@ -46,8 +44,9 @@ use crate::config::Config;
 /// Shared handles a pipeline reports into.
 #[derive(Clone, Debug)]
 pub struct Handles {
-    /// The latest plan, for snapshots at any time.
-    pub snapshot: Rc<RefCell<Plan>>,
+    /// The plan operator's state: `borrow_mut().plan()` is the plan of every revision
+    /// emitted so far (built when asked for, not kept up to date on every revision).
+    pub plan: Rc<RefCell<PlanState>>,
     /// The segmenter's counters.
     pub stats: Rc<RefCell<SegmentStats>>,
     /// When the run started.
@@ -57,7 +56,7 @@ pub struct Handles {
 impl Default for Handles {
     fn default() -> Self {
         Self {
-            snapshot: Rc::new(RefCell::new(Plan::empty())),
+            plan: Rc::new(RefCell::new(PlanState::default())),
             stats: Rc::new(RefCell::new(SegmentStats::default())),
             started: Instant::now(),
         }
@@ -193,12 +192,12 @@ pub fn build<'scope>(
     let counts = confidence(coherent, assignments.clone());
     let coupling = config.coupling.clone();
     let motions = perceived.map(move |p| PlanInput::Motion(Motion::of(&p, &coupling)));
+    *handles.plan.borrow_mut() =
+        PlanState::with_max_gap(config.coupling.clone(), config.max_step_gap_ms);
     let revisions = build_plan(
         assignment_updates.map(PlanInput::Assign).concat(motions),
         counts.inner,
-        config.coupling.clone(),
-        config.max_step_gap_ms,
-        Rc::clone(&handles.snapshot),
+        Rc::clone(&handles.plan),
         handles.started,
     );
 

@@ -528,7 +528,7 @@ where
             }
         }
         if worker.index() == 0 {
-            r.plan = Some(handles.snapshot.borrow().clone());
+            r.plan = Some(handles.plan.borrow_mut().plan());
             r.stats = Some(handles.stats.borrow().clone());
         }
         (r.plan, r.revisions, r.counts, r.stats, r.exports, r.ticks)

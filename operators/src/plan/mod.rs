@@ -52,7 +52,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::segment::{AssignmentTriple, SegKey};
 use crate::stash::Stash;
-use coupling::{CouplingParams, Motion, Tick};
+use coupling::{CouplingParams, EvidenceCache, Motion, Tick};
 
 /// A confidence update as a differential `(data, time, diff)` triple.
 pub type CountTriple = (((SegKey, Hypothesis), isize), u64, isize);
@@ -69,9 +69,13 @@ pub struct PlanState {
     /// Per robot, its segments by `(start_ns, cluster)`.
     segments: BTreeMap<String, BTreeMap<(i64, u32), SegState>>,
     robots: BTreeMap<String, RobotPlan>,
+    /// Per cluster, the robots with steps in it, and how many.
+    members: HashMap<u32, BTreeMap<String, usize>>,
     dirty: BTreeSet<String>,
-    /// Per robot, its motion ticks in time order, for coupling.
-    motion: BTreeMap<String, Vec<Tick>>,
+    /// Per robot, its motion ticks in time order, for coupling, and a small id for it.
+    motion: BTreeMap<String, (u32, Vec<Tick>)>,
+    /// Coupling evidence already worked out, by robot pair and span.
+    evidence: RefCell<EvidenceCache>,
     /// Per robot, the gaps in its ticks longer than `max_gap_ns`: `(last tick before,
     /// first tick after)`.
     gaps: BTreeMap<String, BTreeSet<(i64, i64)>>,
@@ -135,8 +139,10 @@ impl PlanState {
         Self {
             segments: BTreeMap::new(),
             robots: BTreeMap::new(),
+            members: HashMap::new(),
             dirty: BTreeSet::new(),
             motion: BTreeMap::new(),
+            evidence: RefCell::new(EvidenceCache::default()),
             gaps: BTreeMap::new(),
             coupling,
             max_gap_ns: i64::try_from(max_gap_ms.saturating_mul(1_000_000)).unwrap_or(i64::MAX),
@@ -147,12 +153,14 @@ impl PlanState {
     /// its time; it arrives with the tick's assignment, which marks the robot changed.
     pub fn moved(&mut self, m: Motion) {
         if !self.motion.contains_key(&m.robot) {
-            self.motion.insert(m.robot.clone(), Vec::new());
+            let id = u32::try_from(self.motion.len()).unwrap_or(u32::MAX);
+            self.motion.insert(m.robot.clone(), (id, Vec::new()));
         }
         let robot = m.robot.clone();
         let t = m.t_ns;
-        if let Some(track) = self.motion.get_mut(&robot) {
+        if let Some((_, track)) = self.motion.get_mut(&robot) {
             coupling::insert(track, Tick::from(m));
+            self.evidence.get_mut().tick_at(t);
             // The gap the tick fell into, if any, is now two (or none).
             let i = track.partition_point(|k| k.t_ns < t);
             let before = i.checked_sub(1).map(|j| track[j].t_ns);
@@ -175,17 +183,21 @@ impl PlanState {
     /// coupled steps of `other` in its cluster that overlap it (with its action, when
     /// the parameters ask for that), the longest overlap.
     fn partner(&self, step: &PlanStep, other: &str, steps: &[PlanStep]) -> Option<JointEvidence> {
-        let empty: &[Tick] = &[];
-        let mine = self.motion.get(&step.robot).map_or(empty, Vec::as_slice);
-        let theirs = self.motion.get(other).map_or(empty, Vec::as_slice);
+        let (Some((me, mine)), Some((them, theirs))) =
+            (self.motion.get(&step.robot), self.motion.get(other))
+        else {
+            // A robot with no motion is coupled to nobody.
+            return None;
+        };
+        let mut cache = self.evidence.borrow_mut();
         overlapping(steps, step)
             .map(|i| &steps[i])
             .filter(|s| !self.coupling.same_action || s.action == step.action)
             .filter_map(|s| {
                 let span = (step.start_ns.max(s.start_ns), step.end_ns.min(s.end_ns));
-                coupling::evidence(
-                    (&step.robot, mine),
-                    (other, theirs),
+                cache.evidence(
+                    (&step.robot, *me, mine),
+                    (other, *them, theirs),
                     span,
                     other,
                     &self.coupling,
@@ -284,6 +296,7 @@ impl PlanState {
 
     /// The changes to the plan since the last call: `(retracted, added)` steps.
     pub fn revise(&mut self) -> (Vec<PlanStep>, Vec<PlanStep>) {
+        self.evidence.get_mut().next_generation();
         // Per robot, the steps from the first changed segment on: old and new.
         let mut tails: Vec<(String, usize, Vec<PlanStep>)> = Vec::new();
         for robot in std::mem::take(&mut self.dirty) {
@@ -300,6 +313,27 @@ impl PlanState {
             let gap = self.max_gap_ns;
             build_steps(&robot, &segs, i0, gap, &mut rp.steps, &mut rp.first_seg);
             rp.segs = segs;
+            for step in &old_tail {
+                if let Some(robots) = self.members.get_mut(&step.cluster) {
+                    if let Some(n) = robots.get_mut(&robot) {
+                        *n -= 1;
+                        if *n == 0 {
+                            robots.remove(&robot);
+                        }
+                    }
+                    if robots.is_empty() {
+                        self.members.remove(&step.cluster);
+                    }
+                }
+            }
+            for step in &rp.steps[s..] {
+                let robots = self.members.entry(step.cluster).or_default();
+                if let Some(n) = robots.get_mut(&robot) {
+                    *n += 1;
+                } else {
+                    robots.insert(robot.clone(), 1);
+                }
+            }
             tails.push((robot, s, old_tail));
         }
         if tails.is_empty() {
@@ -309,16 +343,26 @@ impl PlanState {
         // Steps whose partners may have changed: every new step, and every step that
         // overlaps a changed step, old or new, in its cluster.
         // Only robots with a step in a cluster can overlap a step there: look them up
-        // by cluster, so the cost follows the clusters' sizes, not the fleet's.
-        let mut members: HashMap<u32, Vec<(&str, &RobotPlan)>> = HashMap::new();
-        for (robot, rp) in &self.robots {
-            let mut clusters: Vec<u32> = rp.steps.iter().map(|s| s.cluster).collect();
-            clusters.sort_unstable();
-            clusters.dedup();
-            for c in clusters {
-                members.entry(c).or_default().push((robot.as_str(), rp));
-            }
-        }
+        // by cluster, so the cost follows the clusters' sizes, not the fleet's. Every
+        // step whose partners may change is in a cluster of a changed step.
+        let mut changed: Vec<u32> = tails
+            .iter()
+            .flat_map(|(robot, s, old)| {
+                old.iter()
+                    .chain(&self.robots[robot].steps[*s..])
+                    .map(|step| step.cluster)
+            })
+            .collect();
+        changed.sort_unstable();
+        changed.dedup();
+        let members: HashMap<u32, Vec<(&str, &RobotPlan)>> = changed
+            .into_iter()
+            .filter_map(|c| {
+                let robots = self.members.get(&c)?;
+                let plans = robots.keys().map(|r| (r.as_str(), &self.robots[r]));
+                Some((c, plans.collect()))
+            })
+            .collect();
         let in_cluster = |c: u32| members.get(&c).map_or(&[][..], Vec::as_slice);
         let mut affected: BTreeSet<(&str, usize)> = BTreeSet::new();
         for (robot, s, old_tail) in &tails {
@@ -510,14 +554,13 @@ pub enum PlanInput {
 /// The updates of one time: assignments, motions and counts.
 type Batch = (Vec<AssignmentTriple>, Vec<Motion>, Vec<CountTriple>);
 
-/// Builds revisions from assignment, motion and confidence updates. The latest plan is
-/// kept in `snapshot`, which a reader may clone at any time for a full snapshot.
+/// Builds revisions from assignment, motion and confidence updates, in `state` (its
+/// parameters as given). Between activations, `state.borrow_mut().plan()` is the plan
+/// of every revision emitted so far.
 pub fn build_plan<'scope>(
     inputs: StreamVec<'scope, u64, PlanInput>,
     counts: StreamVec<'scope, u64, CountTriple>,
-    coupling: CouplingParams,
-    max_gap_ms: u64,
-    snapshot: Rc<RefCell<Plan>>,
+    state: Rc<RefCell<PlanState>>,
     started: Instant,
 ) -> StreamVec<'scope, u64, Revision> {
     let to_zero_a = Exchange::new(|_: &PlanInput| 0u64);
@@ -528,7 +571,6 @@ pub fn build_plan<'scope>(
         to_zero_c,
         "BuildPlan",
         move |_cap, _info| {
-            let mut state = PlanState::with_max_gap(coupling, max_gap_ms);
             let mut pending: Stash<Batch> = Stash::default();
             move |(input1, frontier1), (input2, frontier2), output| {
                 // Updates carry their own times, which may be later than their stamp:
@@ -557,6 +599,7 @@ pub fn build_plan<'scope>(
                     }
                 });
                 let passed = |t: &u64| !frontier1.less_equal(t) && !frontier2.less_equal(t);
+                let mut state = state.borrow_mut();
                 while let Some((cap, (a, m, c))) = pending.pop_ready(passed) {
                     let t = *cap.time();
                     for motion in m {
@@ -578,7 +621,6 @@ pub fn build_plan<'scope>(
                         retracted,
                         added,
                     };
-                    snapshot.borrow_mut().apply(&revision);
                     output.session(&cap).give(revision);
                 }
             }

@@ -31,6 +31,7 @@ use jointplan_operators::ordered::InOrder;
 use jointplan_operators::plan::coupling::Motion;
 use jointplan_operators::plan::{build_plan, PlanInput, PlanState};
 use jointplan_operators::segment::{segment, SegKey, SegmentInput, SegmentStats};
+use jointplan_operators::shared::Shared;
 use jointplan_operators::validate::{Rejected, Validate};
 use jointplan_schemas::{Coherence, Event, Hypothesis, Observation, Percept, PoseRecord, Revision};
 use timely::dataflow::channels::pact::Pipeline;
@@ -113,8 +114,10 @@ pub fn build<'scope>(
         accepted
             .clone()
             .in_order("Odometry", Pipeline, Odometry::new(config.odometry.clone()));
-    let perceived: StreamVec<'scope, u64, Perceived> =
-        posed.in_order("Memory", Pipeline, Memory::new(config.memory.clone()));
+    // Seven operators read each tick: they share it rather than each copying it.
+    let perceived: StreamVec<'scope, u64, Shared<Perceived>> = posed
+        .in_order("Memory", Pipeline, Memory::new(config.memory.clone()))
+        .map(Shared::new);
     let table = config.events.clone();
     let events = perceived.clone().flat_map(move |p| {
         let mut out = Vec::new();
@@ -128,8 +131,9 @@ pub fn build<'scope>(
         .clone()
         .flat_map(move |p| {
             p.percepts
-                .into_iter()
+                .iter()
                 .filter(|q| q.in_view && hammer_params.is_task_object(q.kind))
+                .cloned()
                 .collect::<Vec<_>>()
         })
         .broadcast()
@@ -156,8 +160,8 @@ pub fn build<'scope>(
             Pipeline,
             Hammer::new(config.hammer.clone(), config.task.clone()),
         );
-    let poses = perceived.clone().map(|p| p.pose);
-    let percepts = perceived.clone().flat_map(|p| p.percepts);
+    let poses = perceived.clone().map(|p| p.pose.clone());
+    let percepts = perceived.clone().flat_map(|p| p.percepts.clone());
 
     let object_kinds = config.segment.object_entities.clone();
     let segment_input = poses

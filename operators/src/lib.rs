@@ -31,6 +31,7 @@ pub mod ordered;
 pub mod plan;
 pub mod resample;
 pub mod segment;
+pub mod shared;
 pub mod spectral;
 pub mod stash;
 pub mod validate;

@@ -197,10 +197,13 @@ fn every_exchanged_type_round_trips() {
     check(
         &mut failed,
         vec![
-            HammerInput::Tick(Perceived {
-                pose: pose(),
-                percepts: vec![percept()],
-            }),
+            HammerInput::Tick(
+                Perceived {
+                    pose: pose(),
+                    percepts: vec![percept()],
+                }
+                .into(),
+            ),
             HammerInput::Sighting(percept()),
             HammerInput::Start("r2".into(), Pose2::new(1.0, 2.0, 0.5)),
         ],

@@ -38,8 +38,8 @@
 //! let mut hammer = Hammer::new(HammerParams::default(), None);
 //! let pose = |t_ns| PoseRecord { robot: "r1".into(), t_ns, x: 0.0, y: 0.0, theta: 0.0, v: 0.0, omega: 0.0 };
 //! let mut out = Vec::new();
-//! hammer.observe(Perceived { pose: pose(0), percepts: vec![] }, &mut out);
-//! hammer.observe(Perceived { pose: pose(500_000_000), percepts: vec![] }, &mut out);
+//! hammer.observe(&Perceived { pose: pose(0), percepts: vec![] }, &mut out);
+//! hammer.observe(&Perceived { pose: pose(500_000_000), percepts: vec![] }, &mut out);
 //! // A robot that stays put is coherent with Idle.
 //! assert!(out.iter().any(|c| c.hypothesis == Hypothesis::Idle && c.coherent));
 //! ```
@@ -49,7 +49,7 @@ pub mod models;
 pub mod spline;
 
 use std::collections::hash_map::Entry;
-use std::collections::{BTreeMap, HashMap, VecDeque};
+use std::collections::{BTreeMap, BTreeSet, HashMap, VecDeque};
 
 use jointplan_schemas::{Coherence, Command, Hypothesis, Percept, Pose2, PoseRecord, TaskMap};
 
@@ -60,13 +60,14 @@ use serde::{Deserialize, Serialize};
 use crate::memory::Perceived;
 use crate::odometry::wrap_angle;
 use crate::ordered::Step;
+use crate::shared::Shared;
 
 /// What the HAMMER operator consumes: each robot's ticks, exchanged by robot, and the
 /// sightings of objects of approach kinds by every robot, broadcast to every worker.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub enum HammerInput {
-    /// One tick of one robot.
-    Tick(Perceived),
+    /// One tick of one robot (shared with the other operators that read it).
+    Tick(Shared<Perceived>),
     /// An object of an approach kind in some robot's view.
     Sighting(Percept),
     /// A robot's first pose: robots that set out together are a team.
@@ -199,10 +200,25 @@ pub struct Hammer {
     task: Option<TaskMap>,
     robots: HashMap<String, RobotHammer>,
     team: BTreeMap<String, TeamSighting>,
+    /// The objects of `team` by the cell of their observer's first pose (cells a little
+    /// wider than `team_radius_m`): a tick looks only at the sightings of robots that
+    /// may have set out with it, not at the whole fleet's.
+    team_cells: HashMap<(i64, i64), BTreeSet<String>>,
     /// Every robot's first pose.
     starts: HashMap<String, Pose2>,
     /// This tick's team sightings within `approach_memory_s` (a scratch list).
     told: Vec<Percept>,
+}
+
+/// The cell of `Hammer::team_cells` a first pose falls in: cells a little wider than
+/// the team radius, so that first poses within it are never two cells apart whatever
+/// the rounding.
+fn team_cell(team_radius_m: f64, start: Pose2) -> (i64, i64) {
+    let side = team_radius_m * 1.001 + 1e-9;
+    (
+        (start.x / side).floor() as i64,
+        (start.y / side).floor() as i64,
+    )
 }
 
 fn commanded_still(p: &PoseRecord) -> bool {
@@ -217,6 +233,7 @@ impl Hammer {
             task,
             robots: HashMap::new(),
             team: BTreeMap::new(),
+            team_cells: HashMap::new(),
             starts: HashMap::new(),
             told: Vec::new(),
         }
@@ -238,7 +255,9 @@ impl Hammer {
             .as_ref()
             .is_some_and(|t| t.destination.contains(p.x, p.y));
         if delivered {
-            self.team.remove(&p.object_id);
+            if let Some(gone) = self.team.remove(&p.object_id) {
+                self.unindex(&p.object_id, gone.observer_start);
+            }
             return;
         }
         let before = self.team.get(&p.object_id);
@@ -247,6 +266,16 @@ impl Hammer {
         }
         let first_seen_ns = before.map_or(p.last_seen_ns, |t| t.first_seen_ns);
         let observer_start = self.starts.get(&p.robot).copied();
+        if let Some(before) = before.map(|t| t.observer_start) {
+            self.unindex(&p.object_id, before);
+        }
+        if let Some(start) = observer_start {
+            let cell = team_cell(self.params.team_radius_m, start);
+            self.team_cells
+                .entry(cell)
+                .or_default()
+                .insert(p.object_id.clone());
+        }
         self.team.insert(
             p.object_id.clone(),
             TeamSighting {
@@ -257,9 +286,21 @@ impl Hammer {
         );
     }
 
+    /// Takes an object out of the cell of its observer's first pose.
+    fn unindex(&mut self, object_id: &str, observer_start: Option<Pose2>) {
+        let Some(start) = observer_start else { return };
+        let cell = team_cell(self.params.team_radius_m, start);
+        if let Some(ids) = self.team_cells.get_mut(&cell) {
+            ids.remove(object_id);
+            if ids.is_empty() {
+                self.team_cells.remove(&cell);
+            }
+        }
+    }
+
     /// Consumes the next tick of one robot, pushing the coherences of its earlier ticks
     /// that now have a pose at least `min_baseline_s` after them.
-    pub fn observe(&mut self, now: Perceived, out: &mut Vec<Coherence>) {
+    pub fn observe(&mut self, now: &Perceived, out: &mut Vec<Coherence>) {
         self.starts
             .entry(now.pose.robot.clone())
             .or_insert_with(|| now.pose.pose());
@@ -407,7 +448,23 @@ impl Hammer {
             .extend(robot.sightings.iter().filter(recent).cloned());
         let me = now.pose.robot.as_str();
         let my_start = self.starts.get(me).copied();
-        let told = self.team.values().filter(|t| {
+        // The sightings by robots that set out within `team_radius_m` of this one: those
+        // indexed in the 3 × 3 cells round its first pose, in object id order.
+        let mut mates: Vec<&str> = Vec::new();
+        if let Some(p) = my_start {
+            let (cx, cy) = team_cell(params.team_radius_m, p);
+            for dx in -1..=1i64 {
+                for dy in -1..=1i64 {
+                    let cell = (cx.saturating_add(dx), cy.saturating_add(dy));
+                    if let Some(ids) = self.team_cells.get(&cell) {
+                        mates.extend(ids.iter().map(String::as_str));
+                    }
+                }
+            }
+        }
+        mates.sort_unstable();
+        let team = &self.team;
+        let told = mates.into_iter().filter_map(|id| team.get(id)).filter(|t| {
             recent(&&t.seen)
                 && t.seen.robot != me
                 && match (my_start, t.observer_start) {
@@ -535,7 +592,7 @@ impl Step for Hammer {
 
     fn step(&mut self, _time: u64, record: HammerInput, out: &mut Vec<Coherence>) {
         match record {
-            HammerInput::Tick(p) => self.observe(p, out),
+            HammerInput::Tick(p) => self.observe(&p, out),
             HammerInput::Sighting(p) => self.sighting(p),
             HammerInput::Start(robot, pose) => self.start(robot, pose),
         }
@@ -623,7 +680,7 @@ mod tests {
             let pose = Pose2::new(10.0 + 0.01 * gauss(), 5.0 + 0.01 * gauss(), 0.01 * gauss());
             // A box in push position, seen every tick, that does not move.
             let b = seen(k * 100_000_000, 10.6 + 0.01 * gauss(), 5.0, true);
-            hammer.observe(tick(k * 100_000_000, pose, 0.0, vec![b]), &mut out);
+            hammer.observe(&tick(k * 100_000_000, pose, 0.0, vec![b]), &mut out);
         }
         // Skip the ticks before the noise estimate has its samples.
         let late: Vec<Coherence> = out.into_iter().skip(5 * 50).collect();
@@ -660,14 +717,14 @@ mod tests {
         // Into the search area, eastwards, then back west through the corridor.
         for k in 0..40 {
             let x = 4.0 + 0.2 * f64::from(k);
-            hammer.observe(tick(t, Pose2::new(x, 5.0, 0.0), 0.4, vec![]), &mut out);
+            hammer.observe(&tick(t, Pose2::new(x, 5.0, 0.0), 0.4, vec![]), &mut out);
             t += 500_000_000;
         }
         out.clear();
         // Until it reaches the base, where Dock expects it to stop.
         for k in 0..14 {
             let x = 6.9 - 0.2 * f64::from(k);
-            hammer.observe(tick(t, Pose2::new(x, 5.0, west), 0.4, vec![]), &mut out);
+            hammer.observe(&tick(t, Pose2::new(x, 5.0, west), 0.4, vec![]), &mut out);
             t += 500_000_000;
         }
         assert!(
@@ -685,11 +742,11 @@ mod tests {
         let mut out = Vec::new();
         let mut t = 0;
         let b = seen(t, 16.5, 5.0, true);
-        hammer.observe(tick(t, Pose2::new(15.8, 5.0, 0.0), 0.0, vec![b]), &mut out);
+        hammer.observe(&tick(t, Pose2::new(15.8, 5.0, 0.0), 0.0, vec![b]), &mut out);
         for k in 1..=ticks {
             t += 500_000_000;
             let x = 15.8 - 0.2 * f64::from(k);
-            hammer.observe(tick(t, Pose2::new(x, 5.0, west), 0.4, vec![]), &mut out);
+            hammer.observe(&tick(t, Pose2::new(x, 5.0, west), 0.4, vec![]), &mut out);
         }
         (hammer, out, t)
     }
@@ -718,7 +775,7 @@ mod tests {
                 } else {
                     Pose2::new(12.0 - 0.2 * f64::from(k), 5.0, west)
                 };
-                hammer.observe(tick(t, pose, 0.4, vec![]), &mut out);
+                hammer.observe(&tick(t, pose, 0.4, vec![]), &mut out);
             }
             (
                 share(&out, Hypothesis::Dock),
@@ -772,7 +829,7 @@ mod tests {
                 } else {
                     Pose2::new((7.8 - 0.2 * f64::from(k)).max(2.5), 5.0, west)
                 };
-                hammer.observe(tick(t, pose, 0.4, vec![]), &mut out);
+                hammer.observe(&tick(t, pose, 0.4, vec![]), &mut out);
             }
             let drive = |h| -> Vec<bool> {
                 latest(&out, h)
@@ -821,7 +878,7 @@ mod tests {
         // west of it (the destination lies east).
         let dt = 500_000_000;
         hammer.observe(
-            tick(
+            &tick(
                 0,
                 Pose2::new(8.0, 3.0, 0.0),
                 0.3,
@@ -835,7 +892,7 @@ mod tests {
         for k in 0..8 {
             let y = 3.2 + 0.15 * f64::from(k);
             let pose = Pose2::new(8.6, y, std::f64::consts::FRAC_PI_2 - 0.3);
-            hammer.observe(tick(t, pose, 0.3, vec![]), &mut out);
+            hammer.observe(&tick(t, pose, 0.3, vec![]), &mut out);
             t += dt;
         }
         let blind: Vec<Coherence> = out.drain(..).filter(|c| c.t_ns >= 10_000_000_000).collect();
@@ -846,7 +903,7 @@ mod tests {
             let x = 9.0 + 0.08 * f64::from(k);
             let pose = Pose2::new(x, 5.0, 0.0);
             hammer.observe(
-                tick(t, pose, 0.16, vec![seen(t, 10.0, 5.0, true)]),
+                &tick(t, pose, 0.16, vec![seen(t, 10.0, 5.0, true)]),
                 &mut out,
             );
             t += dt;
@@ -859,7 +916,7 @@ mod tests {
             let x = 9.5 + 0.12 * f64::from(k);
             let pose = Pose2::new(x, 5.0, 0.0);
             let b = seen(t, x + 0.6, 5.0, true);
-            hammer.observe(tick(t, pose, 0.24, vec![b]), &mut out);
+            hammer.observe(&tick(t, pose, 0.24, vec![b]), &mut out);
             t += dt;
         }
         assert!(share(&out, Hypothesis::Push) > 0.8);
@@ -885,7 +942,11 @@ mod tests {
                 let d = 0.15 * f64::from(k);
                 let pose = Pose2::new(8.0 + d * heading.cos(), 3.0 + d * heading.sin(), heading);
                 let t = 1_000_000_000 + i64::from(k) * 500_000_000;
-                hammer.step(0, HammerInput::Tick(tick(t, pose, 0.3, vec![])), &mut out);
+                hammer.step(
+                    0,
+                    HammerInput::Tick(tick(t, pose, 0.3, vec![]).into()),
+                    &mut out,
+                );
             }
             share(&out, Hypothesis::Approach)
         };
@@ -918,7 +979,11 @@ mod tests {
                 } else {
                     Pose2::new(10.0 - d, 5.0, west)
                 };
-                hammer.step(0, HammerInput::Tick(tick(t, pose, 0.3, vec![])), &mut out);
+                hammer.step(
+                    0,
+                    HammerInput::Tick(tick(t, pose, 0.3, vec![]).into()),
+                    &mut out,
+                );
             }
             // The ticks after `tell_delay_s`.
             let late: Vec<Coherence> = out

@@ -10,7 +10,6 @@ mod figures;
 mod foxglove;
 mod live_plot;
 mod output;
-mod progress;
 
 /// Learn multirobot joint action plans from demonstrations.
 ///

@@ -2,32 +2,30 @@
 //! channels (and the a priori task map), and replaying it gives the same plan whether
 //! or not the truth CSV sits beside it.
 
-use jointplan_dataflows::run::{run, RunOptions, SourceItem};
+use jointplan_app::replay::{replay as replay_input, Input, Replay};
 use jointplan_dataflows::Config;
 use jointplan_datasets::sim::{simulate, write_truth_csv, SimConfig};
-use jointplan_io::{inspect, open_observations, write_observations, Item, ReadOptions};
+use jointplan_io::{inspect, write_observations, ReadOptions};
 
+/// Replays `path` as `jointplan replay` does (the task map from the file).
 fn replay(path: &std::path::Path) -> jointplan_schemas::Plan {
-    let source = open_observations(path, &ReadOptions::all()).expect("opens");
-    let task = source.task().cloned();
-    let items = source.map(|i| match i.expect("reads") {
-        Item::Observation(o) => SourceItem::Observation(o),
-        Item::Rejected { reason, .. } => SourceItem::Rejected(reason),
-    });
-    let items: Vec<SourceItem> = items.collect();
-    let config = Config {
-        task,
-        ..Config::default()
+    let input = Input::File {
+        path: path.to_path_buf(),
+        range: ReadOptions::all(),
+        patterns: Default::default(),
     };
-    run(
-        items.into_iter(),
-        RunOptions {
-            config,
-            ..RunOptions::default()
-        },
-    )
-    .expect("runs")
-    .plan
+    let settings = Replay {
+        quiet: true,
+        ..Replay::default()
+    };
+    let replayed = replay_input(&input, Config::default(), &settings).expect("replays");
+    let reader = replayed.reader.expect("a file has a reader's report");
+    assert!(
+        reader.error.is_none(),
+        "read to the end: {:?}",
+        reader.error
+    );
+    replayed.out.plan
 }
 
 #[test]

@@ -39,7 +39,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut source = open_observations_with(&args.input, &ReadOptions::all(), &patterns)
         .with_context(|| format!("cannot open {}", args.input.display()))?;
     let task = source.task().cloned();
-    let bar = crate::progress::records(&format!("reading {}", args.input.display()), args.quiet);
+    let bar =
+        jointplan_app::progress::records(&format!("reading {}", args.input.display()), args.quiet);
     let mut observations = Vec::new();
     let mut rejected = jointplan_schemas::RejectCounts::default();
     let mut fault = None;
@@ -97,7 +98,7 @@ fn convert_mrclam(args: &Args) -> anyhow::Result<()> {
         data.robots.len()
     );
     println!("MRCLAM rows per file (read = accepted + rejected):");
-    for line in super::replay::mrclam_file_lines(&data) {
+    for line in jointplan_app::replay::mrclam_file_lines(&data) {
         println!("  {line}");
     }
     if !data.initial_poses.is_empty() {

@@ -10,9 +10,10 @@ use jointplan_datasets::sim::{read_truth_csv, SimConfig};
 use jointplan_io::ReadOptions;
 
 use super::pipeline_args::PipelineArgs;
-use super::replay::replay_file;
+use super::replay::{replay_with, settings};
 use super::simulate::{simulate_to, truth_path};
 use crate::output::{plan_text, summary, write_plan_files};
+use jointplan_app::replay::{Input, Replayed};
 
 /// Simulate a trial, replay it, print the plan and its scores.
 #[derive(Debug, ClapArgs)]
@@ -49,14 +50,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         mcap.display()
     );
     simulate_to(&SimConfig::trial(args.trial, args.seed), &mcap)?;
-    let (out, report, config) = replay_file(
-        &mcap,
-        &ReadOptions::all(),
-        &jointplan_io::ros2::TopicPatterns::default(),
+    let input = Input::File {
+        path: mcap.clone(),
+        range: ReadOptions::all(),
+        patterns: jointplan_io::ros2::TopicPatterns::default(),
+    };
+    let Replayed {
+        out,
+        reader,
+        config,
+        ..
+    } = replay_with(
+        &input,
         &args.pipeline,
-        &super::replay::Pace::default(),
-        false,
-        false,
+        &settings(&args.pipeline, None, None, false, false)?,
     )?;
     if crate::output::output_elsewhere(&out, &args.pipeline) {
         return Ok(());
@@ -85,7 +92,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     );
     eprint!(
         "\n{}",
-        summary(&out, Some(&report), &config, &args.pipeline.describe())
+        summary(&out, reader.as_ref(), &config, &args.pipeline.describe())
     );
     if let Some(keep) = &args.keep {
         eprintln!("  kept:        {}", keep.display());

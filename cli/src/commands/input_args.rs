@@ -34,17 +34,22 @@ impl InputArgs {
         self.initial_pose == "groundtruth"
     }
 
-    /// Loads the MRCLAM folder `dir` with these flags' tick and initial pose.
-    pub fn load_mrclam(&self, dir: &Path) -> anyhow::Result<MrclamDataset> {
+    /// The MRCLAM options these flags give: their tick and initial pose.
+    pub fn mrclam_options(&self) -> anyhow::Result<MrclamOptions> {
         anyhow::ensure!(
             self.tick.is_finite() && self.tick > 0.0,
             "--tick must be > 0"
         );
-        let options = MrclamOptions {
+        Ok(MrclamOptions {
             tick_ns: (self.tick * 1e9).round() as i64,
             initial_pose_from_groundtruth: self.start_at_groundtruth(),
             ..MrclamOptions::default()
-        };
-        load(dir, &options).with_context(|| format!("cannot load MRCLAM folder {}", dir.display()))
+        })
+    }
+
+    /// Loads the MRCLAM folder `dir` with these flags' tick and initial pose.
+    pub fn load_mrclam(&self, dir: &Path) -> anyhow::Result<MrclamDataset> {
+        load(dir, &self.mrclam_options()?)
+            .with_context(|| format!("cannot load MRCLAM folder {}", dir.display()))
     }
 }

@@ -18,8 +18,9 @@ use jointplan_datasets::sim::{read_truth_csv, TruthRow};
 use jointplan_io::ReadOptions;
 
 use super::pipeline_args::PipelineArgs;
-use super::replay::{replay_input, Replayed};
+use super::replay::{input_of, replay_with, settings};
 use crate::figures::{plan_svg, spacetime_svg, write_figures, FigureInput, Palette};
+use jointplan_app::replay::Replayed;
 use jointplan_app::source::ReaderReport;
 
 /// Replay a file and write an HTML report of the plan.
@@ -315,15 +316,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         reader,
         config,
         notes,
-    } = replay_input(
-        &args.file,
-        &args.read,
-        &ReadOptions::all(),
-        &args.topics,
+    } = replay_with(
+        &input_of(
+            &args.file,
+            &args.read,
+            &ReadOptions::all(),
+            &args.topics,
+            &args.pipeline,
+        )?,
         &args.pipeline,
-        &super::replay::Pace::default(),
-        true,
-        args.quiet,
+        &settings(&args.pipeline, None, None, true, args.quiet)?,
     )?;
     if crate::output::output_elsewhere(&out, &args.pipeline) {
         return Ok(());

@@ -82,17 +82,7 @@ impl ViewerArgs {
         task: Option<TaskMap>,
         quiet: bool,
     ) -> anyhow::Result<Option<Arc<Viewers>>> {
-        let options = self.options()?;
-        if !options.any() {
-            return Ok(None);
-        }
-        let viewers = Viewers::start(&options, task)?;
-        if !quiet {
-            for line in viewers.banner() {
-                eprintln!("{line}");
-            }
-        }
-        Ok(Some(Arc::new(viewers)))
+        jointplan_app::replay::start_viewers(&self.options()?, task, quiet)
     }
 }
 

@@ -954,6 +954,52 @@ mod tests {
         assert_eq!(run(Pose2::new(1.0, 19.0, 0.0)), 0.0, "another team saw it");
     }
 
+    /// What a tick is told is found through the index of first poses, whatever cells
+    /// the starts fall in: sightings by robots that set out up to `team_radius_m`
+    /// away (across cell edges too), in object id order; none from farther, none of a
+    /// box since seen delivered.
+    #[test]
+    fn a_tick_is_told_what_robots_that_set_out_within_the_team_radius_saw() {
+        let told = |mate_start: Pose2, delivered: bool| {
+            let mut hammer = Hammer::new(HammerParams::default(), Some(task()));
+            hammer.start("r1".into(), Pose2::new(-0.5, 5.0, 0.0));
+            hammer.start("r2".into(), mate_start);
+            for (id, y) in [("box2", 8.0), ("box1", 2.0)] {
+                let mut b = seen(0, 10.0, y, true);
+                b.robot = "r2".into();
+                b.object_id = id.into();
+                hammer.sighting(b);
+            }
+            if delivered {
+                let mut b = seen(500_000_000, 18.0, 8.0, true);
+                b.robot = "r2".into();
+                b.object_id = "box2".into();
+                hammer.sighting(b);
+            }
+            let mut out = Vec::new();
+            let now = tick(1_000_000_000, Pose2::new(8.0, 3.0, 0.0), 0.3, vec![]);
+            hammer.observe(&now, &mut out);
+            let ids: Vec<String> = hammer.told.iter().map(|p| p.object_id.clone()).collect();
+            ids
+        };
+        let both = vec!["box1".to_string(), "box2".to_string()];
+        // 3 m east and 3 m north: the radius exactly, in the next cell.
+        assert_eq!(told(Pose2::new(2.5, 5.0, 0.0), false), both);
+        assert_eq!(told(Pose2::new(-0.5, 8.0, 0.0), false), both);
+        assert_eq!(
+            told(Pose2::new(2.52, 5.0, 0.0), false),
+            Vec::<String>::new()
+        );
+        assert_eq!(
+            told(Pose2::new(40.0, 5.0, 0.0), false),
+            Vec::<String>::new()
+        );
+        assert_eq!(
+            told(Pose2::new(2.5, 5.0, 0.0), true),
+            vec!["box1".to_string()]
+        );
+    }
+
     /// Failure mode: a third robot going home past the box its teammates push read as
     /// Approach, and as Search, all the way. Driving away from a box is not approaching
     /// it, and a robot told of the box (`tell_delay_s` after the team first saw it) no

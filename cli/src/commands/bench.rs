@@ -51,8 +51,9 @@ pub struct Args {
     /// Skip the simulated team.
     #[arg(long)]
     pub no_team: bool,
-    /// Fleet sizes to replay (robots; boxes = robots / 2), each once per worker count:
-    /// wall time, event time per wall time, and the process's peak memory so far.
+    /// Fleet sizes to replay (robots; boxes = robots / 2), `--repeat` times per worker
+    /// count: median wall time and range, event time per wall time, cores kept busy,
+    /// and the process's peak memory so far.
     #[arg(long, value_delimiter = ',', value_name = "N,...")]
     pub fleets: Vec<usize>,
     /// Live: fleet sizes to play at real time through `serve` and a publisher over
@@ -174,10 +175,31 @@ fn peak_rss_mib() -> Option<f64> {
     Some(kib / 1024.0)
 }
 
-/// Replays simulated fleets of each size in `sizes` with each worker count, once each,
-/// and prints wall time, event time over wall time and the peak memory so far.
-fn bench_fleets(sizes: &[usize], workers: &[usize], seed: u64) -> anyhow::Result<()> {
-    println!("\n-- fleets (boxes = robots / 2; one run each)");
+/// The CPU time this process has used so far, user and system, s (from
+/// `/proc/self/stat`, in the kernel's fixed 100 Hz user clock ticks).
+fn process_cpu_s() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // The fields after the command name, which is in parentheses and may hold spaces.
+    let rest = &stat[stat.rfind(')')? + 1..];
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    // utime and stime are fields 14 and 15 of the line, 12 and 13 after the name.
+    let ticks: f64 = fields.get(11)?.parse::<f64>().ok()? + fields.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0)
+}
+
+/// Replays simulated fleets of each size in `sizes` with each worker count, `repeat`
+/// times each (the worker counts taking turns, so that a machine that slows down or
+/// speeds up during the bench weighs on them alike), and prints the median wall time
+/// with the range, event time over wall time, the cores kept busy (CPU time over wall
+/// time) and the peak memory so far.
+fn bench_fleets(
+    sizes: &[usize],
+    workers: &[usize],
+    repeat: usize,
+    seed: u64,
+) -> anyhow::Result<()> {
+    let repeat = repeat.max(1);
+    println!("\n-- fleets (boxes = robots / 2; median of {repeat}, worker counts taking turns)");
     let mut walls: Vec<(usize, usize, f64)> = Vec::new();
     for &n in sizes {
         let started = Instant::now();
@@ -195,15 +217,48 @@ fn bench_fleets(sizes: &[usize], workers: &[usize], seed: u64) -> anyhow::Result
             task: Some(sim.task.clone()),
             ..Config::default()
         };
-        for &w in workers {
-            let started = Instant::now();
-            let out = run_pipeline(source(&sim.observations), options(&config, w))?;
-            let wall = started.elapsed().as_secs_f64();
+        // Per worker count: wall times, CPU times and the last run's output.
+        let mut runs: Vec<(
+            Vec<Duration>,
+            Vec<Duration>,
+            Option<jointplan_dataflows::run::RunOutput>,
+        )> = workers
+            .iter()
+            .map(|_| (Vec::new(), Vec::new(), None))
+            .collect();
+        for _ in 0..repeat {
+            for (i, &w) in workers.iter().enumerate() {
+                let cpu_before = process_cpu_s();
+                let started = Instant::now();
+                let out = run_pipeline(source(&sim.observations), options(&config, w))?;
+                let wall = started.elapsed();
+                if let (Some(a), Some(b)) = (cpu_before, process_cpu_s()) {
+                    runs[i].1.push(Duration::from_secs_f64((b - a).max(0.0)));
+                }
+                runs[i].0.push(wall);
+                runs[i].2 = Some(out);
+            }
+        }
+        for (&w, (wall_s, cpu_s, out)) in workers.iter().zip(runs) {
+            let Some(out) = out else { continue };
+            let lo = wall_s.iter().min().map_or(0.0, Duration::as_secs_f64);
+            let hi = wall_s.iter().max().map_or(0.0, Duration::as_secs_f64);
+            let wall = median(wall_s).as_secs_f64();
             walls.push((n, w, wall));
+            let range = if repeat > 1 {
+                format!(" ({lo:.2}–{hi:.2})")
+            } else {
+                String::new()
+            };
+            let cores = if cpu_s.is_empty() {
+                "?".to_string()
+            } else {
+                format!("{:.2}", median(cpu_s).as_secs_f64() / wall.max(1e-9))
+            };
             println!(
                 "fleet/{n}_robots/workers_{w:<2} {:>8} records, {span_s:>6.1} s of event time \
-                 (simulated in {:.1} s): replay {wall:>7.2} s = {:>6.1}x real time, \
-                 {} groups, {} clusters, {} coalitions, peak memory so far {}",
+                 (simulated in {:.1} s): replay {wall:>7.2} s{range} = {:>6.1}x real time, \
+                 {cores} cores busy, {} groups, {} clusters, {} coalitions, peak memory so far {}",
                 sim.observations.len(),
                 simulated.as_secs_f64(),
                 span_s / wall.max(1e-9),
@@ -358,7 +413,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     );
     println!("\n-- replay throughput (median of {})", args.repeat);
     if !args.fleets.is_empty() {
-        return bench_fleets(&args.fleets, &args.workers, args.seed);
+        return bench_fleets(&args.fleets, &args.workers, args.repeat, args.seed);
     }
     let mut one_worker = None;
     for &w in &args.workers {

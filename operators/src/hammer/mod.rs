@@ -47,9 +47,10 @@
 mod grid;
 pub mod models;
 pub mod spline;
+mod team;
 
 use std::collections::hash_map::Entry;
-use std::collections::{BTreeMap, BTreeSet, HashMap, VecDeque};
+use std::collections::{HashMap, VecDeque};
 
 use jointplan_schemas::{Coherence, Command, Hypothesis, Percept, Pose2, PoseRecord, TaskMap};
 
@@ -61,6 +62,8 @@ use crate::memory::Perceived;
 use crate::odometry::wrap_angle;
 use crate::ordered::Step;
 use crate::shared::Shared;
+
+use team::Team;
 
 /// What the HAMMER operator consumes: each robot's ticks, exchanged by robot, and the
 /// sightings of objects of approach kinds by every robot, broadcast to every worker.
@@ -181,16 +184,6 @@ struct RobotHammer {
     homeward: Vec<(i64, bool, bool)>,
 }
 
-/// The latest sighting of one task object, with where its observer set out (looked up
-/// once here, not on every tick that reads it).
-#[derive(Debug)]
-struct TeamSighting {
-    seen: Percept,
-    observer_start: Option<Pose2>,
-    /// When the team first saw the object.
-    first_seen_ns: i64,
-}
-
 /// The HAMMER operator state: per robot, the ticks waiting for their comparison pose,
 /// what it explored, and its noise; for the team, the latest sighting of each object of
 /// an approach kind outside the destination.
@@ -199,26 +192,10 @@ pub struct Hammer {
     params: HammerParams,
     task: Option<TaskMap>,
     robots: HashMap<String, RobotHammer>,
-    team: BTreeMap<String, TeamSighting>,
-    /// The objects of `team` by the cell of their observer's first pose (cells a little
-    /// wider than `team_radius_m`): a tick looks only at the sightings of robots that
-    /// may have set out with it, not at the whole fleet's.
-    team_cells: HashMap<(i64, i64), BTreeSet<String>>,
-    /// Every robot's first pose.
-    starts: HashMap<String, Pose2>,
+    /// Every robot's first pose, and the team's sightings of task objects.
+    team: Team,
     /// This tick's team sightings within `approach_memory_s` (a scratch list).
     told: Vec<Percept>,
-}
-
-/// The cell of `Hammer::team_cells` a first pose falls in: cells a little wider than
-/// the team radius, so that first poses within it are never two cells apart whatever
-/// the rounding.
-fn team_cell(team_radius_m: f64, start: Pose2) -> (i64, i64) {
-    let side = team_radius_m * 1.001 + 1e-9;
-    (
-        (start.x / side).floor() as i64,
-        (start.y / side).floor() as i64,
-    )
 }
 
 fn commanded_still(p: &PoseRecord) -> bool {
@@ -228,20 +205,19 @@ fn commanded_still(p: &PoseRecord) -> bool {
 impl Hammer {
     /// A new operator state with the task's a priori map, if known.
     pub fn new(params: HammerParams, task: Option<TaskMap>) -> Self {
+        let team = Team::new(params.team_radius_m);
         Self {
             params,
             task,
             robots: HashMap::new(),
-            team: BTreeMap::new(),
-            team_cells: HashMap::new(),
-            starts: HashMap::new(),
+            team,
             told: Vec::new(),
         }
     }
 
     /// Records a robot's first pose.
     pub fn start(&mut self, robot: String, pose: Pose2) {
-        self.starts.entry(robot).or_insert(pose);
+        self.team.start(robot, pose);
     }
 
     /// Records a sighting by any robot of the team: what a teammate saw, a robot may be
@@ -254,56 +230,15 @@ impl Hammer {
             .task
             .as_ref()
             .is_some_and(|t| t.destination.contains(p.x, p.y));
-        if delivered {
-            if let Some(gone) = self.team.remove(&p.object_id) {
-                self.unindex(&p.object_id, gone.observer_start);
-            }
-            return;
-        }
-        let before = self.team.get(&p.object_id);
-        if before.is_some_and(|t| t.seen.last_seen_ns > p.last_seen_ns) {
-            return;
-        }
-        let first_seen_ns = before.map_or(p.last_seen_ns, |t| t.first_seen_ns);
-        let observer_start = self.starts.get(&p.robot).copied();
-        if let Some(before) = before.map(|t| t.observer_start) {
-            self.unindex(&p.object_id, before);
-        }
-        if let Some(start) = observer_start {
-            let cell = team_cell(self.params.team_radius_m, start);
-            self.team_cells
-                .entry(cell)
-                .or_default()
-                .insert(p.object_id.clone());
-        }
-        self.team.insert(
-            p.object_id.clone(),
-            TeamSighting {
-                seen: p,
-                observer_start,
-                first_seen_ns,
-            },
-        );
-    }
-
-    /// Takes an object out of the cell of its observer's first pose.
-    fn unindex(&mut self, object_id: &str, observer_start: Option<Pose2>) {
-        let Some(start) = observer_start else { return };
-        let cell = team_cell(self.params.team_radius_m, start);
-        if let Some(ids) = self.team_cells.get_mut(&cell) {
-            ids.remove(object_id);
-            if ids.is_empty() {
-                self.team_cells.remove(&cell);
-            }
-        }
+        self.team.sighting(p, delivered);
     }
 
     /// Consumes the next tick of one robot, pushing the coherences of its earlier ticks
     /// that now have a pose at least `min_baseline_s` after them.
     pub fn observe(&mut self, now: &Perceived, out: &mut Vec<Coherence>) {
-        self.starts
-            .entry(now.pose.robot.clone())
-            .or_insert_with(|| now.pose.pose());
+        if self.team.first_pose(&now.pose.robot).is_none() {
+            self.team.start(now.pose.robot.clone(), now.pose.pose());
+        }
         let params = &self.params;
         let task = self.task.as_ref();
         let pose = now.pose.pose();
@@ -446,39 +381,10 @@ impl Hammer {
         robot
             .known
             .extend(robot.sightings.iter().filter(recent).cloned());
-        let me = now.pose.robot.as_str();
-        let my_start = self.starts.get(me).copied();
-        // The sightings by robots that set out within `team_radius_m` of this one: those
-        // indexed in the 3 × 3 cells round its first pose, in object id order.
-        let mut mates: Vec<&str> = Vec::new();
-        if let Some(p) = my_start {
-            let (cx, cy) = team_cell(params.team_radius_m, p);
-            for dx in -1..=1i64 {
-                for dy in -1..=1i64 {
-                    let cell = (cx.saturating_add(dx), cy.saturating_add(dy));
-                    if let Some(ids) = self.team_cells.get(&cell) {
-                        mates.extend(ids.iter().map(String::as_str));
-                    }
-                }
-            }
-        }
-        mates.sort_unstable();
-        let team = &self.team;
-        let told = mates.into_iter().filter_map(|id| team.get(id)).filter(|t| {
-            recent(&&t.seen)
-                && t.seen.robot != me
-                && match (my_start, t.observer_start) {
-                    (Some(p), Some(q)) => (p.x - q.x).hypot(p.y - q.y) <= params.team_radius_m,
-                    _ => false,
-                }
-        });
-        self.told.clear();
         let tell_ns = (params.tell_delay_s * 1e9) as i64;
-        let mut has_been_told = false;
-        for t in told {
-            has_been_told |= t_ns - t.first_seen_ns >= tell_ns;
-            self.told.push(t.seen.clone());
-        }
+        let has_been_told =
+            self.team
+                .told(&now.pose.robot, t_ns, memory_ns, tell_ns, &mut self.told);
 
         // The pending ticks whose baseline this tick completes.
         let baseline_ns = (params.min_baseline_s * 1e9) as i64;
@@ -614,6 +520,8 @@ impl Step for Hammer {
 
 #[cfg(test)]
 mod tests {
+    use std::collections::BTreeMap;
+
     use super::models::tests::area;
     use super::*;
     use jointplan_schemas::rng::SplitMix64;

@@ -336,11 +336,9 @@ impl HammerParams {
             ),
         };
         let (c0, c1) = (g.cell_of(x0, y0), g.cell_of(x1, y1));
-        // Only the task's search area falls back to the closest unexplored cell.
-        let want_closest = state.task.is_some();
         let horizon = self.search_horizon_m;
         // Every cell of the ring lies in the horizon's square around the robot: scan
-        // the search area's part of it first, so the cost does not grow with the area.
+        // the search area's part of it, so the cost does not grow with the area.
         // One cell wider on each side, so rounding at the square's edge loses nothing.
         let (h0, h1) = (
             g.cell_of(pose.x - horizon, pose.y - horizon),
@@ -351,37 +349,24 @@ impl HammerParams {
             (c0.0.max(h0.0), c0.1.max(h0.1)),
             (c1.0.min(h1.0), c1.1.min(h1.1)),
         );
-        let (sx, sy, n, mut closest) = self.scan_cells(state, near.0, near.1, want_closest);
-        // A cell outside that square is farther than the horizon: the closest cell in
-        // it is the closest of the whole area when it is within the horizon.
-        if n == 0 && want_closest && closest.is_none_or(|(_, d)| d > horizon) {
-            closest = self.scan_cells(state, c0, c1, true).3;
-        }
+        let (sx, sy, n) = self.scan_cells(state, near.0, near.1);
         if n > 0 {
             Some((sx / f64::from(n), sy / f64::from(n)))
         } else if state.task.is_some() {
-            closest.map(|(p, _)| p)
+            // Only the task's search area falls back to the closest unexplored cell.
+            closest_unexplored(g, (pose.x, pose.y), c0, c1)
         } else {
             None
         }
     }
 
     /// The search cells from `c0` to `c1` (inclusive): the sum and number of the
-    /// unexplored cell centres in the ring and cone ahead, and, with `want_closest`,
-    /// the closest unexplored cell (the first in scan order among equals).
-    #[allow(clippy::type_complexity)]
-    fn scan_cells(
-        &self,
-        state: &State<'_>,
-        c0: (i32, i32),
-        c1: (i32, i32),
-        want_closest: bool,
-    ) -> (f64, f64, u32, Option<((f64, f64), f64)>) {
+    /// unexplored cell centres in the ring and cone ahead.
+    fn scan_cells(&self, state: &State<'_>, c0: (i32, i32), c1: (i32, i32)) -> (f64, f64, u32) {
         let g = state.explored;
         let cell = g.cell_m;
         let pose = state.pose;
         let (mut sx, mut sy, mut n) = (0.0, 0.0, 0u32);
-        let mut closest: Option<((f64, f64), f64)> = None;
         let horizon = self.search_horizon_m;
         // Squared bounds a little wider than the exact ones: cells outside them
         // fail the exact test too, so they skip `hypot`.
@@ -398,24 +383,16 @@ impl HammerParams {
                 let (cx, cy) = g.centre((i, j));
                 let (ex, ey) = (cx - pose.x, cy - pose.y);
                 let d2 = ex * ex + ey * ey;
-                let in_ring = d2 <= far2 && d2 >= near2;
                 // A cell behind the robot is outside a cone narrower than a half
                 // plane: `within_cone` finds its cosine below the cone's.
                 let behind = narrow_cone && ex * heading.0 + ey * heading.1 <= 0.0;
-                if !(want_closest || (in_ring && !behind)) {
-                    continue;
-                }
                 // The geometry first: it is cheaper than the look-up of the explored
                 // set, and most cells fail it.
-                if g.contains_cell((i, j)) {
+                if d2 > far2 || d2 < near2 || behind || g.contains_cell((i, j)) {
                     continue;
                 }
                 let d = ex.hypot(ey);
-                if want_closest && closest.is_none_or(|(_, best)| d < best) {
-                    closest = Some(((cx, cy), d));
-                }
-                if in_ring
-                    && d <= horizon
+                if d <= horizon
                     && d > cell
                     && within_cone(ex, ey, d, pose.theta, heading, self.search_cone_rad)
                 {
@@ -425,7 +402,7 @@ impl HammerParams {
                 }
             }
         }
-        (sx, sy, n, closest)
+        (sx, sy, n)
     }
 
     /// Approach's target and the heading to arrive with: for a box (with a task map)
@@ -611,6 +588,78 @@ impl HammerParams {
     }
 }
 
+/// The centre of the unexplored cell of `c0..=c1` closest to `at`, the first in
+/// row order (`i`, then `j`) among equally close ones, as a scan of every cell
+/// would find it; `None` when every cell is explored.
+///
+/// Looks in square rings of cells round `at`'s cell, outwards, and stops at the
+/// first ring that cannot hold a closer cell: the cost grows with the distance to
+/// that cell, not with the area.
+fn closest_unexplored(
+    g: &ExploredGrid,
+    at: (f64, f64),
+    c0: (i32, i32),
+    c1: (i32, i32),
+) -> Option<(f64, f64)> {
+    if c0.0 > c1.0 || c0.1 > c1.1 {
+        return None;
+    }
+    let cell = g.cell_m;
+    let (ri, rj) = g.cell_of(at.0, at.1);
+    let (ri64, rj64) = (i64::from(ri), i64::from(rj));
+    // Past this ring no cell of the area is left.
+    let last = [
+        ri64 - i64::from(c0.0),
+        i64::from(c1.0) - ri64,
+        rj64 - i64::from(c0.1),
+        i64::from(c1.1) - rj64,
+    ]
+    .into_iter()
+    .max()
+    .unwrap_or(0);
+    let mut best: Option<(f64, (i32, i32))> = None;
+    let consider = |i: i64, j: i64, best: &mut Option<(f64, (i32, i32))>| {
+        let (Ok(i), Ok(j)) = (i32::try_from(i), i32::try_from(j)) else {
+            return;
+        };
+        if i < c0.0 || i > c1.0 || j < c0.1 || j > c1.1 || g.contains_cell((i, j)) {
+            return;
+        }
+        let (cx, cy) = g.centre((i, j));
+        let d = (cx - at.0).hypot(cy - at.1);
+        if best.is_none_or(|(bd, bc)| d < bd || (d == bd && (i, j) < bc)) {
+            *best = Some((d, (i, j)));
+        }
+    };
+    let (i_lo, i_hi) = (i64::from(c0.0), i64::from(c1.0));
+    let (j_lo, j_hi) = (i64::from(c0.1), i64::from(c1.1));
+    for r in 0..=last.max(0) {
+        // A cell of ring `r` is `r` cells from `at`'s cell along one axis at least,
+        // and `at` is within half a cell of its cell's centre: no closer than
+        // `r - 1/2` cells (less a little for rounding).
+        if let Some((bd, _)) = best {
+            if (r as f64 - 0.5 - 1e-6) * cell > bd {
+                break;
+            }
+        }
+        if r == 0 {
+            consider(ri64, rj64, &mut best);
+            continue;
+        }
+        for i in (ri64 - r).max(i_lo)..=(ri64 + r).min(i_hi) {
+            if i == ri64 - r || i == ri64 + r {
+                for j in (rj64 - r).max(j_lo)..=(rj64 + r).min(j_hi) {
+                    consider(i, j, &mut best);
+                }
+            } else {
+                consider(i, rj64 - r, &mut best);
+                consider(i, rj64 + r, &mut best);
+            }
+        }
+    }
+    best.map(|(_, c)| g.centre(c))
+}
+
 #[cfg(test)]
 pub(super) mod tests {
     use super::*;
@@ -650,6 +699,69 @@ pub(super) mod tests {
 
     fn step(pose: Pose2, v: f64, omega: f64) -> Pose2 {
         integrate(pose, Command { v, omega }, 0.5)
+    }
+
+    /// The closest unexplored cell by a scan of every cell of the area, in row order.
+    fn closest_by_scan(
+        g: &ExploredGrid,
+        at: (f64, f64),
+        c0: (i32, i32),
+        c1: (i32, i32),
+    ) -> Option<(f64, f64)> {
+        let mut best: Option<((f64, f64), f64)> = None;
+        for i in c0.0..=c1.0 {
+            for j in c0.1..=c1.1 {
+                if g.contains_cell((i, j)) {
+                    continue;
+                }
+                let (cx, cy) = g.centre((i, j));
+                let d = (cx - at.0).hypot(cy - at.1);
+                if best.is_none_or(|(_, b)| d < b) {
+                    best = Some(((cx, cy), d));
+                }
+            }
+        }
+        best.map(|(p, _)| p)
+    }
+
+    #[test]
+    fn the_ring_search_finds_the_cell_a_scan_of_the_whole_area_finds() {
+        let mut rng = jointplan_schemas::rng::SplitMix64::new(7);
+        let (c0, c1) = ((-4, -2), (30, 25));
+        for trial in 0..40 {
+            let mut g = ExploredGrid::new(0.5);
+            // More of the area explored trial by trial, up to all of it.
+            for _ in 0..trial * 3 {
+                let pose = Pose2::new(
+                    rng.next_f64() * 18.0 - 2.0,
+                    rng.next_f64() * 14.0 - 1.0,
+                    rng.next_f64() * 6.3,
+                );
+                g.observe(pose, 1.5, 4.0);
+            }
+            if trial == 39 {
+                for i in c0.0..=c1.0 {
+                    for j in c0.1..=c1.1 {
+                        let c = g.centre((i, j));
+                        g.observe(Pose2::new(c.0, c.1, 0.0), 0.1, 0.1);
+                    }
+                }
+            }
+            for q in 0..60 {
+                // Inside and outside the area, and on cell corners, where four
+                // cells are equally close.
+                let at = if q % 4 == 0 {
+                    (f64::from(q % 23) * 0.5 - 3.0, f64::from(q % 17) * 0.5 - 1.5)
+                } else {
+                    (rng.next_f64() * 26.0 - 5.0, rng.next_f64() * 20.0 - 4.0)
+                };
+                assert_eq!(
+                    closest_unexplored(&g, at, c0, c1),
+                    closest_by_scan(&g, at, c0, c1),
+                    "trial {trial}, at {at:?}"
+                );
+            }
+        }
     }
 
     #[test]

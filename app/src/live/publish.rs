@@ -106,6 +106,8 @@ pub fn publish(
     let session = options.endpoints.open()?;
     wait_for_server(&session, &keys, options.wait_for_server)?;
 
+    // Each publisher with whether a server subscribes now, kept by a matching
+    // listener, so that a message does not wait for a query of that.
     let mut publishers = BTreeMap::new();
     for r in &robots {
         let p = session
@@ -113,7 +115,17 @@ pub fn publish(
             .congestion_control(CongestionControl::Block)
             .wait()
             .map_err(|e| anyhow::anyhow!("cannot publish on {}: {e}", keys.observation(r)))?;
-        publishers.insert(r.clone(), p);
+        let matched = Arc::new(AtomicBool::new(false));
+        let m = Arc::clone(&matched);
+        p.matching_listener()
+            .callback(move |status| m.store(status.matching(), Ordering::Relaxed))
+            .background()
+            .wait()
+            .map_err(|e| anyhow::anyhow!("cannot follow {}: {e}", keys.observation(r)))?;
+        if p.matching_status().wait().is_ok_and(|s| s.matching()) {
+            matched.store(true, Ordering::Relaxed);
+        }
+        publishers.insert(r.clone(), (p, matched));
     }
     let mut script = options.script.clone();
     script.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
@@ -132,7 +144,21 @@ pub fn publish(
     let t0 = observations.first().map_or(0, |o| o.t_ns);
     let wall0 = Instant::now();
     let mut next = 0usize;
-    for obs in &observations {
+    // The messages of one time stamp are encoded before it is due, so that they
+    // leave together when it is.
+    let mut bodies: std::collections::VecDeque<Vec<u8>> = Default::default();
+    for (i, obs) in observations.iter().enumerate() {
+        if bodies.is_empty() {
+            bodies.extend(
+                observations[i..]
+                    .iter()
+                    .take_while(|o| o.t_ns == obs.t_ns)
+                    .map(observation_to_json),
+            );
+        }
+        let body = bodies
+            .pop_front()
+            .unwrap_or_else(|| observation_to_json(obs));
         if stop.load(Ordering::Relaxed) {
             break;
         }
@@ -166,18 +192,17 @@ pub fn publish(
             *report.away.entry(obs.robot.clone()).or_default() += 1;
             continue;
         }
-        if let Some(p) = publishers.get(&obs.robot) {
+        if let Some((p, matched)) = publishers.get(&obs.robot) {
             let since = Instant::now();
             let mut held = false;
             while since.elapsed() < options.hold
-                && !p.matching_status().wait().is_ok_and(|m| m.matching())
+                && !matched.load(Ordering::Relaxed)
                 && !stop.load(Ordering::Relaxed)
             {
                 held = true;
                 std::thread::sleep(Duration::from_millis(10));
             }
             report.held += u64::from(held);
-            let body = observation_to_json(obs);
             report.bytes += body.len() as u64;
             p.put(body).wait().map_err(|e| {
                 anyhow::anyhow!("cannot send on {}: {e}", keys.observation(&obs.robot))

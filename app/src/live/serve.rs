@@ -209,6 +209,8 @@ struct LiveSource {
     viewers: Option<Arc<Viewers>>,
     /// When the viewers last heard the counts and presence.
     status_sent: Option<Instant>,
+    /// When robots were last checked for silence.
+    idle_checked: Option<Instant>,
 }
 
 /// The input counts over every robot and the keys naming none.
@@ -222,6 +224,9 @@ fn totals(ingest: &Ingest) -> Counts {
 
 /// How often the viewers hear the input counts and presence.
 const STATUS_EVERY: Duration = Duration::from_millis(250);
+
+/// How often the source looks for robots silent for the idle timeout.
+const IDLE_CHECK_EVERY: Duration = Duration::from_millis(50);
 
 /// How long the source waits for a message before it lets the dataflow step.
 const POLL: Duration = Duration::from_millis(5);
@@ -278,9 +283,23 @@ impl LiveSource {
         for (robot, n) in drops {
             ingest.dropped(&robot, n, &mut self.scratch);
         }
-        ingest.tick(now, &mut self.scratch);
+        // Idle robots are looked for now and then, not after every message: a leave by
+        // silence is seen at most `IDLE_CHECK_EVERY` after the idle timeout.
+        if self
+            .idle_checked
+            .is_none_or(|t| now.duration_since(t) >= IDLE_CHECK_EVERY)
+        {
+            self.idle_checked = Some(now);
+            ingest.tick(now, &mut self.scratch);
+        }
+        // Presence only grows: the snapshot's copy takes the new events, never the
+        // whole history again.
+        let presence = ingest.presence();
         if let Ok(mut s) = self.served.lock() {
-            s.presence = ingest.presence().to_vec();
+            if s.presence.len() < presence.len() {
+                let new = &presence[s.presence.len()..];
+                s.presence.extend_from_slice(new);
+            }
         }
         if let Some(v) = &self.viewers {
             if self
@@ -505,6 +524,7 @@ pub fn serve(options: ServeOptions, stop: Arc<AtomicBool>) -> anyhow::Result<Ser
         stopping: false,
         viewers: options.viewers.clone(),
         status_sent: None,
+        idle_checked: None,
     };
     let out = run(
         source,

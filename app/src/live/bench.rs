@@ -10,6 +10,12 @@
 //!   wall time of one re-clustering.
 //! - Bytes per second on the observation and revision channels, and the process's
 //!   CPU seconds per wall second over the run (server, publisher and subscriber).
+//! - Whether the server keeps up: the median sparse latency over the first and the
+//!   last third of the ticks (a growing backlog shows as a later median far above
+//!   the earlier one).
+//! - The process's resident memory as event time goes by, sampled every 250 ms of
+//!   wall time (a long run played faster than real time, [`LiveLoad::speed`], shows
+//!   whether the server's state stays bounded).
 
 use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
@@ -64,6 +70,41 @@ pub struct LiveBenchRow {
     pub stalled: Option<usize>,
     /// Of those, how many the server dropped.
     pub dropped: u64,
+    /// Median sparse latency over the first and the last third of the ticks, ms.
+    pub early_p50_ms: f64,
+    /// See `early_p50_ms`.
+    pub late_p50_ms: f64,
+    /// Resident memory of the process, MiB, at event seconds into the run (from the
+    /// progress markers), sampled every 250 ms of wall time.
+    pub rss_mib: Vec<(f64, f64)>,
+}
+
+/// The load a live bench plays.
+#[derive(Clone, Copy, Debug)]
+pub struct LiveLoad {
+    /// Event time per wall time: 1 is real time.
+    pub speed: f64,
+    /// Each robot's period between observations, ms of event time.
+    pub tick_ms: u64,
+}
+
+impl Default for LiveLoad {
+    /// Real time, an observation per robot every 500 ms (the simulator's rate).
+    fn default() -> Self {
+        Self {
+            speed: 1.0,
+            tick_ms: 500,
+        }
+    }
+}
+
+/// A field of `/proc/self/status` in kB (`VmRSS:`, `VmHWM:`), as MiB; `None` off
+/// Linux.
+pub fn status_mib(field: &str) -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with(field))?;
+    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib / 1024.0)
 }
 
 /// The bound of each viewer's queue in a bench with stalled viewers.
@@ -131,8 +172,9 @@ fn masked_text_frame(payload: &[u8]) -> Vec<u8> {
     f
 }
 
-/// CPU seconds of this process so far (Linux: `/proc/self/stat`).
-fn cpu_seconds() -> Option<f64> {
+/// CPU seconds of this process so far, user and system (Linux: `/proc/self/stat`,
+/// in the kernel's fixed 100 Hz user clock ticks).
+pub fn cpu_seconds() -> Option<f64> {
     let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
     let rest = stat.rsplit_once(')')?.1;
     let fields: Vec<&str> = rest.split_whitespace().collect();
@@ -149,9 +191,9 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
     sorted[i.min(sorted.len() - 1)]
 }
 
-/// Plays `seconds` of a simulated fleet of `robots` at real time through `serve`
-/// with the detailed cadence `cadence_s`, on `endpoint`; with `stalled: Some(n)`,
-/// with viewers running and `n` of them stalled.
+/// Plays `seconds` of a simulated fleet of `robots` through `serve` with the
+/// detailed cadence `cadence_s`, on `endpoint`, as `load` says; with
+/// `stalled: Some(n)`, with viewers running and `n` of them stalled.
 pub fn bench_live(
     robots: usize,
     cadence_s: f64,
@@ -159,9 +201,30 @@ pub fn bench_live(
     seed: u64,
     endpoint: &str,
     stalled: Option<usize>,
+    load: LiveLoad,
 ) -> anyhow::Result<LiveBenchRow> {
-    let sim = simulate(&SimConfig::team(robots, (robots / 2).max(1), seed))
-        .with_context(|| format!("simulating {robots} robots"))?;
+    anyhow::ensure!(
+        load.speed.is_finite() && load.speed > 0.0 && load.tick_ms > 0,
+        "a live bench needs a speed > 0 and a tick > 0 ms"
+    );
+    let mut sim_config = SimConfig::team(robots, (robots / 2).max(1), seed);
+    sim_config.tick_ns = i64::try_from(load.tick_ms)?.saturating_mul(1_000_000);
+    let mut sim = simulate(&sim_config).with_context(|| format!("simulating {robots} robots"))?;
+    // A run to play longer than the simulated demonstration plays it again and again,
+    // each lap a tick after the last one ended, as a team reset to its start would.
+    let first_ns = sim.observations.first().map_or(0, |o| o.t_ns);
+    let lap_ns = sim.observations.last().map_or(0, |o| o.t_ns) - first_ns + sim_config.tick_ns;
+    if lap_ns > 0 && (lap_ns as f64) < seconds * 1e9 {
+        let laps = (seconds * 1e9 / lap_ns as f64).ceil() as i64;
+        let one = std::mem::take(&mut sim.observations);
+        for k in 0..laps {
+            sim.observations.extend(one.iter().map(|o| {
+                let mut o = o.clone();
+                o.t_ns += k * lap_ns;
+                o
+            }));
+        }
+    }
     let t0 = sim.observations.first().map_or(0, |o| o.t_ns);
     let until = t0 + (seconds * 1e9) as i64;
     let observations: Vec<_> = sim
@@ -229,6 +292,25 @@ pub fn bench_live(
         .wait()
         .map_err(|e| anyhow::anyhow!("{e}"))?;
 
+    // Resident memory against the event time the server has made final.
+    let sampling = Arc::new(AtomicBool::new(true));
+    let sampler = {
+        let progress = Arc::clone(&progress);
+        let sampling = Arc::clone(&sampling);
+        std::thread::spawn(move || {
+            let mut samples = Vec::new();
+            while sampling.load(std::sync::atomic::Ordering::Relaxed) {
+                let frontier = progress.lock().ok().and_then(|p| p.last().map(|&(_, f)| f));
+                if let (Some(f), Some(mib)) = (frontier, status_mib("VmRSS:")) {
+                    if f >= t0 {
+                        samples.push(((f - t0) as f64 * 1e-9, mib));
+                    }
+                }
+                std::thread::sleep(Duration::from_millis(250));
+            }
+            samples
+        })
+    };
     let cpu0 = cpu_seconds();
     let wall0 = Instant::now();
     let report = publish(
@@ -236,7 +318,7 @@ pub fn bench_live(
         &PublishOptions {
             fleet: fleet.clone(),
             endpoints: Endpoints::connect(endpoint),
-            speed: 1.0,
+            speed: load.speed,
             script: Vec::new(),
             wait_for_server: Duration::from_secs(30),
             hold: Duration::from_secs(5),
@@ -252,6 +334,10 @@ pub fn bench_live(
         _ => f64::NAN,
     };
     let _ = session.close().wait();
+    sampling.store(false, std::sync::atomic::Ordering::Relaxed);
+    let rss_mib = sampler
+        .join()
+        .map_err(|_| anyhow::anyhow!("the memory sampler panicked"))?;
 
     let progress = progress
         .lock()
@@ -267,6 +353,14 @@ pub fn bench_live(
             latencies.push(arrived.saturating_duration_since(sent).as_secs_f64() * 1e3);
         }
     }
+    let third = latencies.len() / 3;
+    let median_of = |part: &[f64]| {
+        let mut part = part.to_vec();
+        part.sort_by(f64::total_cmp);
+        percentile(&part, 0.5)
+    };
+    let early_p50_ms = median_of(&latencies[..third]);
+    let late_p50_ms = median_of(&latencies[latencies.len() - third..]);
     latencies.sort_by(f64::total_cmp);
     let reclusterings = out.run.stats.reclusterings;
     let recluster_mean_ms = if reclusterings > 0 {
@@ -293,5 +387,8 @@ pub fn bench_live(
         cpu,
         stalled,
         dropped: viewers.as_ref().map_or(0, |v| v.dropped()),
+        early_p50_ms,
+        late_p50_ms,
+        rss_mib,
     })
 }

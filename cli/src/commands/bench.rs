@@ -15,6 +15,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use clap::Args as ClapArgs;
+use jointplan_app::live::bench::{cpu_seconds, status_mib, LiveBenchRow, LiveLoad};
 use jointplan_dataflows::run::{run as run_pipeline, RunOptions, SourceItem};
 use jointplan_dataflows::Config;
 use jointplan_datasets::sim::{simulate, SimConfig};
@@ -69,9 +70,16 @@ pub struct Args {
         default_value = "1,2,3,4,5,10"
     )]
     pub cadences: Vec<f64>,
-    /// Live: event seconds played per configuration (at real time).
+    /// Live: event seconds played per configuration.
     #[arg(long, value_name = "S", default_value_t = 30.0)]
     pub live_seconds: f64,
+    /// Live: event time per wall time the fleet is played at (60: an hour of a
+    /// demonstration in a minute, to see the server's memory over long runs).
+    #[arg(long, value_name = "X", default_value_t = 1.0)]
+    pub live_speed: f64,
+    /// Live: each robot's period between observations, ms of event time (333: 3 Hz).
+    #[arg(long, value_name = "MS", default_value_t = 500)]
+    pub live_tick_ms: u64,
     /// Live: run each configuration again with this many viewers that connect and
     /// never read (half plan pages, half Foxglove clients), to see that they do not
     /// slow ingestion and are dropped.
@@ -92,13 +100,21 @@ fn bench_live(
     seed: u64,
     stalled: usize,
     plot: Option<&std::path::Path>,
+    load: LiveLoad,
 ) -> anyhow::Result<()> {
     anyhow::ensure!(
         seconds.is_finite() && seconds > 0.0,
         "--live-seconds must be > 0"
     );
+    anyhow::ensure!(
+        load.speed.is_finite() && load.speed > 0.0,
+        "--live-speed must be > 0"
+    );
+    anyhow::ensure!(load.tick_ms > 0, "--live-tick-ms must be > 0");
     println!(
-        "\n-- live: serve + publisher over loopback Zenoh, simulated fleets at real time, {seconds} s each"
+        "\n-- live: serve + publisher over loopback Zenoh, simulated fleets at {}x real time, \
+         an observation per robot every {} ms, {seconds} s of event time each",
+        load.speed, load.tick_ms
     );
     println!(
         "{:>6} {:>8} {:>7} {:>9} {:>9} {:>7} {:>10} {:>11} {:>10} {:>10} {:>5} {:>10} {:>8}",
@@ -139,6 +155,7 @@ fn bench_live(
                     seed,
                     &format!("tcp/127.0.0.1:{port}"),
                     stall,
+                    load,
                 )?;
                 println!(
                 "{:>6} {:>7}s {:>7} {:>9.2} {:>9.2} {:>7} {:>10.1} {:>11.0} {:>10.0} {:>10.0} {:>5.2} {:>10} {:>8}",
@@ -156,6 +173,7 @@ fn bench_live(
                 row.stalled.map_or("-".to_string(), |n| format!("{n} stalled")),
                 row.dropped
             );
+                println!("{}", keeping_up(&row));
                 rows.push(row);
             }
         }
@@ -167,24 +185,30 @@ fn bench_live(
     Ok(())
 }
 
-/// The process's peak resident memory so far, MiB (Linux `VmHWM`; `None` elsewhere).
-fn peak_rss_mib() -> Option<f64> {
-    let status = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
-    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kib / 1024.0)
+/// Whether a live row kept up: the sparse latency's median early and late in the
+/// run, and resident memory at each quarter of its event time.
+fn keeping_up(row: &LiveBenchRow) -> String {
+    let end = row.rss_mib.last().map_or(0.0, |&(t, _)| t);
+    let at = |q: f64| {
+        row.rss_mib
+            .iter()
+            .find(|&&(t, _)| t >= q * end)
+            .map_or("-".to_string(), |&(t, m)| format!("{m:.0} MiB at {t:.0} s"))
+    };
+    format!(
+        "       p50 first third {:.2} ms, last third {:.2} ms; memory {}, {}, {}, {}",
+        row.early_p50_ms,
+        row.late_p50_ms,
+        at(0.25),
+        at(0.5),
+        at(0.75),
+        at(1.0)
+    )
 }
 
-/// The CPU time this process has used so far, user and system, s (from
-/// `/proc/self/stat`, in the kernel's fixed 100 Hz user clock ticks).
-fn process_cpu_s() -> Option<f64> {
-    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
-    // The fields after the command name, which is in parentheses and may hold spaces.
-    let rest = &stat[stat.rfind(')')? + 1..];
-    let fields: Vec<&str> = rest.split_whitespace().collect();
-    // utime and stime are fields 14 and 15 of the line, 12 and 13 after the name.
-    let ticks: f64 = fields.get(11)?.parse::<f64>().ok()? + fields.get(12)?.parse::<f64>().ok()?;
-    Some(ticks / 100.0)
+/// The process's peak resident memory so far, MiB (Linux `VmHWM`; `None` elsewhere).
+fn peak_rss_mib() -> Option<f64> {
+    status_mib("VmHWM:")
 }
 
 /// Replays simulated fleets of each size in `sizes` with each worker count, `repeat`
@@ -228,11 +252,11 @@ fn bench_fleets(
             .collect();
         for _ in 0..repeat {
             for (i, &w) in workers.iter().enumerate() {
-                let cpu_before = process_cpu_s();
+                let cpu_before = cpu_seconds();
                 let started = Instant::now();
                 let out = run_pipeline(source(&sim.observations), options(&config, w))?;
                 let wall = started.elapsed();
-                if let (Some(a), Some(b)) = (cpu_before, process_cpu_s()) {
+                if let (Some(a), Some(b)) = (cpu_before, cpu_seconds()) {
                     runs[i].1.push(Duration::from_secs_f64((b - a).max(0.0)));
                 }
                 runs[i].0.push(wall);
@@ -393,6 +417,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             args.seed,
             args.stalled_viewers,
             args.plot.as_deref(),
+            LiveLoad {
+                speed: args.live_speed,
+                tick_ms: args.live_tick_ms,
+            },
         );
     }
     let config = Config {

@@ -354,7 +354,7 @@ impl HammerParams {
             Some((sx / f64::from(n), sy / f64::from(n)))
         } else if state.task.is_some() {
             // Only the task's search area falls back to the closest unexplored cell.
-            closest_unexplored(g, (pose.x, pose.y), c0, c1)
+            g.closest_unexplored((pose.x, pose.y), c0, c1)
         } else {
             None
         }
@@ -588,78 +588,6 @@ impl HammerParams {
     }
 }
 
-/// The centre of the unexplored cell of `c0..=c1` closest to `at`, the first in
-/// row order (`i`, then `j`) among equally close ones, as a scan of every cell
-/// would find it; `None` when every cell is explored.
-///
-/// Looks in square rings of cells round `at`'s cell, outwards, and stops at the
-/// first ring that cannot hold a closer cell: the cost grows with the distance to
-/// that cell, not with the area.
-fn closest_unexplored(
-    g: &ExploredGrid,
-    at: (f64, f64),
-    c0: (i32, i32),
-    c1: (i32, i32),
-) -> Option<(f64, f64)> {
-    if c0.0 > c1.0 || c0.1 > c1.1 {
-        return None;
-    }
-    let cell = g.cell_m;
-    let (ri, rj) = g.cell_of(at.0, at.1);
-    let (ri64, rj64) = (i64::from(ri), i64::from(rj));
-    // Past this ring no cell of the area is left.
-    let last = [
-        ri64 - i64::from(c0.0),
-        i64::from(c1.0) - ri64,
-        rj64 - i64::from(c0.1),
-        i64::from(c1.1) - rj64,
-    ]
-    .into_iter()
-    .max()
-    .unwrap_or(0);
-    let mut best: Option<(f64, (i32, i32))> = None;
-    let consider = |i: i64, j: i64, best: &mut Option<(f64, (i32, i32))>| {
-        let (Ok(i), Ok(j)) = (i32::try_from(i), i32::try_from(j)) else {
-            return;
-        };
-        if i < c0.0 || i > c1.0 || j < c0.1 || j > c1.1 || g.contains_cell((i, j)) {
-            return;
-        }
-        let (cx, cy) = g.centre((i, j));
-        let d = (cx - at.0).hypot(cy - at.1);
-        if best.is_none_or(|(bd, bc)| d < bd || (d == bd && (i, j) < bc)) {
-            *best = Some((d, (i, j)));
-        }
-    };
-    let (i_lo, i_hi) = (i64::from(c0.0), i64::from(c1.0));
-    let (j_lo, j_hi) = (i64::from(c0.1), i64::from(c1.1));
-    for r in 0..=last.max(0) {
-        // A cell of ring `r` is `r` cells from `at`'s cell along one axis at least,
-        // and `at` is within half a cell of its cell's centre: no closer than
-        // `r - 1/2` cells (less a little for rounding).
-        if let Some((bd, _)) = best {
-            if (r as f64 - 0.5 - 1e-6) * cell > bd {
-                break;
-            }
-        }
-        if r == 0 {
-            consider(ri64, rj64, &mut best);
-            continue;
-        }
-        for i in (ri64 - r).max(i_lo)..=(ri64 + r).min(i_hi) {
-            if i == ri64 - r || i == ri64 + r {
-                for j in (rj64 - r).max(j_lo)..=(rj64 + r).min(j_hi) {
-                    consider(i, j, &mut best);
-                }
-            } else {
-                consider(i, rj64 - r, &mut best);
-                consider(i, rj64 + r, &mut best);
-            }
-        }
-    }
-    best.map(|(_, c)| g.centre(c))
-}
-
 #[cfg(test)]
 pub(super) mod tests {
     use super::*;
@@ -699,69 +627,6 @@ pub(super) mod tests {
 
     fn step(pose: Pose2, v: f64, omega: f64) -> Pose2 {
         integrate(pose, Command { v, omega }, 0.5)
-    }
-
-    /// The closest unexplored cell by a scan of every cell of the area, in row order.
-    fn closest_by_scan(
-        g: &ExploredGrid,
-        at: (f64, f64),
-        c0: (i32, i32),
-        c1: (i32, i32),
-    ) -> Option<(f64, f64)> {
-        let mut best: Option<((f64, f64), f64)> = None;
-        for i in c0.0..=c1.0 {
-            for j in c0.1..=c1.1 {
-                if g.contains_cell((i, j)) {
-                    continue;
-                }
-                let (cx, cy) = g.centre((i, j));
-                let d = (cx - at.0).hypot(cy - at.1);
-                if best.is_none_or(|(_, b)| d < b) {
-                    best = Some(((cx, cy), d));
-                }
-            }
-        }
-        best.map(|(p, _)| p)
-    }
-
-    #[test]
-    fn the_ring_search_finds_the_cell_a_scan_of_the_whole_area_finds() {
-        let mut rng = jointplan_schemas::rng::SplitMix64::new(7);
-        let (c0, c1) = ((-4, -2), (30, 25));
-        for trial in 0..40 {
-            let mut g = ExploredGrid::new(0.5);
-            // More of the area explored trial by trial, up to all of it.
-            for _ in 0..trial * 3 {
-                let pose = Pose2::new(
-                    rng.next_f64() * 18.0 - 2.0,
-                    rng.next_f64() * 14.0 - 1.0,
-                    rng.next_f64() * 6.3,
-                );
-                g.observe(pose, 1.5, 4.0);
-            }
-            if trial == 39 {
-                for i in c0.0..=c1.0 {
-                    for j in c0.1..=c1.1 {
-                        let c = g.centre((i, j));
-                        g.observe(Pose2::new(c.0, c.1, 0.0), 0.1, 0.1);
-                    }
-                }
-            }
-            for q in 0..60 {
-                // Inside and outside the area, and on cell corners, where four
-                // cells are equally close.
-                let at = if q % 4 == 0 {
-                    (f64::from(q % 23) * 0.5 - 3.0, f64::from(q % 17) * 0.5 - 1.5)
-                } else {
-                    (rng.next_f64() * 26.0 - 5.0, rng.next_f64() * 20.0 - 4.0)
-                };
-                assert_eq!(
-                    closest_unexplored(&g, at, c0, c1),
-                    closest_by_scan(&g, at, c0, c1),
-                    "trial {trial}, at {at:?}"
-                );
-            }
-        }
     }
 
     #[test]

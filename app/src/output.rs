@@ -4,12 +4,12 @@
 use std::fmt::Write as _;
 use std::fs;
 use std::io::Write as _;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use jointplan_dataflows::run::RunOutput;
 use jointplan_dataflows::Config;
-use jointplan_schemas::{JointEvidence, Plan};
+use jointplan_schemas::{JointEvidence, Plan, Revision};
 
 use crate::source::ReaderReport;
 
@@ -95,17 +95,47 @@ pub fn write_plan_files(dir: &Path, out: &RunOutput, revisions: bool) -> anyhow:
     let body = serde_json::to_string_pretty(&out.plan)?;
     fs::write(&json, body + "\n").with_context(|| format!("cannot write {}", json.display()))?;
     if revisions {
-        let path = dir.join("revisions.ndjson");
-        let file =
-            fs::File::create(&path).with_context(|| format!("cannot write {}", path.display()))?;
-        let mut w = std::io::BufWriter::new(file);
+        let mut w = RevisionFile::create(&dir.join("revisions.ndjson"))?;
         for r in &out.revisions {
-            serde_json::to_writer(&mut w, r)?;
-            w.write_all(b"\n")?;
+            w.append(r)?;
         }
         w.flush()?;
     }
     Ok(())
+}
+
+/// `revisions.ndjson`, one JSON revision per line, written as revisions come (the
+/// live service appends each as it publishes it, so an hour's revisions are never
+/// all in memory).
+pub struct RevisionFile {
+    path: PathBuf,
+    w: std::io::BufWriter<fs::File>,
+}
+
+impl RevisionFile {
+    /// Creates (or truncates) the file at `path`.
+    pub fn create(path: &Path) -> anyhow::Result<Self> {
+        let file =
+            fs::File::create(path).with_context(|| format!("cannot write {}", path.display()))?;
+        Ok(Self {
+            path: path.to_path_buf(),
+            w: std::io::BufWriter::new(file),
+        })
+    }
+
+    /// Appends one revision as a line.
+    pub fn append(&mut self, revision: &Revision) -> anyhow::Result<()> {
+        serde_json::to_writer(&mut self.w, revision)
+            .and_then(|()| self.w.write_all(b"\n").map_err(serde_json::Error::io))
+            .with_context(|| format!("cannot write {}", self.path.display()))
+    }
+
+    /// Hands what is buffered to the file.
+    pub fn flush(&mut self) -> anyhow::Result<()> {
+        self.w
+            .flush()
+            .with_context(|| format!("cannot write {}", self.path.display()))
+    }
 }
 
 /// The run summary: records, rejections by reason, skipped channels, parameters,
@@ -149,7 +179,7 @@ pub fn summary(
     let _ = writeln!(s, "  robots:      {}", out.plan.robots.len());
     let _ = writeln!(s, "  clusters:    {}", out.plan.clusters);
     let _ = writeln!(s, "  plan steps:  {}", out.plan.steps.len());
-    let _ = writeln!(s, "  revisions:   {}", out.revisions.len());
+    let _ = writeln!(s, "  revisions:   {}", out.revision_count);
     let _ = writeln!(
         s,
         "  reclustered: {} times, {:.1} ms in all; last window: {} interaction group(s), {} samples",

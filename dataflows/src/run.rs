@@ -84,6 +84,10 @@ pub struct RunOptions {
     /// In a cluster, how long this process waits for every peer to connect before it
     /// gives up with one line naming them (timely alone would retry for ever).
     pub connect_timeout: Duration,
+    /// Keep every revision in [`RunOutput::revisions`]. A long live run whose sink
+    /// writes them out as they come sets this false: an hour of a fleet's revisions is
+    /// tens of megabytes that nothing would read again.
+    pub keep_revisions: bool,
 }
 
 impl Default for RunOptions {
@@ -97,6 +101,7 @@ impl Default for RunOptions {
             live: None,
             watch: None,
             connect_timeout: DEFAULT_CONNECT_TIMEOUT,
+            keep_revisions: true,
         }
     }
 }
@@ -130,8 +135,11 @@ pub struct Exports {
 pub struct RunOutput {
     /// The final plan.
     pub plan: Plan,
-    /// Every revision, in event-time order.
+    /// Every revision, in event-time order; empty unless
+    /// [`RunOptions::keep_revisions`].
     pub revisions: Vec<Revision>,
+    /// How many revisions the run produced, kept or not.
+    pub revision_count: u64,
     /// Records read, accepted and rejected by reason.
     pub counts: RejectCounts,
     /// Segmentation counters.
@@ -163,6 +171,7 @@ pub struct TickTiming {
 struct WorkerResult {
     plan: Option<Plan>,
     revisions: Vec<Revision>,
+    revision_count: u64,
     counts: RejectCounts,
     stats: Option<SegmentStats>,
     exports: Exports,
@@ -269,6 +278,7 @@ where
             let r = Rc::clone(&result);
             let sink = options.live.clone();
             let watch = options.watch.clone();
+            let keep = options.keep_revisions;
             out.revisions
                 .inspect(move |rev| {
                     if let Some(sink) = &sink {
@@ -277,7 +287,11 @@ where
                     if let Some(watch) = &watch {
                         watch.revision(rev);
                     }
-                    r.borrow_mut().revisions.push(rev.clone())
+                    let mut r = r.borrow_mut();
+                    r.revision_count += 1;
+                    if keep {
+                        r.revisions.push(rev.clone());
+                    }
                 })
                 .probe_with(&probe);
             // Counts and exports are gathered on worker 0, so that one process holds
@@ -531,7 +545,14 @@ where
             r.plan = Some(handles.plan.borrow_mut().plan());
             r.stats = Some(handles.stats.borrow().clone());
         }
-        (r.plan, r.revisions, r.counts, r.stats, r.exports, r.ticks)
+        (
+            r.plan,
+            (r.revisions, r.revision_count),
+            r.counts,
+            r.stats,
+            r.exports,
+            r.ticks,
+        )
     })
     .map_err(|message| Error::Start {
         process: cluster
@@ -545,6 +566,7 @@ where
     let mut out = RunOutput {
         plan: Plan::empty(),
         revisions: Vec::new(),
+        revision_count: 0,
         counts: RejectCounts::default(),
         stats: SegmentStats::default(),
         wall: Duration::ZERO,
@@ -554,7 +576,7 @@ where
     };
     let mut exports = Exports::default();
     for (index, result) in guards.join().into_iter().enumerate() {
-        let (plan, revisions, counts, stats, ex, ticks) =
+        let (plan, (revisions, revision_count), counts, stats, ex, ticks) =
             result.map_err(|message| Error::Worker {
                 worker: first_worker + index,
                 message,
@@ -569,6 +591,7 @@ where
             out.stats = s;
         }
         out.revisions.extend(revisions);
+        out.revision_count += revision_count;
         out.counts.merge(&counts);
         exports.poses.extend(ex.poses);
         exports.percepts.extend(ex.percepts);

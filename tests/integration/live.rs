@@ -112,7 +112,12 @@ fn a_fleet_played_live_ends_with_the_plan_of_replay_and_every_late_supervisor_ag
     let (observations, config) = trial(1, 3);
     let replayed = run_with(&observations, &config, 1).plan;
     let at = endpoint();
-    let server = start_server("live-same", &at, &config, |_| {});
+    let dir = tempfile::tempdir().expect("a temporary folder");
+    let written = dir.path().join("out").join("revisions.ndjson");
+    let path = written.clone();
+    let server = start_server("live-same", &at, &config, move |o| {
+        o.revisions_file = Some(path)
+    });
     // Event time is about 50 s; at 20× the fleet plays for about 2.5 s. Supervisors
     // join at 20 moments spread over it (a fixed pseudo-random draw), one from the start.
     let speed = 20.0;
@@ -159,7 +164,28 @@ fn a_fleet_played_live_ends_with_the_plan_of_replay_and_every_late_supervisor_ag
         &out.run.plan,
         "served snapshot vs the run's plan",
     );
-    assert_eq!(out.published, out.run.revisions.len() as u64);
+    // The revisions are not kept by the run; the file written as they were published
+    // holds every one, in order: applied to an empty plan they give the plan.
+    assert!(
+        out.run.revisions.is_empty(),
+        "a live run keeps no revisions"
+    );
+    assert_eq!(out.published, out.run.revision_count);
+    assert_eq!(out.revisions_error, None);
+    let text = std::fs::read_to_string(&written).expect("revisions.ndjson written");
+    let mut from_file = Plan::empty();
+    let mut lines = 0;
+    for line in text.lines() {
+        let r: jointplan_schemas::Revision = serde_json::from_str(line).expect("a revision");
+        from_file.apply(&r);
+        lines += 1;
+    }
+    assert_eq!(lines, out.published, "one line per published revision");
+    same_plan(
+        &from_file,
+        &out.run.plan,
+        "revisions.ndjson applied in order",
+    );
     let mut late = 0;
     for (w, m) in watchers.into_iter().zip(&moments) {
         let state = w.join().expect("watcher thread");

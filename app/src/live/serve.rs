@@ -28,6 +28,7 @@ use super::keys::FleetKeys;
 use super::log::{feed, read_log, InputLog, LogEntry};
 use super::messages::{PresenceEvent, ProgressMessage, RevisionMessage, SnapshotMessage};
 use super::session::Endpoints;
+use crate::output::RevisionFile;
 use crate::viewers::hub::Counts;
 use crate::viewers::Viewers;
 
@@ -55,6 +56,8 @@ pub struct ServeOptions {
     pub log: Option<PathBuf>,
     /// Rebuild the state from this input log first.
     pub resume: Option<PathBuf>,
+    /// Append every revision, as it is published, to this `revisions.ndjson`.
+    pub revisions_file: Option<PathBuf>,
     /// Viewers to keep up to date (the plan page, Foxglove).
     pub viewers: Option<Arc<Viewers>>,
 }
@@ -74,6 +77,7 @@ impl ServeOptions {
             log: None,
             resume: None,
             viewers: None,
+            revisions_file: None,
         }
     }
 }
@@ -95,6 +99,8 @@ pub struct ServeOutput {
     pub presence: Vec<PresenceEvent>,
     /// Entries taken from the input log given to `--resume`.
     pub resumed: u64,
+    /// Why `revisions_file` could not be written, if it could not.
+    pub revisions_error: Option<String>,
 }
 
 /// What the Zenoh callbacks hand to the dataflow's thread.
@@ -133,6 +139,37 @@ pub struct Published {
     revisions: Publisher<'static>,
     progress: Publisher<'static>,
     viewers: Option<Arc<Viewers>>,
+    record: Option<Mutex<Record>>,
+}
+
+/// `revisions.ndjson` as the revisions are published: handed to the file at least
+/// every [`FLUSH_EVERY`], and the first error kept (the service goes on).
+struct Record {
+    file: RevisionFile,
+    flushed: Instant,
+    error: Option<String>,
+}
+
+/// How often the revisions written reach the file.
+const FLUSH_EVERY: Duration = Duration::from_secs(1);
+
+impl Record {
+    fn append(&mut self, revision: &Revision) {
+        if self.error.is_none() {
+            if let Err(e) = self.file.append(revision) {
+                self.error = Some(format!("{e:#}"));
+            }
+        }
+    }
+
+    fn flush(&mut self, now: bool) {
+        if self.error.is_none() && (now || self.flushed.elapsed() >= FLUSH_EVERY) {
+            self.flushed = Instant::now();
+            if let Err(e) = self.file.flush() {
+                self.error = Some(format!("{e:#}"));
+            }
+        }
+    }
 }
 
 impl Published {
@@ -154,6 +191,9 @@ impl LiveSink for Published {
         // Under the state's lock: viewers see revisions in `seq` order.
         if let Some(v) = &self.viewers {
             v.revision(state.seq, revision);
+        }
+        if let Some(Ok(mut record)) = self.record.as_ref().map(Mutex::lock) {
+            record.append(revision);
         }
         let msg = RevisionMessage {
             seq: state.seq,
@@ -179,6 +219,9 @@ impl LiveSink for Published {
         state.complete |= frontier_ms.is_none();
         if let Some(v) = &self.viewers {
             v.progress(state.frontier_ns, state.complete);
+        }
+        if let Some(Ok(mut record)) = self.record.as_ref().map(Mutex::lock) {
+            record.flush(state.complete);
         }
         let msg = ProgressMessage {
             seq: state.seq,
@@ -442,11 +485,26 @@ pub fn serve(options: ServeOptions, stop: Arc<AtomicBool>) -> anyhow::Result<Ser
             .wait()
             .map_err(|e| anyhow::anyhow!("cannot publish on {key}: {e}"))
     };
+    let record = match &options.revisions_file {
+        Some(path) => {
+            if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+                std::fs::create_dir_all(dir)
+                    .with_context(|| format!("cannot create {}", dir.display()))?;
+            }
+            Some(Mutex::new(Record {
+                file: RevisionFile::create(path)?,
+                flushed: Instant::now(),
+                error: None,
+            }))
+        }
+        None => None,
+    };
     let sink = Arc::new(Published {
         state: Arc::clone(&state),
         revisions: declare(keys.revisions())?,
         progress: declare(keys.progress())?,
         viewers: options.viewers.clone(),
+        record,
     });
 
     let ingest = Arc::new(Mutex::new(Ingest::new(options.idle_timeout)));
@@ -533,6 +591,8 @@ pub fn serve(options: ServeOptions, stop: Arc<AtomicBool>) -> anyhow::Result<Ser
             timely_args: options.timely_args.clone(),
             connect_timeout: options.connect_timeout,
             live: Some(sink.clone() as Arc<dyn LiveSink>),
+            // Published (and written, if asked) as they come; not kept for ever.
+            keep_revisions: false,
             ..RunOptions::default()
         },
     )
@@ -546,6 +606,11 @@ pub fn serve(options: ServeOptions, stop: Arc<AtomicBool>) -> anyhow::Result<Ser
     let ingest = ingest
         .lock()
         .map_err(|_| anyhow::anyhow!("ingest state poisoned"))?;
+    let revisions_error = sink.record.as_ref().and_then(|r| {
+        let mut r = r.lock().ok()?;
+        r.flush(true);
+        r.error.clone()
+    });
     // The last revisions and the final progress marker are on their way out.
     std::thread::sleep(Duration::from_millis(300));
     let _ = session.close().wait();
@@ -561,5 +626,6 @@ pub fn serve(options: ServeOptions, stop: Arc<AtomicBool>) -> anyhow::Result<Ser
         unknown_key: ingest.unknown_key().clone(),
         presence: ingest.presence().to_vec(),
         resumed,
+        revisions_error,
     })
 }

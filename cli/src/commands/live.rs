@@ -161,6 +161,7 @@ pub fn serve_run(args: ServeArgs) -> anyhow::Result<()> {
     options.queue_per_robot = args.queue;
     options.log = args.log.clone();
     options.resume = args.resume.clone();
+    options.revisions_file = Some(args.out.join("revisions.ndjson"));
     let viewers = args.viewers.start(config.task.clone(), args.quiet)?;
     options.viewers = viewers.clone();
     if !args.quiet {
@@ -177,7 +178,8 @@ pub fn serve_run(args: ServeArgs) -> anyhow::Result<()> {
         );
     }
     let out = serve(options, stop_on_signals()?)?;
-    write_plan_files(&args.out, &out.run, true)?;
+    // revisions.ndjson was written as the revisions were published.
+    write_plan_files(&args.out, &out.run, false)?;
     let presence = args.out.join("presence.json");
     std::fs::write(
         &presence,
@@ -192,6 +194,9 @@ pub fn serve_run(args: ServeArgs) -> anyhow::Result<()> {
         if let Some(v) = &viewers {
             eprintln!("  {}", v.summary());
         }
+    }
+    if let Some(e) = &out.revisions_error {
+        anyhow::bail!("{e}");
     }
     Ok(())
 }

@@ -210,7 +210,7 @@ pub fn report_html(r: &ReportInput<'_>) -> anyhow::Result<String> {
         plan.clusters,
         plan.steps.len(),
         plan.total_time_s,
-        r.out.revisions.len()
+        r.out.revision_count
     );
     h.push_str("<h2>Run summary</h2><dl id=\"summary\">");
     let _ = write!(

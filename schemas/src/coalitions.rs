@@ -7,8 +7,9 @@ use crate::records::{Coalition, Hypothesis, PlanStep};
 
 /// The coalitions of a plan's steps (sorted by robot, then start): the connected
 /// components of the graph whose edges join two steps that name each other in
-/// `joint_with` and overlap in time.
-pub(crate) fn coalitions(steps: &[PlanStep]) -> Vec<Coalition> {
+/// `joint_with` and overlap in time. Only steps with a `joint_with` can be in one, so
+/// `steps` may be those alone (as [`joint_steps`] gives them).
+pub(crate) fn coalitions(steps: &[&PlanStep]) -> Vec<Coalition> {
     // Each robot's steps are one run of `steps`.
     let mut runs: BTreeMap<&str, (usize, usize)> = BTreeMap::new();
     for (i, s) in steps.iter().enumerate() {
@@ -82,7 +83,7 @@ pub(crate) fn coalitions(steps: &[PlanStep]) -> Vec<Coalition> {
             let mut time = [0i64; 5];
             let mut objects: BTreeMap<&str, usize> = BTreeMap::new();
             for &k in &acc.steps {
-                let s = &steps[k];
+                let s = steps[k];
                 time[s.action.index()] += s.end_ns.min(acc.end) - s.start_ns.max(acc.start);
                 for e in &s.joint {
                     if let Some(o) = &e.object {
@@ -111,4 +112,9 @@ pub(crate) fn coalitions(steps: &[PlanStep]) -> Vec<Coalition> {
         .collect();
     out.sort_by(|a, b| (a.start_ns, &a.robots).cmp(&(b.start_ns, &b.robots)));
     out
+}
+
+/// The steps of `steps` that name another robot in `joint_with`, in their order.
+pub(crate) fn joint_steps(steps: &[PlanStep]) -> Vec<&PlanStep> {
+    steps.iter().filter(|s| !s.joint_with.is_empty()).collect()
 }

@@ -25,11 +25,13 @@ mod coalitions;
 pub mod compact;
 pub mod decode;
 pub mod live;
+pub mod plan;
 pub mod records;
 pub mod reject;
 pub mod rng;
 
 pub use crate::arrow::{ArrowRecord, RECORD_KEY, SCHEMA_VERSION, SCHEMA_VERSION_KEY};
+pub use crate::plan::LivePlan;
 pub use crate::records::{
     Area, Assignment, Coalition, Coherence, Command, Confidence, Detection, Event, Hypothesis,
     JointEvidence, Joystick, Measurement, ObjectKind, Observation, Percept, Plan, PlanStep, Pose2,

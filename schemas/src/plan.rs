@@ -1,0 +1,339 @@
+//! Keeping a plan up to date with its revisions.
+//!
+//! [`Plan::apply`] edits the steps and recomputes the summary (robots, clusters,
+//! span, coalitions) from every step: simple, and right for a plan read once.
+//! [`LivePlan`] is for a plan that takes a revision every tick for hours (the
+//! served snapshot, the viewers, a supervisor): it keeps per-robot, per-cluster and
+//! start/end counts beside the plan, so a revision costs about its own size plus
+//! the step edits, and the coalitions are recomputed only when a revision touches a
+//! joint step, from the joint steps alone. The two give equal plans; a test holds
+//! them equal over random revisions.
+
+use std::collections::BTreeMap;
+use std::ops::Deref;
+
+use serde::{Serialize, Serializer};
+
+use crate::coalitions::{coalitions, joint_steps};
+use crate::records::{Plan, PlanStep, Revision};
+
+/// A step's place in a plan: robot, then start.
+fn key(s: &PlanStep) -> (&str, i64) {
+    (s.robot.as_str(), s.start_ns)
+}
+
+/// Applies `revision` to `steps`, sorted by [`key`] (retractions first, an added step
+/// after kept steps of its key).
+fn edit_steps(steps: &mut Vec<PlanStep>, revision: &Revision) {
+    // A large revision (every robot's current step, in a fleet) is merged in one
+    // pass instead of one removal and insertion at a time.
+    if revision.retracted.len() + revision.added.len() > 16 {
+        let mut gone: Vec<&PlanStep> = revision.retracted.iter().collect();
+        gone.sort_by(|a, b| key(a).cmp(&key(b)).then_with(|| a.cmp(b)));
+        let mut new: Vec<&PlanStep> = revision.added.iter().collect();
+        new.sort_by(|a, b| key(a).cmp(&key(b)));
+        let old = std::mem::take(steps);
+        let mut kept: Vec<PlanStep> = Vec::with_capacity(old.len() + new.len());
+        let mut g = 0usize;
+        for s in old {
+            while g < gone.len() && (key(gone[g]), gone[g]) < (key(&s), &s) {
+                g += 1;
+            }
+            if g < gone.len() && *gone[g] == s {
+                g += 1;
+                continue;
+            }
+            kept.push(s);
+        }
+        let mut merged: Vec<PlanStep> = Vec::with_capacity(kept.len() + new.len());
+        let mut k = kept.into_iter().peekable();
+        for a in new {
+            while let Some(s) = k.next_if(|s| key(s) <= key(a)) {
+                merged.push(s);
+            }
+            merged.push(a.clone());
+        }
+        merged.extend(k);
+        *steps = merged;
+        return;
+    }
+    for r in &revision.retracted {
+        let from = steps.partition_point(|s| key(s) < key(r));
+        let to = steps.partition_point(|s| key(s) <= key(r));
+        if let Some(i) = (from..to).find(|&i| &steps[i] == r) {
+            steps.remove(i);
+        }
+    }
+    for a in &revision.added {
+        let at = steps.partition_point(|s| key(s) <= key(a));
+        steps.insert(at, a.clone());
+    }
+}
+
+/// Sorts `steps` by [`key`] unless they are already.
+fn sort_steps(steps: &mut [PlanStep]) {
+    if !steps.is_sorted_by(|a, b| key(a) <= key(b)) {
+        steps.sort_by(|a, b| key(a).cmp(&key(b)));
+    }
+}
+
+impl Plan {
+    /// Applies a revision to this plan's steps (retractions first), keeping steps
+    /// sorted by robot, then start time, and recomputes the summary.
+    pub fn apply(&mut self, revision: &Revision) {
+        sort_steps(&mut self.steps);
+        edit_steps(&mut self.steps, revision);
+        self.refresh_summary();
+    }
+
+    /// Recomputes robots, cluster count, time span and coalitions from the steps.
+    pub fn refresh_summary(&mut self) {
+        let mut robots: Vec<&str> = self.steps.iter().map(|s| s.robot.as_str()).collect();
+        robots.sort_unstable();
+        robots.dedup();
+        let robots: Vec<String> = robots.into_iter().map(str::to_string).collect();
+        let mut clusters: Vec<u32> = self.steps.iter().map(|s| s.cluster).collect();
+        clusters.sort_unstable();
+        clusters.dedup();
+        self.robots = robots;
+        self.clusters = clusters.len() as u32;
+        self.start_ns = self.steps.iter().map(|s| s.start_ns).min().unwrap_or(0);
+        self.end_ns = self.steps.iter().map(|s| s.end_ns).max().unwrap_or(0);
+        self.total_time_s = (self.end_ns - self.start_ns) as f64 * 1e-9;
+        self.coalitions = coalitions(&joint_steps(&self.steps));
+    }
+}
+
+/// How many of a plan's steps have each value of one field.
+#[derive(Clone, Debug, Default)]
+struct Tally<K: Ord>(BTreeMap<K, usize>);
+
+impl<K: Ord> Tally<K> {
+    fn add(&mut self, k: K) {
+        *self.0.entry(k).or_default() += 1;
+    }
+
+    fn remove(&mut self, k: &K) {
+        if let Some(n) = self.0.get_mut(k) {
+            *n -= 1;
+            if *n == 0 {
+                self.0.remove(k);
+            }
+        }
+    }
+}
+
+/// A plan kept up to date revision after revision, at the cost of each revision
+/// rather than of the whole plan (see the module docs). Reads go through
+/// [`Deref`] to the [`Plan`]; it serializes as the plan.
+#[derive(Clone, Debug)]
+pub struct LivePlan {
+    plan: Plan,
+    robots: Tally<String>,
+    clusters: Tally<u32>,
+    starts: Tally<i64>,
+    ends: Tally<i64>,
+}
+
+impl Default for LivePlan {
+    fn default() -> Self {
+        Self::new(Plan::empty())
+    }
+}
+
+impl LivePlan {
+    /// Takes over `plan` (its steps sorted by robot, then start, and its summary
+    /// recomputed).
+    pub fn new(mut plan: Plan) -> Self {
+        sort_steps(&mut plan.steps);
+        plan.refresh_summary();
+        let mut live = Self {
+            plan,
+            robots: Tally::default(),
+            clusters: Tally::default(),
+            starts: Tally::default(),
+            ends: Tally::default(),
+        };
+        for i in 0..live.plan.steps.len() {
+            let s = &live.plan.steps[i];
+            let (robot, cluster, start, end) = (s.robot.clone(), s.cluster, s.start_ns, s.end_ns);
+            live.robots.add(robot);
+            live.clusters.add(cluster);
+            live.starts.add(start);
+            live.ends.add(end);
+        }
+        live
+    }
+
+    /// Applies `revision`: the steps as [`Plan::apply`] edits them, the summary from
+    /// the counts. Returns whether the coalitions may have changed (the revision
+    /// touched a joint step).
+    pub fn apply(&mut self, revision: &Revision) -> bool {
+        edit_steps(&mut self.plan.steps, revision);
+        for s in &revision.retracted {
+            self.robots.remove(&s.robot);
+            self.clusters.remove(&s.cluster);
+            self.starts.remove(&s.start_ns);
+            self.ends.remove(&s.end_ns);
+        }
+        for s in &revision.added {
+            self.robots.add(s.robot.clone());
+            self.clusters.add(s.cluster);
+            self.starts.add(s.start_ns);
+            self.ends.add(s.end_ns);
+        }
+        let plan = &mut self.plan;
+        if plan.robots.len() != self.robots.0.len() || !plan.robots.iter().eq(self.robots.0.keys())
+        {
+            plan.robots = self.robots.0.keys().cloned().collect();
+        }
+        plan.clusters = self.clusters.0.len() as u32;
+        plan.start_ns = self.starts.0.keys().next().copied().unwrap_or(0);
+        plan.end_ns = self.ends.0.keys().next_back().copied().unwrap_or(0);
+        plan.total_time_s = (plan.end_ns - plan.start_ns) as f64 * 1e-9;
+        let joint = revision
+            .retracted
+            .iter()
+            .chain(&revision.added)
+            .any(|s| !s.joint_with.is_empty());
+        if joint {
+            plan.coalitions = coalitions(&joint_steps(&plan.steps));
+        }
+        joint
+    }
+
+    /// The plan.
+    pub fn plan(&self) -> &Plan {
+        &self.plan
+    }
+
+    /// The plan, given up.
+    pub fn into_plan(self) -> Plan {
+        self.plan
+    }
+}
+
+impl Deref for LivePlan {
+    type Target = Plan;
+
+    fn deref(&self) -> &Plan {
+        &self.plan
+    }
+}
+
+impl From<Plan> for LivePlan {
+    fn from(plan: Plan) -> Self {
+        Self::new(plan)
+    }
+}
+
+impl PartialEq<Plan> for LivePlan {
+    fn eq(&self, other: &Plan) -> bool {
+        &self.plan == other
+    }
+}
+
+impl Serialize for LivePlan {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        self.plan.serialize(s)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::records::{Confidence, Hypothesis, JointEvidence};
+    use crate::rng::SplitMix64;
+
+    fn step(robot: &str, start_ns: i64, end_ns: i64, cluster: u32, joint: &[&str]) -> PlanStep {
+        PlanStep {
+            robot: robot.into(),
+            start_ns,
+            end_ns,
+            action: Hypothesis::ALL[(start_ns as usize / 7) % 5],
+            cluster,
+            joint_with: joint.iter().map(|r| r.to_string()).collect(),
+            confidence: Confidence::default(),
+            joint: joint
+                .iter()
+                .map(|r| JointEvidence {
+                    robot: r.to_string(),
+                    overlap_ns: 1,
+                    mean_distance_mm: 100,
+                    object: (cluster % 2 == 0).then(|| format!("box{cluster}")),
+                })
+                .collect(),
+        }
+    }
+
+    /// Random revisions, small and large, on three robots: each retracts some of the
+    /// plan's steps and adds new ones, some joint, some at the edges of the span.
+    #[test]
+    fn a_live_plan_equals_the_plan_recomputed_after_every_revision() {
+        let mut rng = SplitMix64::new(11);
+        let robots = ["a", "b", "c"];
+        let mut whole = Plan::empty();
+        let mut live = LivePlan::default();
+        let mut largest = 0;
+        for round in 0..400 {
+            let mut retracted = Vec::new();
+            let n = whole.steps.len();
+            let take = if round % 25 == 24 {
+                n
+            } else {
+                rng.next_below(3)
+            };
+            for _ in 0..take.min(n) {
+                let s = whole.steps[rng.next_below(n)].clone();
+                if !retracted.contains(&s) {
+                    retracted.push(s);
+                }
+            }
+            let mut added = Vec::new();
+            let adds = if round % 25 == 24 {
+                20
+            } else {
+                1 + rng.next_below(3)
+            };
+            for _ in 0..adds {
+                let robot = robots[rng.next_below(3)];
+                let start = rng.next_below(1000) as i64;
+                let joint: Vec<&str> = match rng.next_below(4) {
+                    0 => robots.iter().copied().filter(|&r| r != robot).collect(),
+                    1 => vec![if robot == "a" { "b" } else { "a" }],
+                    _ => Vec::new(),
+                };
+                added.push(step(
+                    robot,
+                    start,
+                    start + 1 + rng.next_below(50) as i64,
+                    rng.next_below(6) as u32,
+                    &joint,
+                ));
+            }
+            let revision = Revision {
+                t_ns: round,
+                wall_ns: 0,
+                retracted,
+                added,
+            };
+            whole.apply(&revision);
+            live.apply(&revision);
+            assert_eq!(live.plan(), &whole, "after revision {round}");
+            largest = largest.max(whole.steps.len());
+        }
+        assert!(largest > 40, "the plan grew: {largest} steps at most");
+        assert!(!whole.coalitions.is_empty(), "some steps formed coalitions");
+    }
+
+    #[test]
+    fn a_live_plan_taken_over_from_an_unsorted_plan_sorts_it() {
+        let mut plan = Plan::empty();
+        plan.steps = vec![step("b", 5, 9, 1, &[]), step("a", 0, 4, 2, &[])];
+        let live = LivePlan::new(plan);
+        let live = live.plan();
+        assert_eq!(live.robots, vec!["a".to_string(), "b".to_string()]);
+        assert_eq!((live.start_ns, live.end_ns, live.clusters), (0, 9, 2));
+        assert_eq!(live.steps[0].robot, "a");
+    }
+}

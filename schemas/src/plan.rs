@@ -227,6 +227,12 @@ impl From<Plan> for LivePlan {
     }
 }
 
+impl PartialEq for LivePlan {
+    fn eq(&self, other: &LivePlan) -> bool {
+        self.plan == other.plan
+    }
+}
+
 impl PartialEq<Plan> for LivePlan {
     fn eq(&self, other: &Plan) -> bool {
         &self.plan == other

@@ -17,7 +17,7 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use jointplan_dataflows::run::{run, LiveSink, RunOptions, RunOutput, SourceItem};
 use jointplan_dataflows::Config;
-use jointplan_schemas::{Plan, RejectCounts, Revision};
+use jointplan_schemas::{LivePlan, Plan, RejectCounts, Revision};
 use zenoh::pubsub::Publisher;
 use zenoh::qos::CongestionControl;
 use zenoh::sample::SampleKind;
@@ -129,7 +129,7 @@ struct ServedState {
     seq: u64,
     complete: bool,
     frontier_ns: i64,
-    plan: Plan,
+    plan: LivePlan,
     presence: Vec<PresenceEvent>,
 }
 
@@ -475,7 +475,7 @@ pub fn serve(options: ServeOptions, stop: Arc<AtomicBool>) -> anyhow::Result<Ser
         seq: 0,
         complete: false,
         frontier_ns: 0,
-        plan: Plan::empty(),
+        plan: LivePlan::default(),
         presence: Vec::new(),
     }));
     let declare = |key: String| {
@@ -556,7 +556,7 @@ pub fn serve(options: ServeOptions, stop: Arc<AtomicBool>) -> anyhow::Result<Ser
                     seq: s.seq,
                     frontier_ns: s.frontier_ns,
                     complete: s.complete,
-                    plan: s.plan.clone(),
+                    plan: s.plan.plan().clone(),
                     presence: s.presence.clone(),
                 }),
                 Err(_) => return,
@@ -601,7 +601,7 @@ pub fn serve(options: ServeOptions, stop: Arc<AtomicBool>) -> anyhow::Result<Ser
         let s = state
             .lock()
             .map_err(|_| anyhow::anyhow!("served plan poisoned"))?;
-        (s.plan.clone(), s.seq)
+        (s.plan.plan().clone(), s.seq)
     };
     let ingest = ingest
         .lock()

@@ -10,7 +10,7 @@ use std::sync::mpsc::RecvTimeoutError;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use jointplan_schemas::{Plan, Revision};
+use jointplan_schemas::{LivePlan, Revision};
 use zenoh::{Session, Wait};
 
 use super::keys::FleetKeys;
@@ -34,7 +34,7 @@ pub struct WatchOptions {
 #[derive(Clone, Debug, PartialEq)]
 pub struct WatchState {
     /// The plan.
-    pub plan: Plan,
+    pub plan: LivePlan,
     /// The last revision applied.
     pub seq: u64,
     /// The output frontier last heard of, ns.
@@ -122,7 +122,7 @@ pub fn watch(
 
     let first = snapshot(&session, &keys, options.wait_for_server)?;
     let mut state = WatchState {
-        plan: first.plan,
+        plan: first.plan.into(),
         seq: first.seq,
         frontier_ns: first.frontier_ns,
         complete: first.complete,
@@ -177,7 +177,7 @@ pub fn watch(
         } else if gap_since.get_or_insert_with(Instant::now).elapsed() > Duration::from_secs(1) {
             let fresh = snapshot(&session, &keys, options.wait_for_server)?;
             if fresh.seq > state.seq {
-                state.plan = fresh.plan;
+                state.plan = fresh.plan.into();
                 state.seq = fresh.seq;
                 state.presence = fresh.presence;
                 state.resyncs += 1;

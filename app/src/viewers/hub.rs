@@ -19,7 +19,7 @@ use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::Duration;
 
 use jointplan_schemas::live::{PresenceEvent, RevisionMessage};
-use jointplan_schemas::{Coalition, Observation, Plan, RejectCounts, Revision, TaskMap};
+use jointplan_schemas::{Coalition, LivePlan, Observation, RejectCounts, Revision, TaskMap};
 use serde::Serialize;
 
 /// Input counts as the page shows them.
@@ -52,7 +52,7 @@ pub struct View {
     /// The run is over: the plan is final.
     pub complete: bool,
     /// The plan, every revision up to `seq` applied.
-    pub plan: Plan,
+    pub plan: LivePlan,
     /// Joins and leaves so far.
     pub presence: Vec<PresenceEvent>,
     /// The input so far.
@@ -68,7 +68,7 @@ impl Default for View {
             seq: 0,
             frontier_ns: 0,
             complete: false,
-            plan: Plan::empty(),
+            plan: LivePlan::default(),
             presence: Vec::new(),
             counts: Counts::default(),
             task: None,
@@ -305,7 +305,7 @@ impl Hub {
         let f = frame(Some(seq), "revision", &data);
         let mut inner = self.lock();
         inner.view.seq = seq;
-        inner.view.plan.apply(revision);
+        let joint_changed = inner.view.plan.apply(revision);
         inner.view.frontier_ns = inner.view.frontier_ns.max(revision.t_ns);
         inner.recent_bytes += f.len();
         inner.recent.push_back((seq, Arc::clone(&f)));
@@ -316,7 +316,7 @@ impl Hub {
             }
         }
         self.broadcast(&mut inner, &f);
-        if inner.view.plan.coalitions != inner.coalitions_sent {
+        if joint_changed && inner.view.plan.coalitions != inner.coalitions_sent {
             inner.coalitions_sent = inner.view.plan.coalitions.clone();
             if let Ok(data) = serde_json::to_string(&inner.coalitions_sent) {
                 self.broadcast(&mut inner, &frame(None, "coalitions", &data));

@@ -9,7 +9,7 @@
 //! joint step, from the joint steps alone. The two give equal plans; a test holds
 //! them equal over random revisions.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::ops::Deref;
 
 use serde::{Serialize, Serializer};
@@ -25,38 +25,18 @@ fn key(s: &PlanStep) -> (&str, i64) {
 /// Applies `revision` to `steps`, sorted by [`key`] (retractions first, an added step
 /// after kept steps of its key).
 fn edit_steps(steps: &mut Vec<PlanStep>, revision: &Revision) {
-    // A large revision (every robot's current step, in a fleet) is merged in one
+    // A large revision (every robot's current step, in a fleet) is applied in one
     // pass instead of one removal and insertion at a time.
     if revision.retracted.len() + revision.added.len() > 16 {
-        let mut gone: Vec<&PlanStep> = revision.retracted.iter().collect();
-        gone.sort_by(|a, b| key(a).cmp(&key(b)).then_with(|| a.cmp(b)));
-        let mut new: Vec<&PlanStep> = revision.added.iter().collect();
-        new.sort_by(|a, b| key(a).cmp(&key(b)));
-        let old = std::mem::take(steps);
-        let mut kept: Vec<PlanStep> = Vec::with_capacity(old.len() + new.len());
-        let mut g = 0usize;
-        for s in old {
-            while g < gone.len() && (key(gone[g]), gone[g]) < (key(&s), &s) {
-                g += 1;
-            }
-            if g < gone.len() && *gone[g] == s {
-                g += 1;
-                continue;
-            }
-            kept.push(s);
-        }
-        let mut merged: Vec<PlanStep> = Vec::with_capacity(kept.len() + new.len());
-        let mut k = kept.into_iter().peekable();
-        for a in new {
-            while let Some(s) = k.next_if(|s| key(s) <= key(a)) {
-                merged.push(s);
-            }
-            merged.push(a.clone());
-        }
-        merged.extend(k);
-        *steps = merged;
-        return;
+        edit_in_one_pass(steps, revision);
+    } else {
+        edit_one_by_one(steps, revision);
     }
+}
+
+/// [`edit_steps`], each retraction and addition on its own: a binary search and a
+/// shift of the steps after it.
+fn edit_one_by_one(steps: &mut Vec<PlanStep>, revision: &Revision) {
     for r in &revision.retracted {
         let from = steps.partition_point(|s| key(s) < key(r));
         let to = steps.partition_point(|s| key(s) <= key(r));
@@ -68,6 +48,53 @@ fn edit_steps(steps: &mut Vec<PlanStep>, revision: &Revision) {
         let at = steps.partition_point(|s| key(s) <= key(a));
         steps.insert(at, a.clone());
     }
+}
+
+/// [`edit_steps`] in one pass: every retracted and added step's place is found by a
+/// binary search among the old steps, then the steps between those places are moved
+/// over in runs, so the steps are compared only near the edits.
+fn edit_in_one_pass(steps: &mut Vec<PlanStep>, revision: &Revision) {
+    // The old steps retracted, each the first equal one of its key not yet taken.
+    let mut dropped: BTreeSet<usize> = BTreeSet::new();
+    for r in &revision.retracted {
+        let from = steps.partition_point(|s| key(s) < key(r));
+        let to = steps.partition_point(|s| key(s) <= key(r));
+        if let Some(i) = (from..to).find(|&i| !dropped.contains(&i) && &steps[i] == r) {
+            dropped.insert(i);
+        }
+    }
+    // Each added step goes before the first old step of a later key; added steps of
+    // one key keep their order.
+    let mut added: Vec<(usize, &PlanStep)> = revision
+        .added
+        .iter()
+        .map(|a| (steps.partition_point(|s| key(s) <= key(a)), a))
+        .collect();
+    added.sort_by(|a, b| key(a.1).cmp(&key(b.1)));
+    let mut out: Vec<PlanStep> = Vec::with_capacity(steps.len() - dropped.len() + added.len());
+    let mut old = std::mem::take(steps).into_iter();
+    let mut at = 0usize;
+    let mut adds = added.into_iter().peekable();
+    let mut drops = dropped.into_iter().peekable();
+    loop {
+        let next_add = adds.peek().map(|&(p, _)| p);
+        let next_drop = drops.peek().copied();
+        let Some(to) = next_add.into_iter().chain(next_drop).min() else {
+            break;
+        };
+        out.extend(old.by_ref().take(to - at));
+        at = to;
+        if next_add == Some(to) {
+            if let Some((_, a)) = adds.next() {
+                out.push(a.clone());
+            }
+        } else if drops.next().is_some() {
+            old.next();
+            at += 1;
+        }
+    }
+    out.extend(old);
+    *steps = out;
 }
 
 /// Sorts `steps` by [`key`] unless they are already.
@@ -330,6 +357,42 @@ mod tests {
         }
         assert!(largest > 40, "the plan grew: {largest} steps at most");
         assert!(!whole.coalitions.is_empty(), "some steps formed coalitions");
+    }
+
+    /// Large revisions on steps with repeated keys and repeated steps: applied in one
+    /// pass they give the steps that one retraction and addition at a time give.
+    #[test]
+    fn a_revision_applied_in_one_pass_equals_it_applied_step_by_step() {
+        let mut rng = SplitMix64::new(5);
+        let mut steps: Vec<PlanStep> = Vec::new();
+        for round in 0..200 {
+            let random_step = |rng: &mut SplitMix64| {
+                let robot = ["a", "b", "c"][rng.next_below(3)];
+                let start = rng.next_below(40) as i64;
+                step(robot, start, start + 1, rng.next_below(2) as u32, &[])
+            };
+            let mut retracted: Vec<PlanStep> = (0..rng.next_below(20))
+                .filter_map(|_| {
+                    (!steps.is_empty()).then(|| steps[rng.next_below(steps.len())].clone())
+                })
+                .collect();
+            // Some retractions of steps not in the plan.
+            retracted.extend((0..rng.next_below(3)).map(|_| random_step(&mut rng)));
+            let added: Vec<PlanStep> = (0..1 + rng.next_below(25))
+                .map(|_| random_step(&mut rng))
+                .collect();
+            let revision = Revision {
+                t_ns: round,
+                wall_ns: 0,
+                retracted,
+                added,
+            };
+            let mut one_by_one = steps.clone();
+            edit_one_by_one(&mut one_by_one, &revision);
+            edit_in_one_pass(&mut steps, &revision);
+            assert_eq!(steps, one_by_one, "after revision {round}");
+        }
+        assert!(steps.len() > 100, "the steps grew: {}", steps.len());
     }
 
     #[test]

@@ -293,7 +293,7 @@ mod tests {
                     robot: r.to_string(),
                     overlap_ns: 1,
                     mean_distance_mm: 100,
-                    object: (cluster % 2 == 0).then(|| format!("box{cluster}")),
+                    object: cluster.is_multiple_of(2).then(|| format!("box{cluster}")),
                 })
                 .collect(),
         }
@@ -371,11 +371,12 @@ mod tests {
                 let start = rng.next_below(40) as i64;
                 step(robot, start, start + 1, rng.next_below(2) as u32, &[])
             };
-            let mut retracted: Vec<PlanStep> = (0..rng.next_below(20))
-                .filter_map(|_| {
-                    (!steps.is_empty()).then(|| steps[rng.next_below(steps.len())].clone())
-                })
-                .collect();
+            let mut retracted: Vec<PlanStep> = Vec::new();
+            if !steps.is_empty() {
+                for _ in 0..rng.next_below(20) {
+                    retracted.push(steps[rng.next_below(steps.len())].clone());
+                }
+            }
             // Some retractions of steps not in the plan.
             retracted.extend((0..rng.next_below(3)).map(|_| random_step(&mut rng)));
             let added: Vec<PlanStep> = (0..1 + rng.next_below(25))

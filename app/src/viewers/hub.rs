@@ -43,7 +43,7 @@ impl Counts {
 }
 
 /// The plan as served, with what the page shows beside it.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Default, Serialize)]
 pub struct View {
     /// The last revision applied (0: none yet).
     pub seq: u64,
@@ -60,20 +60,6 @@ pub struct View {
     /// The task map, if the run has one.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub task: Option<TaskMap>,
-}
-
-impl Default for View {
-    fn default() -> Self {
-        Self {
-            seq: 0,
-            frontier_ns: 0,
-            complete: false,
-            plan: LivePlan::default(),
-            presence: Vec::new(),
-            counts: Counts::default(),
-            task: None,
-        }
-    }
 }
 
 /// Something that follows the hub's changes as they happen (the Foxglove server),

@@ -23,45 +23,53 @@ fn key(s: &PlanStep) -> (&str, i64) {
 }
 
 /// Applies `revision` to `steps`, sorted by [`key`] (retractions first, an added step
-/// after kept steps of its key).
-fn edit_steps(steps: &mut Vec<PlanStep>, revision: &Revision) {
+/// after kept steps of its key). Returns which retractions found their step: a
+/// retraction of a step not in the plan changes nothing.
+fn edit_steps(steps: &mut Vec<PlanStep>, revision: &Revision) -> Vec<bool> {
     // A large revision (every robot's current step, in a fleet) is applied in one
     // pass instead of one removal and insertion at a time.
     if revision.retracted.len() + revision.added.len() > 16 {
-        edit_in_one_pass(steps, revision);
+        edit_in_one_pass(steps, revision)
     } else {
-        edit_one_by_one(steps, revision);
+        edit_one_by_one(steps, revision)
     }
 }
 
 /// [`edit_steps`], each retraction and addition on its own: a binary search and a
 /// shift of the steps after it.
-fn edit_one_by_one(steps: &mut Vec<PlanStep>, revision: &Revision) {
+fn edit_one_by_one(steps: &mut Vec<PlanStep>, revision: &Revision) -> Vec<bool> {
+    let mut found = Vec::with_capacity(revision.retracted.len());
     for r in &revision.retracted {
         let from = steps.partition_point(|s| key(s) < key(r));
         let to = steps.partition_point(|s| key(s) <= key(r));
-        if let Some(i) = (from..to).find(|&i| &steps[i] == r) {
+        let at = (from..to).find(|&i| &steps[i] == r);
+        if let Some(i) = at {
             steps.remove(i);
         }
+        found.push(at.is_some());
     }
     for a in &revision.added {
         let at = steps.partition_point(|s| key(s) <= key(a));
         steps.insert(at, a.clone());
     }
+    found
 }
 
 /// [`edit_steps`] in one pass: every retracted and added step's place is found by a
 /// binary search among the old steps, then the steps between those places are moved
 /// over in runs, so the steps are compared only near the edits.
-fn edit_in_one_pass(steps: &mut Vec<PlanStep>, revision: &Revision) {
+fn edit_in_one_pass(steps: &mut Vec<PlanStep>, revision: &Revision) -> Vec<bool> {
     // The old steps retracted, each the first equal one of its key not yet taken.
     let mut dropped: BTreeSet<usize> = BTreeSet::new();
+    let mut found = Vec::with_capacity(revision.retracted.len());
     for r in &revision.retracted {
         let from = steps.partition_point(|s| key(s) < key(r));
         let to = steps.partition_point(|s| key(s) <= key(r));
-        if let Some(i) = (from..to).find(|&i| !dropped.contains(&i) && &steps[i] == r) {
+        let at = (from..to).find(|&i| !dropped.contains(&i) && &steps[i] == r);
+        if let Some(i) = at {
             dropped.insert(i);
         }
+        found.push(at.is_some());
     }
     // Each added step goes before the first old step of a later key; added steps of
     // one key keep their order.
@@ -95,6 +103,7 @@ fn edit_in_one_pass(steps: &mut Vec<PlanStep>, revision: &Revision) {
     }
     out.extend(old);
     *steps = out;
+    found
 }
 
 /// Sorts `steps` by [`key`] unless they are already.
@@ -109,7 +118,7 @@ impl Plan {
     /// sorted by robot, then start time, and recomputes the summary.
     pub fn apply(&mut self, revision: &Revision) {
         sort_steps(&mut self.steps);
-        edit_steps(&mut self.steps, revision);
+        let _ = edit_steps(&mut self.steps, revision);
         self.refresh_summary();
     }
 
@@ -196,8 +205,9 @@ impl LivePlan {
     /// the counts. Returns whether the coalitions may have changed (the revision
     /// touched a joint step).
     pub fn apply(&mut self, revision: &Revision) -> bool {
-        edit_steps(&mut self.plan.steps, revision);
-        for s in &revision.retracted {
+        let found = edit_steps(&mut self.plan.steps, revision);
+        let gone = revision.retracted.iter().zip(found).filter(|(_, f)| *f);
+        for (s, _) in gone {
             self.robots.remove(&s.robot);
             self.clusters.remove(&s.cluster);
             self.starts.remove(&s.start_ns);
@@ -316,11 +326,13 @@ mod tests {
             } else {
                 rng.next_below(3)
             };
+            // Steps drawn with repeats: a step retracted twice is found once.
             for _ in 0..take.min(n) {
-                let s = whole.steps[rng.next_below(n)].clone();
-                if !retracted.contains(&s) {
-                    retracted.push(s);
-                }
+                retracted.push(whole.steps[rng.next_below(n)].clone());
+            }
+            if round % 5 == 0 {
+                // A retraction of a step the plan does not have changes nothing.
+                retracted.push(step("a", 5000 + round, 5001 + round, 9, &[]));
             }
             let mut added = Vec::new();
             let adds = if round % 25 == 24 {
@@ -389,8 +401,8 @@ mod tests {
                 added,
             };
             let mut one_by_one = steps.clone();
-            edit_one_by_one(&mut one_by_one, &revision);
-            edit_in_one_pass(&mut steps, &revision);
+            let found = edit_one_by_one(&mut one_by_one, &revision);
+            assert_eq!(edit_in_one_pass(&mut steps, &revision), found);
             assert_eq!(steps, one_by_one, "after revision {round}");
         }
         assert!(steps.len() > 100, "the steps grew: {}", steps.len());

@@ -159,16 +159,38 @@ impl<K: Ord> Tally<K> {
     }
 }
 
+/// Per robot, cluster, start and end, how many of a plan's steps have it.
+#[derive(Clone, Debug, Default)]
+struct Counts {
+    robots: Tally<String>,
+    clusters: Tally<u32>,
+    starts: Tally<i64>,
+    ends: Tally<i64>,
+}
+
+impl Counts {
+    fn add(&mut self, s: &PlanStep) {
+        self.robots.add(s.robot.clone());
+        self.clusters.add(s.cluster);
+        self.starts.add(s.start_ns);
+        self.ends.add(s.end_ns);
+    }
+
+    fn remove(&mut self, s: &PlanStep) {
+        self.robots.remove(&s.robot);
+        self.clusters.remove(&s.cluster);
+        self.starts.remove(&s.start_ns);
+        self.ends.remove(&s.end_ns);
+    }
+}
+
 /// A plan kept up to date revision after revision, at the cost of each revision
 /// rather than of the whole plan (see the module docs). Reads go through
 /// [`Deref`] to the [`Plan`]; it serializes as the plan.
 #[derive(Clone, Debug)]
 pub struct LivePlan {
     plan: Plan,
-    robots: Tally<String>,
-    clusters: Tally<u32>,
-    starts: Tally<i64>,
-    ends: Tally<i64>,
+    counts: Counts,
 }
 
 impl Default for LivePlan {
@@ -183,22 +205,11 @@ impl LivePlan {
     pub fn new(mut plan: Plan) -> Self {
         sort_steps(&mut plan.steps);
         plan.refresh_summary();
-        let mut live = Self {
-            plan,
-            robots: Tally::default(),
-            clusters: Tally::default(),
-            starts: Tally::default(),
-            ends: Tally::default(),
-        };
-        for i in 0..live.plan.steps.len() {
-            let s = &live.plan.steps[i];
-            let (robot, cluster, start, end) = (s.robot.clone(), s.cluster, s.start_ns, s.end_ns);
-            live.robots.add(robot);
-            live.clusters.add(cluster);
-            live.starts.add(start);
-            live.ends.add(end);
+        let mut counts = Counts::default();
+        for s in &plan.steps {
+            counts.add(s);
         }
-        live
+        Self { plan, counts }
     }
 
     /// Applies `revision`: the steps as [`Plan::apply`] edits them, the summary from
@@ -206,27 +217,19 @@ impl LivePlan {
     /// touched a joint step).
     pub fn apply(&mut self, revision: &Revision) -> bool {
         let found = edit_steps(&mut self.plan.steps, revision);
-        let gone = revision.retracted.iter().zip(found).filter(|(_, f)| *f);
-        for (s, _) in gone {
-            self.robots.remove(&s.robot);
-            self.clusters.remove(&s.cluster);
-            self.starts.remove(&s.start_ns);
-            self.ends.remove(&s.end_ns);
+        for (s, _) in revision.retracted.iter().zip(found).filter(|(_, f)| *f) {
+            self.counts.remove(s);
         }
         for s in &revision.added {
-            self.robots.add(s.robot.clone());
-            self.clusters.add(s.cluster);
-            self.starts.add(s.start_ns);
-            self.ends.add(s.end_ns);
+            self.counts.add(s);
         }
-        let plan = &mut self.plan;
-        if plan.robots.len() != self.robots.0.len() || !plan.robots.iter().eq(self.robots.0.keys())
-        {
-            plan.robots = self.robots.0.keys().cloned().collect();
+        let (plan, counts) = (&mut self.plan, &self.counts);
+        if !plan.robots.iter().eq(counts.robots.0.keys()) {
+            plan.robots = counts.robots.0.keys().cloned().collect();
         }
-        plan.clusters = self.clusters.0.len() as u32;
-        plan.start_ns = self.starts.0.keys().next().copied().unwrap_or(0);
-        plan.end_ns = self.ends.0.keys().next_back().copied().unwrap_or(0);
+        plan.clusters = counts.clusters.0.len() as u32;
+        plan.start_ns = counts.starts.0.keys().next().copied().unwrap_or(0);
+        plan.end_ns = counts.ends.0.keys().next_back().copied().unwrap_or(0);
         plan.total_time_s = (plan.end_ns - plan.start_ns) as f64 * 1e-9;
         let joint = revision
             .retracted
@@ -242,11 +245,6 @@ impl LivePlan {
     /// The plan.
     pub fn plan(&self) -> &Plan {
         &self.plan
-    }
-
-    /// The plan, given up.
-    pub fn into_plan(self) -> Plan {
-        self.plan
     }
 }
 
@@ -267,12 +265,6 @@ impl From<Plan> for LivePlan {
 impl PartialEq for LivePlan {
     fn eq(&self, other: &LivePlan) -> bool {
         self.plan == other.plan
-    }
-}
-
-impl PartialEq<Plan> for LivePlan {
-    fn eq(&self, other: &Plan) -> bool {
-        &self.plan == other
     }
 }
 

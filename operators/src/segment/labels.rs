@@ -1,11 +1,11 @@
-//! From a window's labels to steps: windows stitched by their robots, cluster ids kept
-//! stable across re-clusterings, short runs merged, and each tick's behaviour.
+//! From a window's labels to classes: windows stitched by their robots; short runs
+//! merged, and each tick's behaviour (used by `relabel.rs`).
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::BTreeMap;
 
 use jointplan_schemas::Hypothesis;
 
-use super::segmenter::{RobotTrack, Segmenter};
+use super::segmenter::Segmenter;
 use super::window::{Window, WindowLabels};
 
 impl Segmenter {
@@ -73,60 +73,6 @@ impl Segmenter {
         }
         next_class
     }
-
-    /// Stable ids: matches each raw label (per robot tick) to the id it overlaps most
-    /// in the assignment last emitted (greedy, largest overlap first, ties by label and
-    /// id); labels with no match get fresh ids from `next_cluster`, in label order.
-    pub(super) fn stable_ids(&mut self, raw: &[(String, Vec<u32>)]) -> HashMap<u32, u32> {
-        let mut overlap: BTreeMap<(u32, u32), u64> = BTreeMap::new();
-        for (robot, labels) in raw {
-            let track = &self.robots[robot];
-            // Counted by runs: labels and ids change seldom from one tick to the next.
-            let mut run: Option<((u32, u32), u64)> = None;
-            for (&label, old) in labels.iter().zip(&track.assigned) {
-                match &mut run {
-                    Some((key, count)) if *key == (label, old.1) => *count += 1,
-                    _ => {
-                        if let Some((key, count)) = run.replace(((label, old.1), 1)) {
-                            *overlap.entry(key).or_default() += count;
-                        }
-                    }
-                }
-            }
-            if let Some((key, count)) = run {
-                *overlap.entry(key).or_default() += count;
-            }
-        }
-        let mut pairs: Vec<((u32, u32), u64)> = overlap.into_iter().collect();
-        pairs.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
-        let mut stable: HashMap<u32, u32> = HashMap::new();
-        let mut taken: std::collections::HashSet<u32> = std::collections::HashSet::new();
-        for ((label, old), _) in pairs {
-            if stable.contains_key(&label) || taken.contains(&old) {
-                continue;
-            }
-            stable.insert(label, old);
-            taken.insert(old);
-        }
-        let mut fresh: Vec<u32> = Vec::new();
-        for (_, labels) in raw {
-            // Once per run of equal labels.
-            let mut last = None;
-            for &l in labels {
-                if last != Some(l) && !stable.contains_key(&l) {
-                    fresh.push(l);
-                }
-                last = Some(l);
-            }
-        }
-        fresh.sort_unstable();
-        fresh.dedup();
-        for label in fresh {
-            stable.insert(label, self.next_cluster);
-            self.next_cluster += 1;
-        }
-        stable
-    }
 }
 
 /// Index of the time in a sorted slice nearest to `t` (earlier one on ties).
@@ -191,7 +137,7 @@ pub fn merge_short_runs(values: &mut [u32], min_run: usize) {
 /// Per tick: the index of the hypothesis most often coherent within `w` ticks.
 /// Ties prefer Push, Approach, Dock, Search, then Idle; ticks with no coherent
 /// hypothesis nearby keep the previous tick's behaviour.
-pub(super) fn behaviour_labels(track: &RobotTrack, w: usize) -> Vec<u32> {
+pub(super) fn behaviour_labels(rows: &[[bool; 5]], w: usize) -> Vec<u32> {
     const PRIORITY: [Hypothesis; 5] = [
         Hypothesis::Push,
         Hypothesis::Approach,
@@ -199,7 +145,6 @@ pub(super) fn behaviour_labels(track: &RobotTrack, w: usize) -> Vec<u32> {
         Hypothesis::Search,
         Hypothesis::Idle,
     ];
-    let rows = &track.rows;
     let n = rows.len();
     let mut prefix = vec![[0u32; 5]; n + 1];
     for i in 0..n {

@@ -42,7 +42,9 @@
 //! Windows are joined by their robots: a window's cluster continues the class of the
 //! previous window that most robots move from straight into it at the edge (one to
 //! one); other clusters start new classes. Steps are then cut where a robot's class or
-//! behaviour changes, over the whole history.
+//! behaviour changes. That relabel reads only the windows not yet settled: once the
+//! window after it is complete, a window's steps are final (`relabel.rs`), so a
+//! re-clustering's cost does not grow with the length of the run.
 //!
 //! # A thread per re-clustering
 //!
@@ -54,10 +56,11 @@
 //! result is back (a `SyncActivator` wakes the worker), so the output is that of
 //! [`Segmenter::recluster`], while the operators before it go on with later ticks.
 //!
-//! Cluster ids stay stable across re-clusterings: new classes are matched to old ids
-//! by the number of observations they share (greedy, largest overlap first), and a new
-//! class with no match gets a fresh id. Ties are broken by label and id, so the result
-//! depends only on the data, never on arrival order or worker count.
+//! Cluster ids stay stable across re-clusterings: a class of a settled tick keeps its
+//! id, other classes are matched to old ids by the number of observations they share
+//! (greedy, largest overlap first), and a class with no match gets a fresh id. Ties are
+//! broken by class and id, and the step rules compare classes, not ids, so the steps
+//! depend only on the data, never on arrival order or worker count.
 //!
 //! Reconstructed choices (each a [`SegmentParams`] field): the window and its length;
 //! observations take the label of the nearest sample (in time) of their own entity;
@@ -74,9 +77,10 @@
 //! `operator.rs` holds the timely operator [`segment`]; `segmenter.rs` the
 //! [`Segmenter`] state, its `push` and the three parts of a re-clustering;
 //! `window.rs` the windows of event time and each window's clustering problem;
-//! `labels.rs` what turns a window's labels into steps (windows stitched together,
-//! stable cluster ids, [`merge_short_runs`], behaviour labels); `phases.rs` one
-//! cluster per phase of one behaviour, chosen alike by robots acting together.
+//! `labels.rs` what turns a window's labels into classes (windows stitched together,
+//! [`merge_short_runs`], behaviour labels); `phases.rs` one cluster per phase of one
+//! behaviour, chosen alike by robots acting together; `relabel.rs` steps from classes
+//! over the windows not settled, stable cluster ids, and settling.
 
 use jointplan_schemas::{Coherence, Event, ObjectKind, Percept, PoseRecord};
 use serde::{Deserialize, Serialize};
@@ -87,6 +91,7 @@ mod groups;
 mod labels;
 mod operator;
 mod phases;
+mod relabel;
 mod segmenter;
 mod window;
 
@@ -195,6 +200,12 @@ pub struct SegmentStats {
     pub windows_kept: u64,
     /// Kept windows reopened because an input arrived for them after all.
     pub windows_reopened: u64,
+    /// Robot ticks relabelled by the last re-clustering (its windows not settled).
+    pub last_relabelled: usize,
+    /// Windows settled: their steps final (see `relabel.rs`).
+    pub windows_settled: u64,
+    /// Times settled windows were unsettled because an input arrived for them after all.
+    pub windows_unsettled: u64,
 }
 
 fn input_time(i: &SegmentInput) -> (i64, u8, &str, &str, usize, bool) {

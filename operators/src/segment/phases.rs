@@ -10,7 +10,8 @@
 //! and their push would not be joint. So the choice is made per group of phases:
 //! phases of one behaviour that overlap in time and share a cluster are one group (the
 //! connected components of that relation), and each phase takes, among its own
-//! clusters, the one with the most time over its group (ties: the lower id).
+//! clusters, the one with the most time over its group (ties: the lower class; a
+//! class depends only on the data, so live and batch runs choose alike).
 
 use std::collections::BTreeMap;
 
@@ -106,7 +107,7 @@ pub(super) fn merge_phases(robots: &mut [Labelled]) {
     }
     for (p, phase) in phases.iter().enumerate() {
         let root = find(&mut parent, p);
-        // The most time over the group; on ties the lower id (the first met).
+        // The most time over the group; on ties the lower class.
         let mut best: Option<(i64, u32)> = None;
         for &c in phase.time.keys() {
             let t = totals[&(root, c)];

@@ -5,8 +5,6 @@ use std::time::Instant;
 
 use jointplan_schemas::Event;
 
-use super::labels::{behaviour_labels, merge_short_runs};
-use super::phases::{merge_phases, Labelled};
 use super::window::{ms_of, window_of, Frozen, LinkCache, Window, WindowProblem};
 use super::{AssignmentUpdate, SegKey, SegmentInput, SegmentParams, SegmentStats};
 use crate::spectral::{self, Clustering, SpectralParams};
@@ -24,6 +22,9 @@ pub(super) struct RobotTrack {
     pub(super) assigned: Vec<(i64, u32)>,
     /// The class of each tick of a kept window: a prefix of `ticks`.
     pub(super) classes: Vec<u32>,
+    /// The final class and behaviour of each tick of a settled window: a prefix of
+    /// `classes` (see `relabel.rs`).
+    pub(super) settled: Vec<(u32, u32)>,
 }
 
 /// A re-clustering in progress: the problems of the windows not kept, made by
@@ -130,13 +131,19 @@ pub struct Segmenter {
     pub(super) objects: BTreeMap<String, Vec<(i64, f64, f64)>>,
     pub(super) events: Vec<Event>,
     pub(super) link_cache: LinkCache,
-    last_segment: HashMap<String, SegKey>,
+    pub(super) last_segment: HashMap<String, SegKey>,
     pub(super) next_cluster: u32,
+    /// The ms of the first robot tick: windows are counted from it.
+    pub(super) origin_ms: Option<i64>,
     /// Windows whose clustering is kept, in time order.
     frozen: Vec<Frozen>,
     /// The next class a window's clustering allocates after the kept windows.
     next_class: u32,
-    stats: SegmentStats,
+    /// The number of settled windows (the first ones; see `relabel.rs`).
+    pub(super) settled: usize,
+    /// The cluster id of each class of a settled tick, and the window it was settled in.
+    pub(super) fixed: HashMap<u32, (u32, usize)>,
+    pub(super) stats: SegmentStats,
 }
 
 impl Segmenter {
@@ -150,8 +157,11 @@ impl Segmenter {
             link_cache: LinkCache::default(),
             last_segment: HashMap::new(),
             next_cluster: 0,
+            origin_ms: None,
             frozen: Vec::new(),
             next_class: 0,
+            settled: 0,
+            fixed: HashMap::new(),
             stats: SegmentStats::default(),
         }
     }
@@ -168,6 +178,14 @@ impl Segmenter {
 
     /// Consumes one input (in time order), pushing the per-tick assignment updates.
     pub fn push(&mut self, input: SegmentInput, out: &mut Vec<AssignmentUpdate>) {
+        // Any input may change the steps of the settled window before its own.
+        let t_ns = match &input {
+            SegmentInput::Pose(p) => p.t_ns,
+            SegmentInput::Object(o) => o.t_ns,
+            SegmentInput::Event(e) => e.t_ns,
+            SegmentInput::Coherence(c) => c.t_ns,
+        };
+        self.unsettle(t_ns);
         match &input {
             SegmentInput::Pose(p) => self.reopen(p.t_ns),
             SegmentInput::Object(o) => self.reopen(o.t_ns),
@@ -183,6 +201,8 @@ impl Segmenter {
                     return;
                 }
                 track.ticks.push((p.t_ns, p.x, p.y));
+                let ms = ms_of(p.t_ns);
+                self.origin_ms = Some(self.origin_ms.map_or(ms, |o| o.min(ms)));
                 track
                     .rows
                     .push(track.early.remove(&p.t_ns).unwrap_or_default());
@@ -201,10 +221,10 @@ impl Segmenter {
             }
             SegmentInput::Object(o) => {
                 if self.params.object_entities.contains(&o.kind) && o.in_view {
-                    self.objects
-                        .entry(o.object_id)
-                        .or_default()
-                        .push((o.t_ns, o.x, o.y));
+                    // Kept in time order, so a window finds its part by binary search.
+                    let track = self.objects.entry(o.object_id).or_default();
+                    let at = track.partition_point(|s| s.0 <= o.t_ns);
+                    track.insert(at, (o.t_ns, o.x, o.y));
                 }
             }
             SegmentInput::Event(e) => {
@@ -228,14 +248,6 @@ impl Segmenter {
         }
     }
 
-    /// Windows are counted from the first robot tick's ms.
-    fn origin_ms(&self) -> Option<i64> {
-        self.robots
-            .values()
-            .filter_map(|r| r.ticks.first().map(|t| ms_of(t.0)))
-            .min()
-    }
-
     /// Reopens the kept windows from the one holding `t_ns` on. Clustered inputs come
     /// in time order and windows are kept only once later inputs are promised, so this
     /// is a guard: it keeps the result that of the data, whatever the order.
@@ -244,7 +256,7 @@ impl Segmenter {
         else {
             return;
         };
-        let Some(t0) = self.origin_ms() else {
+        let Some(t0) = self.origin_ms else {
             return;
         };
         let i = window_of(t_ns, w as i64, t0);
@@ -325,6 +337,13 @@ impl Segmenter {
         // Classes of the ticks of windows not kept, per robot.
         let mut open: BTreeMap<String, Vec<u32>> = BTreeMap::new();
         let mut next_class = self.next_class;
+        // The start of every window: the kept ones, then those just clustered.
+        let starts: Vec<i64> = self
+            .frozen
+            .iter()
+            .map(|f| f.start_ns)
+            .chain(job.windows.iter().map(|p| p.window.start_ns))
+            .collect();
         for (problem, clusterings) in job.windows.into_iter().zip(&solved.clusterings) {
             self.stats.last_k = clusterings.iter().map(|c| c.k).sum();
             self.stats.last_samples = problem.samples();
@@ -352,109 +371,18 @@ impl Segmenter {
             }
         }
 
-        // Raw labels per robot tick: the class of its window's clustering.
-        let robot_names: Vec<String> = self.robots.keys().cloned().collect();
-        let mut raw: Vec<(String, Vec<u32>)> = Vec::new();
-        for name in robot_names {
-            let track = &self.robots[&name];
-            let mut labels = track.classes.clone();
-            if let Some(rest) = open.remove(&name) {
-                labels.extend(rest);
-            }
-            labels.resize(track.ticks.len(), u32::MAX);
-            raw.push((name, labels));
-        }
-
-        let stable = self.stable_ids(&raw);
-
-        // Clusters and behaviour per robot tick; one cluster per phase, chosen
-        // alike by the robots acting together (see `phases.rs`).
-        let mut names: Vec<String> = Vec::with_capacity(raw.len());
-        let mut labelled: Vec<Labelled> = Vec::with_capacity(raw.len());
-        for (robot, labels) in raw {
-            let Some(track) = self.robots.get(&robot) else {
-                continue;
-            };
-            let tick_s = median_tick_s(&track.ticks);
-            // At most the track's length: a longer window or run changes nothing.
-            let len = track.ticks.len().max(1);
-            let ticks = |s: f64| ((s / tick_s).round() as usize).clamp(1, len);
-            let min_run = ticks(self.params.min_step_s);
-            let mut clusters: Vec<u32> = labels
-                .iter()
-                .map(|l| stable.get(l).copied().unwrap_or(0))
-                .collect();
-            merge_short_runs(&mut clusters, min_run);
-            let behaviour = if self.params.refine_by_behaviour {
-                let mut b = behaviour_labels(track, ticks(self.params.behaviour_window_s));
-                merge_short_runs(&mut b, min_run);
-                b
-            } else {
-                vec![0; clusters.len()]
-            };
-            labelled.push(Labelled {
-                clusters,
-                behaviour,
-                min_phase: ticks(self.params.min_phase_s),
-                times: track.ticks.iter().map(|t| t.0).collect(),
-                tick_ns: (tick_s * 1e9).round() as i64,
-            });
-            names.push(robot);
-        }
-        if self.params.refine_by_behaviour {
-            merge_phases(&mut labelled);
-        }
-
-        // Segments per robot, and the differences against what was emitted.
-        for (
-            robot,
-            Labelled {
-                clusters,
-                behaviour,
-                ..
-            },
-        ) in names.into_iter().zip(labelled)
-        {
-            let Some(track) = self.robots.get_mut(&robot) else {
-                continue;
-            };
-            let mut start = 0usize;
-            let mut last_key = None;
-            for i in 0..track.ticks.len() {
-                if i > 0 && (clusters[i] != clusters[i - 1] || behaviour[i] != behaviour[i - 1]) {
-                    start = i;
-                }
-                let key = (track.ticks[start].0, clusters[i]);
-                let old = track.assigned[i];
-                if old != key {
-                    let at = (robot.clone(), track.ticks[i].0);
-                    out.push(((at.clone(), (robot.clone(), old.0, old.1)), -1));
-                    out.push(((at, (robot.clone(), key.0, key.1)), 1));
-                    self.stats.updates += 1;
-                    track.assigned[i] = key;
-                }
-                last_key = Some(key);
-            }
-            if let Some((start_ns, cluster)) = last_key {
-                self.last_segment
-                    .insert(robot.clone(), (robot, start_ns, cluster));
-            }
-        }
+        // Steps of the windows that can be settled, then of the ticks after them.
+        let kept = self.frozen.len();
+        self.settle_and_emit(
+            &starts,
+            |j| j < kept || horizon_ms.is_none(),
+            &open,
+            out,
+        );
         self.stats.reclusterings += 1;
         self.stats.recluster_wall_ns +=
             job.wall_ns + solved.wall_ns + started.elapsed().as_nanos() as u64;
     }
-}
-
-/// The median interval between a robot's ticks, s (0.5 s with fewer than two ticks).
-fn median_tick_s(ticks: &[(i64, f64, f64)]) -> f64 {
-    let mut gaps: Vec<i64> = ticks.windows(2).map(|w| w[1].0 - w[0].0).collect();
-    if gaps.is_empty() {
-        return 0.5;
-    }
-    let mid = gaps.len() / 2;
-    let (_, m, _) = gaps.select_nth_unstable(mid);
-    (*m as f64 * 1e-9).max(1e-3)
 }
 
 #[cfg(test)]
@@ -582,6 +510,39 @@ mod tests {
     }
 
     #[test]
+    fn settled_windows_give_the_batch_result_and_bound_the_relabel() {
+        // 15 windows of 40 s; the relabel of a re-clustering reads the windows not
+        // settled (the last kept one and the open one) and 30 s before them.
+        let inputs = meetings(600);
+        let p = params(Some(40_000));
+        let live = live(&inputs, p.clone(), 5_000);
+        let once = batch(&inputs, p);
+        assert_eq!(live.stats.windows_kept, 14);
+        assert_eq!(live.settled, 14, "at the end every window but the last");
+        assert_eq!(once.settled, 14, "a batch run settles them one by one");
+        assert_eq!(steps_of(&live), steps_of(&once));
+        // The last re-clustering: ticks from 30 s before window 14 to the end
+        // (600 s), 2 Hz, 2 robots.
+        assert_eq!(live.stats.last_relabelled, 2 * 2 * (600 - 14 * 40 + 30));
+        // ... which the live run held to at every re-clustering.
+        let mut seg = Segmenter::new(params(Some(40_000)));
+        let mut out = Vec::new();
+        let mut most = 0;
+        for (k, input) in inputs.iter().enumerate() {
+            seg.push(input.clone(), &mut out);
+            if k % 400 == 399 {
+                // Later inputs come at this ms or after it.
+                let horizon = input_time(input).0.div_euclid(1_000_000) - 1;
+                seg.recluster(Some(horizon), &mut out);
+                most = most.max(seg.stats.last_relabelled);
+            }
+        }
+        // At most the margin, the last kept window and the open one, whole.
+        assert!(most > 0);
+        assert!(most <= 2 * (2 * (30 + 2 * 40) + 1), "relabelled {most} ticks at once");
+    }
+
+    #[test]
     fn the_whole_history_is_one_window() {
         let inputs = meetings(150);
         let live = live(&inputs, params(None), 5_000);
@@ -633,8 +594,11 @@ mod tests {
             importance: 1.0,
         });
         let mut out = Vec::new();
+        assert!(seg.settled >= 1);
         seg.push(late.clone(), &mut out);
         assert_eq!(seg.stats.windows_reopened, 1);
+        assert_eq!(seg.stats.windows_unsettled, 1);
+        assert_eq!(seg.settled, 0, "window 0 holds the input");
         assert!(
             seg.frozen.is_empty(),
             "the first window and all after it reopen"

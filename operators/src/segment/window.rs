@@ -1,6 +1,5 @@
 //! Windows of event time, and the clustering problem of one window.
 
-use std::borrow::Cow;
 use std::collections::HashMap;
 
 use super::groups;
@@ -262,25 +261,12 @@ impl Segmenter {
         let mut sample_times: Vec<Vec<i64>> = Vec::new();
         let mut sample_offset = Vec::new();
         let mut robot_ticks: Vec<(&str, usize, &[Point])> = Vec::new();
-        // Robot ticks are in time order (`push` keeps them so); sightings may not be.
-        let objects: Vec<(&String, Cow<'_, [Point]>)> = self
-            .objects
-            .iter()
-            .map(|(n, o)| {
-                if o.windows(2).all(|w| w[0].0 <= w[1].0) {
-                    (n, Cow::Borrowed(o.as_slice()))
-                } else {
-                    let mut sorted = o.clone();
-                    sorted.sort_by_key(|s| s.0);
-                    (n, Cow::Owned(sorted))
-                }
-            })
-            .collect();
         for (name, track, is_robot) in self
             .robots
             .iter()
             .map(|(n, r)| (n, r.ticks.as_slice(), true))
-            .chain(objects.iter().map(|(n, o)| (*n, o.as_ref(), false)))
+            // Robot ticks and sightings are in time order (`push` keeps them so).
+            .chain(self.objects.iter().map(|(n, o)| (n, o.as_slice(), false)))
         {
             let (first, part) = window.slice(track, |s| s.0);
             let rs = resample(part, samples_for(part));

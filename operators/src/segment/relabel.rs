@@ -98,8 +98,7 @@ impl Segmenter {
         if self.settled == 0 {
             return;
         }
-        let (Some(w), Some(t0)) = (self.params.window_ms.filter(|&w| w > 0), self.origin_ms)
-        else {
+        let (Some(w), Some(t0)) = (self.params.window_ms.filter(|&w| w > 0), self.origin_ms) else {
             return;
         };
         let i = window_of(t_ns, w as i64, t0);
@@ -199,7 +198,10 @@ impl Segmenter {
             let Some(track) = self.robots.get(&labels.robot) else {
                 continue;
             };
-            let lo = track.ticks.partition_point(|t| t.0 < from_ns).max(labels.first);
+            let lo = track
+                .ticks
+                .partition_point(|t| t.0 < from_ns)
+                .max(labels.first);
             let hi = track
                 .ticks
                 .partition_point(|t| t.0 < until_ns)

@@ -373,12 +373,7 @@ impl Segmenter {
 
         // Steps of the windows that can be settled, then of the ticks after them.
         let kept = self.frozen.len();
-        self.settle_and_emit(
-            &starts,
-            |j| j < kept || horizon_ms.is_none(),
-            &open,
-            out,
-        );
+        self.settle_and_emit(&starts, |j| j < kept || horizon_ms.is_none(), &open, out);
         self.stats.reclusterings += 1;
         self.stats.recluster_wall_ns +=
             job.wall_ns + solved.wall_ns + started.elapsed().as_nanos() as u64;
@@ -539,7 +534,10 @@ mod tests {
         }
         // At most the margin, the last kept window and the open one, whole.
         assert!(most > 0);
-        assert!(most <= 2 * (2 * (30 + 2 * 40) + 1), "relabelled {most} ticks at once");
+        assert!(
+            most <= 2 * (2 * (30 + 2 * 40) + 1),
+            "relabelled {most} ticks at once"
+        );
     }
 
     #[test]

@@ -24,6 +24,7 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use jointplan_dataflows::Config;
 use jointplan_datasets::sim::{simulate, SimConfig};
+use jointplan_schemas::Observation;
 use zenoh::Wait;
 
 use super::keys::FleetKeys;
@@ -86,6 +87,10 @@ pub struct LiveLoad {
     pub speed: f64,
     /// Each robot's period between observations, ms of event time.
     pub tick_ms: u64,
+    /// Between two observations, a command-only observation (the command in force)
+    /// every this many ms of event time, as a teleoperated robot streams its motor
+    /// commands faster than its telemetry; `None`: telemetry only.
+    pub command_ms: Option<u64>,
 }
 
 impl Default for LiveLoad {
@@ -94,8 +99,37 @@ impl Default for LiveLoad {
         Self {
             speed: 1.0,
             tick_ms: 500,
+            command_ms: None,
         }
     }
+}
+
+/// `observations` with, after each one that carries a command, a command-only
+/// observation of the same robot every `every_ms` until the robot's next tick
+/// (`tick_ns` later), in time order.
+fn with_commands(observations: Vec<Observation>, tick_ns: i64, every_ms: u64) -> Vec<Observation> {
+    let every_ns = i64::try_from(every_ms)
+        .unwrap_or(i64::MAX)
+        .saturating_mul(1_000_000);
+    let mut out = Vec::with_capacity(observations.len() * 3);
+    for o in observations {
+        let Some(command) = o.command else {
+            out.push(o);
+            continue;
+        };
+        let mut t = o.t_ns.saturating_add(every_ns);
+        let (robot, next) = (o.robot.clone(), o.t_ns.saturating_add(tick_ns));
+        out.push(o);
+        while t < next {
+            let mut c = Observation::new(robot.clone(), t);
+            c.command = Some(command);
+            out.push(c);
+            t = t.saturating_add(every_ns);
+        }
+    }
+    // Stable: at one time the robots keep their order.
+    out.sort_by_key(|o| o.t_ns);
+    out
 }
 
 /// A field of `/proc/self/status` in kB (`VmRSS:`, `VmHWM:`), as MiB; `None` off
@@ -227,11 +261,14 @@ pub fn bench_live(
     }
     let t0 = sim.observations.first().map_or(0, |o| o.t_ns);
     let until = t0 + (seconds * 1e9) as i64;
-    let observations: Vec<_> = sim
+    let mut observations: Vec<_> = sim
         .observations
         .into_iter()
         .filter(|o| o.t_ns < until)
         .collect();
+    if let Some(every_ms) = load.command_ms.filter(|&c| c > 0 && c < load.tick_ms) {
+        observations = with_commands(observations, sim_config.tick_ns, every_ms);
+    }
     let fleet = format!("bench{robots}x{}", (cadence_s * 1000.0) as u64);
     let keys = FleetKeys::new(&fleet)?;
     let mut config = Config {
@@ -391,4 +428,48 @@ pub fn bench_live(
         late_p50_ms,
         rss_mib,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use jointplan_schemas::Command;
+
+    #[test]
+    fn commands_fill_the_time_between_a_robots_observations() {
+        let obs = |robot: &str, t_ms: i64, v: Option<f64>| {
+            let mut o = Observation::new(robot, t_ms * 1_000_000);
+            o.command = v.map(|v| Command { v, omega: 0.1 });
+            o
+        };
+        let played = with_commands(
+            vec![
+                obs("a", 0, Some(0.3)),
+                obs("b", 0, None),
+                obs("a", 300, Some(0.2)),
+                obs("b", 300, Some(0.0)),
+            ],
+            300_000_000,
+            100,
+        );
+        let seen: Vec<(&str, i64, Option<f64>)> = played
+            .iter()
+            .map(|o| (o.robot.as_str(), o.t_ns / 1_000_000, o.command.map(|c| c.v)))
+            .collect();
+        assert_eq!(
+            seen,
+            vec![
+                ("a", 0, Some(0.3)),
+                ("b", 0, None),
+                ("a", 100, Some(0.3)),
+                ("a", 200, Some(0.3)),
+                ("a", 300, Some(0.2)),
+                ("b", 300, Some(0.0)),
+                ("a", 400, Some(0.2)),
+                ("b", 400, Some(0.0)),
+                ("a", 500, Some(0.2)),
+                ("b", 500, Some(0.0)),
+            ]
+        );
+    }
 }

@@ -80,6 +80,11 @@ pub struct Args {
     /// Live: each robot's period between observations, ms of event time (333: 3 Hz).
     #[arg(long, value_name = "MS", default_value_t = 500)]
     pub live_tick_ms: u64,
+    /// Live: also stream each robot's motor command every this many ms between its
+    /// observations (100: 10 Hz commands beside the telemetry), as command-only
+    /// observations.
+    #[arg(long, value_name = "MS")]
+    pub live_command_ms: Option<u64>,
     /// Live: run each configuration again with this many viewers that connect and
     /// never read (half plan pages, half Foxglove clients), to see that they do not
     /// slow ingestion and are dropped.
@@ -111,9 +116,19 @@ fn bench_live(
         "--live-speed must be > 0"
     );
     anyhow::ensure!(load.tick_ms > 0, "--live-tick-ms must be > 0");
+    if let Some(c) = load.command_ms {
+        anyhow::ensure!(
+            c > 0 && c < load.tick_ms,
+            "--live-command-ms must be > 0 and below --live-tick-ms ({} ms)",
+            load.tick_ms
+        );
+    }
+    let commands = load
+        .command_ms
+        .map_or(String::new(), |c| format!(" and a command every {c} ms"));
     println!(
         "\n-- live: serve + publisher over loopback Zenoh, simulated fleets at {}x real time, \
-         an observation per robot every {} ms, {seconds} s of event time each",
+         an observation per robot every {} ms{commands}, {seconds} s of event time each",
         load.speed, load.tick_ms
     );
     println!(
@@ -420,6 +435,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             LiveLoad {
                 speed: args.live_speed,
                 tick_ms: args.live_tick_ms,
+                command_ms: args.live_command_ms,
             },
         );
     }

@@ -23,7 +23,8 @@ pub struct PlanState {
     robots: BTreeMap<String, RobotPlan>,
     /// Per cluster, the robots with steps in it, and how many.
     members: HashMap<u32, BTreeMap<String, usize>>,
-    dirty: BTreeSet<String>,
+    /// Per robot changed since the last revision, what changed.
+    dirty: BTreeMap<String, Dirty>,
     /// Per robot, its motion ticks in time order, for coupling, and a small id for it.
     motion: BTreeMap<String, (u32, Vec<Tick>)>,
     /// Coupling evidence already worked out, by robot pair and span.
@@ -38,6 +39,15 @@ pub struct PlanState {
 /// A robot silent for longer than this between two ticks has left and come back, ms:
 /// its steps end at its last tick before the silence (see [`PlanState::with_max_gap`]).
 pub const DEFAULT_MAX_GAP_MS: u64 = 5_000;
+
+/// What changed of a robot since the last revision.
+#[derive(Debug)]
+enum Dirty {
+    /// These segments' ticks or counts.
+    Segs(BTreeSet<(i64, u32)>),
+    /// Its gaps, which cut every segment: all of it.
+    All,
+}
 
 /// One segment's member ticks (with their multiplicities) and confidence counts.
 #[derive(Debug, Default)]
@@ -67,6 +77,8 @@ pub(super) struct SegSummary {
 #[derive(Debug, Default)]
 struct RobotPlan {
     segs: Vec<SegSummary>,
+    /// The summaries of each segment, as they are in `segs`.
+    by_seg: BTreeMap<(i64, u32), Vec<SegSummary>>,
     steps: Vec<PlanStep>,
     first_seg: Vec<usize>,
 }
@@ -92,7 +104,7 @@ impl PlanState {
             segments: BTreeMap::new(),
             robots: BTreeMap::new(),
             members: HashMap::new(),
-            dirty: BTreeSet::new(),
+            dirty: BTreeMap::new(),
             motion: BTreeMap::new(),
             evidence: RefCell::new(EvidenceCache::default()),
             gaps: BTreeMap::new(),
@@ -117,16 +129,20 @@ impl PlanState {
             let i = track.partition_point(|k| k.t_ns < t);
             let before = i.checked_sub(1).map(|j| track[j].t_ns);
             let after = track.get(i + 1).map(|k| k.t_ns);
-            let gaps = self.gaps.entry(robot).or_default();
+            let gaps = self.gaps.entry(robot.clone()).or_default();
+            let mut changed = false;
             if let (Some(a), Some(b)) = (before, after) {
-                gaps.remove(&(a, b));
+                changed |= gaps.remove(&(a, b));
             }
             for (a, b) in [(before, Some(t)), (Some(t), after)] {
                 if let (Some(a), Some(b)) = (a, b) {
                     if b - a > self.max_gap_ns {
-                        gaps.insert((a, b));
+                        changed |= gaps.insert((a, b));
                     }
                 }
+            }
+            if changed {
+                self.dirty.insert(robot, Dirty::All);
             }
         }
     }
@@ -158,9 +174,13 @@ impl PlanState {
             .max_by(|a, b| a.overlap_ns.cmp(&b.overlap_ns).then(b.cmp(a)))
     }
 
-    fn touch(&mut self, robot: &str) {
-        if !self.dirty.contains(robot) {
-            self.dirty.insert(robot.to_string());
+    fn touch(&mut self, seg: &SegKey) {
+        if !self.dirty.contains_key(&seg.0) {
+            self.dirty
+                .insert(seg.0.clone(), Dirty::Segs(BTreeSet::new()));
+        }
+        if let Some(Dirty::Segs(keys)) = self.dirty.get_mut(&seg.0) {
+            keys.insert((seg.1, seg.2));
         }
     }
 
@@ -189,7 +209,7 @@ impl PlanState {
 
     /// Applies an assignment update.
     pub fn assign(&mut self, tick: (String, i64), seg: SegKey, diff: isize) {
-        self.touch(&seg.0);
+        self.touch(&seg);
         let ticks = &mut self.seg_mut(&seg).ticks;
         let e = ticks.entry(tick.1).or_default();
         *e += diff;
@@ -201,49 +221,111 @@ impl PlanState {
 
     /// Applies a confidence update: `count` of `(seg, h)` with difference `diff`.
     pub fn count(&mut self, key: (SegKey, Hypothesis), count: isize, diff: isize) {
-        self.touch(&key.0 .0);
+        self.touch(&key.0);
         self.seg_mut(&key.0).counts[key.1.index()] += (count * diff) as i64;
         self.drop_if_empty(&key.0);
     }
 
-    /// One robot's segments in the order steps are built from them.
-    fn robot_segs(&self, robot: &str) -> Vec<SegSummary> {
-        let Some(segs) = self.segments.get(robot) else {
-            return Vec::new();
-        };
-        let no_gaps = BTreeSet::new();
-        let gaps = self.gaps.get(robot).unwrap_or(&no_gaps);
-        let mut out: Vec<SegSummary> = Vec::with_capacity(segs.len());
-        for (&(start, cluster), seg) in segs {
-            let (Some((&first, _)), Some((&last, _))) =
-                (seg.ticks.first_key_value(), seg.ticks.last_key_value())
-            else {
-                continue;
-            };
-            let summary = |first, last| SegSummary {
-                first,
-                last,
-                start,
-                cluster,
-                counts: seg.counts,
-            };
-            // One summary per run of the segment's ticks between its robot's gaps.
-            let mut run_first = first;
-            for &(a, b) in gaps.range((first, i64::MIN)..) {
-                if b > last {
-                    break;
-                }
-                let before = seg.ticks.range(run_first..=a).next_back();
-                let after = seg.ticks.range(b..).next();
-                if let (Some((&before, _)), Some((&after, _))) = (before, after) {
-                    out.push(summary(run_first, before));
-                    run_first = after;
-                }
-            }
-            out.push(summary(run_first, last));
+    /// One robot's segments in the order steps are built from them, and each
+    /// segment's part of them.
+    #[allow(clippy::type_complexity)]
+    fn robot_segs(&self, robot: &str) -> (Vec<SegSummary>, BTreeMap<(i64, u32), Vec<SegSummary>>) {
+        let mut out: Vec<SegSummary> = Vec::new();
+        let mut by_seg = BTreeMap::new();
+        for &key in self.segments.get(robot).into_iter().flat_map(|s| s.keys()) {
+            let summaries = self.seg_summaries(robot, key);
+            out.extend(summaries.iter().cloned());
+            by_seg.insert(key, summaries);
         }
         out.sort_unstable();
+        (out, by_seg)
+    }
+
+    /// The summaries of one segment of `robot`: one per run of its ticks between the
+    /// robot's gaps, in time order (none if the segment has no ticks).
+    fn seg_summaries(&self, robot: &str, (start, cluster): (i64, u32)) -> Vec<SegSummary> {
+        let Some(seg) = self
+            .segments
+            .get(robot)
+            .and_then(|s| s.get(&(start, cluster)))
+        else {
+            return Vec::new();
+        };
+        let (Some((&first, _)), Some((&last, _))) =
+            (seg.ticks.first_key_value(), seg.ticks.last_key_value())
+        else {
+            return Vec::new();
+        };
+        let summary = |first, last| SegSummary {
+            first,
+            last,
+            start,
+            cluster,
+            counts: seg.counts,
+        };
+        let mut out = Vec::new();
+        let no_gaps = BTreeSet::new();
+        let gaps = self.gaps.get(robot).unwrap_or(&no_gaps);
+        let mut run_first = first;
+        for &(a, b) in gaps.range((first, i64::MIN)..) {
+            if b > last {
+                break;
+            }
+            let before = seg.ticks.range(run_first..=a).next_back();
+            let after = seg.ticks.range(b..).next();
+            if let (Some((&before, _)), Some((&after, _))) = (before, after) {
+                out.push(summary(run_first, before));
+                run_first = after;
+            }
+        }
+        out.push(summary(run_first, last));
         out
+    }
+
+    /// Brings `robot`'s segment summaries up to date after `dirty`; returns the first
+    /// index from which they may differ from before (`None`: unchanged).
+    fn update_segs(&mut self, robot: &str, dirty: Dirty) -> Option<usize> {
+        let keys = match dirty {
+            Dirty::All => {
+                let (segs, by_seg) = self.robot_segs(robot);
+                let rp = self.robots.entry(robot.to_string()).or_default();
+                let d = first_difference(&rp.segs, &segs);
+                rp.segs = segs;
+                rp.by_seg = by_seg;
+                return d;
+            }
+            Dirty::Segs(keys) => keys,
+        };
+        let fresh: Vec<((i64, u32), Vec<SegSummary>)> = keys
+            .into_iter()
+            .map(|k| (k, self.seg_summaries(robot, k)))
+            .collect();
+        let rp = self.robots.entry(robot.to_string()).or_default();
+        // Edits at or after `d` only: the summaries before it are as they were.
+        let mut d: Option<usize> = None;
+        for (key, new) in fresh {
+            let old = rp.by_seg.get(&key).map_or(&[][..], Vec::as_slice);
+            if old == new.as_slice() {
+                continue;
+            }
+            for s in old {
+                if let Ok(i) = rp.segs.binary_search(s) {
+                    rp.segs.remove(i);
+                    d = Some(d.map_or(i, |d| d.min(i)));
+                }
+            }
+            for s in &new {
+                let i = rp.segs.binary_search(s).unwrap_or_else(|i| i);
+                rp.segs.insert(i, s.clone());
+                d = Some(d.map_or(i, |d| d.min(i)));
+            }
+            if new.is_empty() {
+                rp.by_seg.remove(&key);
+            } else {
+                rp.by_seg.insert(key, new);
+            }
+        }
+        d
     }
 
     /// The changes to the plan since the last call: `(retracted, added)` steps.
@@ -251,20 +333,18 @@ impl PlanState {
         self.evidence.get_mut().next_generation();
         // Per robot, the steps from the first changed segment on: old and new.
         let mut tails: Vec<(String, usize, Vec<PlanStep>)> = Vec::new();
-        for robot in std::mem::take(&mut self.dirty) {
-            let segs = self.robot_segs(&robot);
-            let rp = self.robots.entry(robot.clone()).or_default();
-            let Some(d) = first_difference(&rp.segs, &segs) else {
+        for (robot, dirty) in std::mem::take(&mut self.dirty) {
+            let Some(d) = self.update_segs(&robot, dirty) else {
                 continue;
             };
+            let rp = self.robots.entry(robot.clone()).or_default();
             // The step holding segment d - 1 ends where segment d starts.
             let s = rp.first_seg.partition_point(|&f| f < d).saturating_sub(1);
             let i0 = rp.first_seg.get(s).copied().unwrap_or(0);
             let old_tail = rp.steps.split_off(s);
             rp.first_seg.truncate(s);
             let gap = self.max_gap_ns;
-            build_steps(&robot, &segs, i0, gap, &mut rp.steps, &mut rp.first_seg);
-            rp.segs = segs;
+            build_steps(&robot, &rp.segs, i0, gap, &mut rp.steps, &mut rp.first_seg);
             for step in &old_tail {
                 if let Some(robots) = self.members.get_mut(&step.cluster) {
                     if let Some(n) = robots.get_mut(&robot) {

@@ -226,21 +226,6 @@ impl PlanState {
         self.drop_if_empty(&key.0);
     }
 
-    /// One robot's segments in the order steps are built from them, and each
-    /// segment's part of them.
-    #[allow(clippy::type_complexity)]
-    fn robot_segs(&self, robot: &str) -> (Vec<SegSummary>, BTreeMap<(i64, u32), Vec<SegSummary>>) {
-        let mut out: Vec<SegSummary> = Vec::new();
-        let mut by_seg = BTreeMap::new();
-        for &key in self.segments.get(robot).into_iter().flat_map(|s| s.keys()) {
-            let summaries = self.seg_summaries(robot, key);
-            out.extend(summaries.iter().cloned());
-            by_seg.insert(key, summaries);
-        }
-        out.sort_unstable();
-        (out, by_seg)
-    }
-
     /// The summaries of one segment of `robot`: one per run of its ticks between the
     /// robot's gaps, in time order (none if the segment has no ticks).
     fn seg_summaries(&self, robot: &str, (start, cluster): (i64, u32)) -> Vec<SegSummary> {
@@ -287,7 +272,17 @@ impl PlanState {
     fn update_segs(&mut self, robot: &str, dirty: Dirty) -> Option<usize> {
         let keys = match dirty {
             Dirty::All => {
-                let (segs, by_seg) = self.robot_segs(robot);
+                let by_seg: BTreeMap<(i64, u32), Vec<SegSummary>> = self
+                    .segments
+                    .get(robot)
+                    .into_iter()
+                    .flat_map(|s| s.keys())
+                    .map(|&k| (k, self.seg_summaries(robot, k)))
+                    .filter(|(_, summaries)| !summaries.is_empty())
+                    .collect();
+                // In the order steps are built from them.
+                let mut segs: Vec<SegSummary> = by_seg.values().flatten().cloned().collect();
+                segs.sort_unstable();
                 let rp = self.robots.entry(robot.to_string()).or_default();
                 let d = first_difference(&rp.segs, &segs);
                 rp.segs = segs;

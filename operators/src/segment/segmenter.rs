@@ -6,7 +6,7 @@ use std::time::Instant;
 use jointplan_schemas::Event;
 
 use super::window::{ms_of, window_of, Frozen, LinkCache, Window, WindowProblem};
-use super::{AssignmentUpdate, SegKey, SegmentInput, SegmentParams, SegmentStats};
+use super::{input_time, AssignmentUpdate, SegKey, SegmentInput, SegmentParams, SegmentStats};
 use crate::spectral::{self, Clustering, SpectralParams};
 
 /// One robot's ticks, their coherences and their assignments.
@@ -178,21 +178,13 @@ impl Segmenter {
 
     /// Consumes one input (in time order), pushing the per-tick assignment updates.
     pub fn push(&mut self, input: SegmentInput, out: &mut Vec<AssignmentUpdate>) {
-        // Any input may change the steps of the settled window before its own.
-        let t_ns = match &input {
-            SegmentInput::Pose(p) => p.t_ns,
-            SegmentInput::Object(o) => o.t_ns,
-            SegmentInput::Event(e) => e.t_ns,
-            SegmentInput::Coherence(c) => c.t_ns,
-        };
+        let t_ns = input_time(&input).0;
+        // Any input may change the steps of the settled window before its own; any but
+        // a first judgement may change a kept window's clustering (a revised one may
+        // fall in a kept window).
         self.unsettle(t_ns);
-        match &input {
-            SegmentInput::Pose(p) => self.reopen(p.t_ns),
-            SegmentInput::Object(o) => self.reopen(o.t_ns),
-            SegmentInput::Event(e) => self.reopen(e.t_ns),
-            // A revised judgement may fall in a kept window.
-            SegmentInput::Coherence(c) if c.revised => self.reopen(c.t_ns),
-            SegmentInput::Coherence(_) => {}
+        if !matches!(&input, SegmentInput::Coherence(c) if !c.revised) {
+            self.reopen(t_ns);
         }
         match input {
             SegmentInput::Pose(p) => {

@@ -112,7 +112,7 @@ pub fn segment<'scope>(
                                 continue;
                             }
                             dirty = false;
-                            if let Some(job) = seg.begin_recluster(i64::try_from(b).ok()) {
+                            if let Some(mut job) = seg.begin_recluster(i64::try_from(b).ok()) {
                                 let activator = activator.clone();
                                 let (send, result) = std::sync::mpsc::sync_channel(1);
                                 let thread = std::thread::Builder::new()

@@ -48,15 +48,14 @@ pub struct Solved {
 }
 
 impl Reclustering {
-    /// The number of group problems, over all windows.
-    pub fn problems(&self) -> usize {
-        self.windows.iter().map(|w| w.groups.len()).sum()
-    }
-
     /// Clusters every interaction group of every window, on up to `threads` threads
-    /// (each group on one thread; the result does not depend on the number).
-    pub fn solve_on(&self, threads: usize) -> Solved {
+    /// (each group on one thread; the result does not depend on the number). The
+    /// windows are split into their interaction groups first.
+    pub fn solve_on(&mut self, threads: usize) -> Solved {
         let started = Instant::now();
+        for w in &mut self.windows {
+            w.split();
+        }
         let jobs: Vec<(usize, usize)> = self
             .windows
             .iter()
@@ -118,7 +117,7 @@ impl Reclustering {
     }
 
     /// Clusters every interaction group of every window on this thread.
-    pub fn solve(&self) -> Solved {
+    pub fn solve(&mut self) -> Solved {
         self.solve_on(1)
     }
 }
@@ -272,7 +271,7 @@ impl Segmenter {
     /// has an event time after this many ms, so windows that end before it are
     /// complete and their clustering is kept. `None` keeps nothing (the input's end).
     pub fn recluster(&mut self, horizon_ms: Option<i64>, out: &mut Vec<AssignmentUpdate>) {
-        if let Some(job) = self.begin_recluster(horizon_ms) {
+        if let Some(mut job) = self.begin_recluster(horizon_ms) {
             let solved = job.solve();
             self.finish_recluster(job, solved, out);
         }

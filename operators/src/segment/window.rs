@@ -85,11 +85,28 @@ pub(super) struct Frozen {
 pub(super) type WindowLabels = Vec<(String, usize, Vec<u32>)>;
 
 /// One window's clustering problems, one per interaction group (made by the
-/// segmenter, solved anywhere).
+/// segmenter, solved anywhere). The segmenter leaves the window whole; finding its
+/// interaction groups and splitting it into them ([`WindowProblem::split`]) is left to
+/// whoever solves it, so it runs off the dataflow's worker.
 #[derive(Debug)]
 pub(super) struct WindowProblem {
     pub(super) window: Window,
     pub(super) groups: Vec<GroupProblem>,
+    whole: Option<Whole>,
+}
+
+/// A window's problem before it is split into interaction groups.
+#[derive(Debug)]
+struct Whole {
+    problem: GroupProblem,
+    /// The entity of each of `problem.robots`.
+    robot_entity: Vec<u32>,
+    /// The number of entities.
+    entities: usize,
+    /// `SegmentParams::interaction_radius_m`.
+    radius: Option<f64>,
+    /// "At the same time": within the samples' spacing, in seconds.
+    dt: f64,
 }
 
 /// The clustering problem of one interaction group of one window: its entities'
@@ -117,6 +134,32 @@ struct RobotSamples {
 }
 
 impl WindowProblem {
+    /// Finds the window's interaction groups and splits it into one problem per group
+    /// (once; later calls do nothing).
+    pub(super) fn split(&mut self) {
+        let Some(whole) = self.whole.take() else {
+            return;
+        };
+        let Whole {
+            problem,
+            robot_entity,
+            entities,
+            radius,
+            dt,
+        } = whole;
+        let group = match radius {
+            Some(radius) => groups::groups(entities, &problem.samples, &problem.links, radius, dt),
+            None => vec![0; entities],
+        };
+        self.groups = split_groups(
+            &group,
+            problem.samples,
+            problem.links,
+            problem.robots,
+            &robot_entity,
+        );
+    }
+
     /// Each robot tick takes the label of its entity's nearest sample in its group's
     /// clustering (one per group, in order); the labels of each group follow those of
     /// the groups before it, so groups never share a label.
@@ -325,18 +368,12 @@ impl Segmenter {
         );
         cache.events_linked = events_to;
         let links = cache.links.clone();
-        let group = match self.params.interaction_radius_m {
-            Some(radius) => {
-                // "At the same time": within the samples' spacing.
-                let dt = sample_times
-                    .iter()
-                    .filter(|t| t.len() >= 2)
-                    .map(|t| (t[t.len() - 1] - t[0]) as f64 * 1e-9 / (t.len() - 1) as f64)
-                    .fold(0.0, f64::max);
-                groups::groups(entity_names.len(), &samples, &links, radius, dt.max(1e-3))
-            }
-            None => vec![0; entity_names.len()],
-        };
+        // "At the same time": within the samples' spacing.
+        let dt = sample_times
+            .iter()
+            .filter(|t| t.len() >= 2)
+            .map(|t| (t[t.len() - 1] - t[0]) as f64 * 1e-9 / (t.len() - 1) as f64)
+            .fold(0.0, f64::max);
         let robot_entity: Vec<u32> = robot_ticks
             .iter()
             .map(|(n, _, _)| entity_index[n])
@@ -356,7 +393,18 @@ impl Segmenter {
             .collect();
         WindowProblem {
             window: *window,
-            groups: split_groups(&group, samples, links, robots, &robot_entity),
+            groups: Vec::new(),
+            whole: Some(Whole {
+                problem: GroupProblem {
+                    samples,
+                    links,
+                    robots,
+                },
+                robot_entity,
+                entities: entity_names.len(),
+                radius: self.params.interaction_radius_m,
+                dt: dt.max(1e-3),
+            }),
         }
     }
 }

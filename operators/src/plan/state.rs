@@ -16,24 +16,41 @@ use crate::segment::SegKey;
 /// depend on earlier segments alone), and finds joint partners again only for steps
 /// that overlap a changed step in its cluster: the partners of a step depend on the
 /// steps of its own cluster that overlap it alone.
+///
+/// Robots are numbered as they are first seen; every per-tick structure is indexed by
+/// that number, so an update looks its robot's name up once. What the output's order
+/// depends on (revisions, partner lists, the plan) follows the names' order.
 #[derive(Debug)]
 pub struct PlanState {
-    /// Per robot, its segments by `(start_ns, cluster)`.
-    segments: BTreeMap<String, BTreeMap<(i64, u32), SegState>>,
-    robots: BTreeMap<String, RobotPlan>,
+    /// The id of each robot name.
+    ids: HashMap<String, u32>,
+    /// Per robot id: its name and state.
+    robots: Vec<RobotState>,
+    /// Robot ids in the order of their names, and each id's place in it.
+    by_name: Vec<u32>,
+    rank: Vec<u32>,
     /// Per cluster, the robots with steps in it, and how many.
-    members: HashMap<u32, BTreeMap<String, usize>>,
+    members: HashMap<u32, BTreeMap<u32, usize>>,
     /// Per robot changed since the last revision, what changed.
-    dirty: BTreeMap<String, Dirty>,
-    /// Per robot, its motion ticks in time order, for coupling, and a small id for it.
-    motion: BTreeMap<String, (u32, Vec<Tick>)>,
+    dirty: HashMap<u32, Dirty>,
     /// Coupling evidence already worked out, by robot pair and span.
     evidence: RefCell<EvidenceCache>,
-    /// Per robot, the gaps in its ticks longer than `max_gap_ns`: `(last tick before,
-    /// first tick after)`.
-    gaps: BTreeMap<String, BTreeSet<(i64, i64)>>,
     coupling: CouplingParams,
     max_gap_ns: i64,
+}
+
+/// One robot's part of the plan's state.
+#[derive(Debug, Default)]
+struct RobotState {
+    name: String,
+    /// Its segments by `(start_ns, cluster)`.
+    segments: BTreeMap<(i64, u32), SegState>,
+    /// Its motion ticks in time order, for coupling.
+    motion: Vec<Tick>,
+    /// The gaps in its ticks longer than `max_gap_ns`: `(last tick before, first tick
+    /// after)`.
+    gaps: BTreeSet<(i64, i64)>,
+    plan: RobotPlan,
 }
 
 /// A robot silent for longer than this between two ticks has left and come back, ms:
@@ -101,62 +118,80 @@ impl PlanState {
     /// a silence, and the next begins at its first tick after it.
     pub fn with_max_gap(coupling: CouplingParams, max_gap_ms: u64) -> Self {
         Self {
-            segments: BTreeMap::new(),
-            robots: BTreeMap::new(),
+            ids: HashMap::new(),
+            robots: Vec::new(),
+            by_name: Vec::new(),
+            rank: Vec::new(),
             members: HashMap::new(),
-            dirty: BTreeMap::new(),
-            motion: BTreeMap::new(),
+            dirty: HashMap::new(),
             evidence: RefCell::new(EvidenceCache::default()),
-            gaps: BTreeMap::new(),
             coupling,
             max_gap_ns: i64::try_from(max_gap_ms.saturating_mul(1_000_000)).unwrap_or(i64::MAX),
         }
     }
 
+    /// The id of robot `name`, numbered now if it is new.
+    fn id(&mut self, name: &str) -> u32 {
+        if let Some(&id) = self.ids.get(name) {
+            return id;
+        }
+        let id = u32::try_from(self.robots.len()).unwrap_or(u32::MAX);
+        self.ids.insert(name.to_string(), id);
+        self.robots.push(RobotState {
+            name: name.to_string(),
+            ..RobotState::default()
+        });
+        let at = self
+            .by_name
+            .partition_point(|&r| self.robots[r as usize].name.as_str() < name);
+        self.by_name.insert(at, id);
+        self.rank.resize(self.robots.len(), 0);
+        for (i, &r) in self.by_name.iter().enumerate().skip(at) {
+            self.rank[r as usize] = i as u32;
+        }
+        id
+    }
+
     /// Records one robot tick's motion. Motion is evidence for the steps overlapping
     /// its time; it arrives with the tick's assignment, which marks the robot changed.
     pub fn moved(&mut self, m: Motion) {
-        if !self.motion.contains_key(&m.robot) {
-            let id = u32::try_from(self.motion.len()).unwrap_or(u32::MAX);
-            self.motion.insert(m.robot.clone(), (id, Vec::new()));
-        }
-        let robot = m.robot.clone();
+        let id = self.id(&m.robot);
         let t = m.t_ns;
-        if let Some((_, track)) = self.motion.get_mut(&robot) {
-            coupling::insert(track, Tick::from(m));
-            self.evidence.get_mut().tick_at(t);
-            // The gap the tick fell into, if any, is now two (or none).
-            let i = track.partition_point(|k| k.t_ns < t);
-            let before = i.checked_sub(1).map(|j| track[j].t_ns);
-            let after = track.get(i + 1).map(|k| k.t_ns);
-            let gaps = self.gaps.entry(robot.clone()).or_default();
-            let mut changed = false;
-            if let (Some(a), Some(b)) = (before, after) {
-                changed |= gaps.remove(&(a, b));
-            }
-            for (a, b) in [(before, Some(t)), (Some(t), after)] {
-                if let (Some(a), Some(b)) = (a, b) {
-                    if b - a > self.max_gap_ns {
-                        changed |= gaps.insert((a, b));
-                    }
+        let robot = &mut self.robots[id as usize];
+        let track = &mut robot.motion;
+        coupling::insert(track, Tick::from(m));
+        self.evidence.get_mut().tick_at(t);
+        // The gap the tick fell into, if any, is now two (or none).
+        let i = track.partition_point(|k| k.t_ns < t);
+        let before = i.checked_sub(1).map(|j| track[j].t_ns);
+        let after = track.get(i + 1).map(|k| k.t_ns);
+        let gaps = &mut robot.gaps;
+        let mut changed = false;
+        if let (Some(a), Some(b)) = (before, after) {
+            changed |= gaps.remove(&(a, b));
+        }
+        for (a, b) in [(before, Some(t)), (Some(t), after)] {
+            if let (Some(a), Some(b)) = (a, b) {
+                if b - a > self.max_gap_ns {
+                    changed |= gaps.insert((a, b));
                 }
             }
-            if changed {
-                self.dirty.insert(robot, Dirty::All);
-            }
+        }
+        if changed {
+            self.dirty.insert(id, Dirty::All);
         }
     }
 
-    /// The evidence that `step` is joint with robot `other`'s steps, if it is: of the
-    /// coupled steps of `other` in its cluster that overlap it (with its action, when
-    /// the parameters ask for that), the longest overlap.
-    fn partner(&self, step: &PlanStep, other: &str, steps: &[PlanStep]) -> Option<JointEvidence> {
-        let (Some((me, mine)), Some((them, theirs))) =
-            (self.motion.get(&step.robot), self.motion.get(other))
-        else {
+    /// The evidence that `step` (of robot `me`) is joint with robot `other`'s steps, if
+    /// it is: of the coupled steps of `other` in its cluster that overlap it (with its
+    /// action, when the parameters ask for that), the longest overlap.
+    fn partner(&self, me: u32, step: &PlanStep, other: u32) -> Option<JointEvidence> {
+        let (mine, theirs) = (&self.robots[me as usize], &self.robots[other as usize]);
+        if mine.motion.is_empty() || theirs.motion.is_empty() {
             // A robot with no motion is coupled to nobody.
             return None;
-        };
+        }
+        let steps = &theirs.plan.steps;
         let mut cache = self.evidence.borrow_mut();
         overlapping(steps, step)
             .map(|i| &steps[i])
@@ -164,76 +199,70 @@ impl PlanState {
             .filter_map(|s| {
                 let span = (step.start_ns.max(s.start_ns), step.end_ns.min(s.end_ns));
                 cache.evidence(
-                    (&step.robot, *me, mine),
-                    (other, *them, theirs),
+                    (&mine.name, me, &mine.motion),
+                    (&theirs.name, other, &theirs.motion),
                     span,
-                    other,
+                    &theirs.name,
                     &self.coupling,
                 )
             })
             .max_by(|a, b| a.overlap_ns.cmp(&b.overlap_ns).then(b.cmp(a)))
     }
 
-    fn touch(&mut self, seg: &SegKey) {
-        if !self.dirty.contains_key(&seg.0) {
-            self.dirty
-                .insert(seg.0.clone(), Dirty::Segs(BTreeSet::new()));
-        }
-        if let Some(Dirty::Segs(keys)) = self.dirty.get_mut(&seg.0) {
+    /// The robot of `seg`, marked changed in that segment.
+    fn touch(&mut self, seg: &SegKey) -> u32 {
+        let id = self.id(&seg.0);
+        if let Dirty::Segs(keys) = self
+            .dirty
+            .entry(id)
+            .or_insert_with(|| Dirty::Segs(BTreeSet::new()))
+        {
             keys.insert((seg.1, seg.2));
         }
+        id
     }
 
-    /// The state of segment `seg`, created if new.
-    fn seg_mut(&mut self, seg: &SegKey) -> &mut SegState {
-        if !self.segments.contains_key(&seg.0) {
-            self.segments.insert(seg.0.clone(), BTreeMap::new());
-        }
-        let Some(segs) = self.segments.get_mut(&seg.0) else {
-            unreachable!("inserted above")
-        };
-        segs.entry((seg.1, seg.2)).or_default()
-    }
-
-    /// Drops segment `seg` once it has neither members nor counts.
-    fn drop_if_empty(&mut self, seg: &SegKey) {
-        if let Some(segs) = self.segments.get_mut(&seg.0) {
-            if segs.get(&(seg.1, seg.2)).is_some_and(SegState::is_empty) {
-                segs.remove(&(seg.1, seg.2));
-            }
-            if segs.is_empty() {
-                self.segments.remove(&seg.0);
-            }
+    /// Drops segment `key` of robot `id` once it has neither members nor counts.
+    fn drop_if_empty(&mut self, id: u32, key: (i64, u32)) {
+        let segs = &mut self.robots[id as usize].segments;
+        if segs.get(&key).is_some_and(SegState::is_empty) {
+            segs.remove(&key);
         }
     }
 
     /// Applies an assignment update.
     pub fn assign(&mut self, tick: (String, i64), seg: SegKey, diff: isize) {
-        self.touch(&seg);
-        let ticks = &mut self.seg_mut(&seg).ticks;
+        let id = self.touch(&seg);
+        let key = (seg.1, seg.2);
+        let ticks = &mut self.robots[id as usize]
+            .segments
+            .entry(key)
+            .or_default()
+            .ticks;
         let e = ticks.entry(tick.1).or_default();
         *e += diff;
         if *e == 0 {
             ticks.remove(&tick.1);
         }
-        self.drop_if_empty(&seg);
+        self.drop_if_empty(id, key);
     }
 
     /// Applies a confidence update: `count` of `(seg, h)` with difference `diff`.
     pub fn count(&mut self, key: (SegKey, Hypothesis), count: isize, diff: isize) {
-        self.touch(&key.0);
-        self.seg_mut(&key.0).counts[key.1.index()] += (count * diff) as i64;
-        self.drop_if_empty(&key.0);
+        let id = self.touch(&key.0);
+        let seg = (key.0 .1, key.0 .2);
+        self.robots[id as usize]
+            .segments
+            .entry(seg)
+            .or_default()
+            .counts[key.1.index()] += (count * diff) as i64;
+        self.drop_if_empty(id, seg);
     }
 
     /// The summaries of one segment of `robot`: one per run of its ticks between the
     /// robot's gaps, in time order (none if the segment has no ticks).
-    fn seg_summaries(&self, robot: &str, (start, cluster): (i64, u32)) -> Vec<SegSummary> {
-        let Some(seg) = self
-            .segments
-            .get(robot)
-            .and_then(|s| s.get(&(start, cluster)))
-        else {
+    fn seg_summaries(robot: &RobotState, (start, cluster): (i64, u32)) -> Vec<SegSummary> {
+        let Some(seg) = robot.segments.get(&(start, cluster)) else {
             return Vec::new();
         };
         let (Some((&first, _)), Some((&last, _))) =
@@ -249,10 +278,8 @@ impl PlanState {
             counts: seg.counts,
         };
         let mut out = Vec::new();
-        let no_gaps = BTreeSet::new();
-        let gaps = self.gaps.get(robot).unwrap_or(&no_gaps);
         let mut run_first = first;
-        for &(a, b) in gaps.range((first, i64::MIN)..) {
+        for &(a, b) in robot.gaps.range((first, i64::MIN)..) {
             if b > last {
                 break;
             }
@@ -269,21 +296,19 @@ impl PlanState {
 
     /// Brings `robot`'s segment summaries up to date after `dirty`; returns the first
     /// index from which they may differ from before (`None`: unchanged).
-    fn update_segs(&mut self, robot: &str, dirty: Dirty) -> Option<usize> {
+    fn update_segs(robot: &mut RobotState, dirty: Dirty) -> Option<usize> {
         let keys = match dirty {
             Dirty::All => {
-                let by_seg: BTreeMap<(i64, u32), Vec<SegSummary>> = self
+                let by_seg: BTreeMap<(i64, u32), Vec<SegSummary>> = robot
                     .segments
-                    .get(robot)
-                    .into_iter()
-                    .flat_map(|s| s.keys())
-                    .map(|&k| (k, self.seg_summaries(robot, k)))
+                    .keys()
+                    .map(|&k| (k, Self::seg_summaries(robot, k)))
                     .filter(|(_, summaries)| !summaries.is_empty())
                     .collect();
                 // In the order steps are built from them.
                 let mut segs: Vec<SegSummary> = by_seg.values().flatten().cloned().collect();
                 segs.sort_unstable();
-                let rp = self.robots.entry(robot.to_string()).or_default();
+                let rp = &mut robot.plan;
                 let d = first_difference(&rp.segs, &segs);
                 rp.segs = segs;
                 rp.by_seg = by_seg;
@@ -293,9 +318,9 @@ impl PlanState {
         };
         let fresh: Vec<((i64, u32), Vec<SegSummary>)> = keys
             .into_iter()
-            .map(|k| (k, self.seg_summaries(robot, k)))
+            .map(|k| (k, Self::seg_summaries(robot, k)))
             .collect();
-        let rp = self.robots.entry(robot.to_string()).or_default();
+        let rp = &mut robot.plan;
         // Edits at or after `d` only: the summaries before it are as they were.
         let mut d: Option<usize> = None;
         for (key, new) in fresh {
@@ -326,26 +351,37 @@ impl PlanState {
     /// The changes to the plan since the last call: `(retracted, added)` steps.
     pub fn revise(&mut self) -> (Vec<PlanStep>, Vec<PlanStep>) {
         self.evidence.get_mut().next_generation();
-        // Per robot, the steps from the first changed segment on: old and new.
-        let mut tails: Vec<(String, usize, Vec<PlanStep>)> = Vec::new();
-        for (robot, dirty) in std::mem::take(&mut self.dirty) {
-            let Some(d) = self.update_segs(&robot, dirty) else {
+        // Per robot (in name order), the steps from the first changed segment on: old
+        // and new.
+        let mut dirty: Vec<(u32, Dirty)> = self.dirty.drain().collect();
+        dirty.sort_unstable_by_key(|&(id, _)| self.rank[id as usize]);
+        let mut tails: Vec<(u32, usize, Vec<PlanStep>)> = Vec::new();
+        for (id, dirty) in dirty {
+            let robot = &mut self.robots[id as usize];
+            let Some(d) = Self::update_segs(robot, dirty) else {
                 continue;
             };
-            let rp = self.robots.entry(robot.clone()).or_default();
+            let rp = &mut robot.plan;
             // The step holding segment d - 1 ends where segment d starts.
             let s = rp.first_seg.partition_point(|&f| f < d).saturating_sub(1);
             let i0 = rp.first_seg.get(s).copied().unwrap_or(0);
             let old_tail = rp.steps.split_off(s);
             rp.first_seg.truncate(s);
             let gap = self.max_gap_ns;
-            build_steps(&robot, &rp.segs, i0, gap, &mut rp.steps, &mut rp.first_seg);
+            build_steps(
+                &robot.name,
+                &rp.segs,
+                i0,
+                gap,
+                &mut rp.steps,
+                &mut rp.first_seg,
+            );
             for step in &old_tail {
                 if let Some(robots) = self.members.get_mut(&step.cluster) {
-                    if let Some(n) = robots.get_mut(&robot) {
+                    if let Some(n) = robots.get_mut(&id) {
                         *n -= 1;
                         if *n == 0 {
-                            robots.remove(&robot);
+                            robots.remove(&id);
                         }
                     }
                     if robots.is_empty() {
@@ -354,14 +390,14 @@ impl PlanState {
                 }
             }
             for step in &rp.steps[s..] {
-                let robots = self.members.entry(step.cluster).or_default();
-                if let Some(n) = robots.get_mut(&robot) {
-                    *n += 1;
-                } else {
-                    robots.insert(robot.clone(), 1);
-                }
+                *self
+                    .members
+                    .entry(step.cluster)
+                    .or_default()
+                    .entry(id)
+                    .or_default() += 1;
             }
-            tails.push((robot, s, old_tail));
+            tails.push((id, s, old_tail));
         }
         if tails.is_empty() {
             return (Vec::new(), Vec::new());
@@ -372,62 +408,63 @@ impl PlanState {
         // Only robots with a step in a cluster can overlap a step there: look them up
         // by cluster, so the cost follows the clusters' sizes, not the fleet's. Every
         // step whose partners may change is in a cluster of a changed step.
+        let steps_of = |id: u32| &self.robots[id as usize].plan.steps;
         let mut changed: Vec<u32> = tails
             .iter()
-            .flat_map(|(robot, s, old)| {
+            .flat_map(|&(id, s, ref old)| {
                 old.iter()
-                    .chain(&self.robots[robot].steps[*s..])
+                    .chain(&steps_of(id)[s..])
                     .map(|step| step.cluster)
             })
             .collect();
         changed.sort_unstable();
         changed.dedup();
-        let members: HashMap<u32, Vec<(&str, &RobotPlan)>> = changed
+        // Each cluster's robots in name order.
+        let members: HashMap<u32, Vec<u32>> = changed
             .into_iter()
             .filter_map(|c| {
-                let robots = self.members.get(&c)?;
-                let plans = robots.keys().map(|r| (r.as_str(), &self.robots[r]));
-                Some((c, plans.collect()))
+                let mut robots: Vec<u32> = self.members.get(&c)?.keys().copied().collect();
+                robots.sort_unstable_by_key(|&r| self.rank[r as usize]);
+                Some((c, robots))
             })
             .collect();
         let in_cluster = |c: u32| members.get(&c).map_or(&[][..], Vec::as_slice);
-        let mut affected: BTreeSet<(&str, usize)> = BTreeSet::new();
-        for (robot, s, old_tail) in &tails {
-            let new_tail = &self.robots[robot].steps[*s..];
+        // By (rank, step index): in name order.
+        let mut affected: BTreeSet<(u32, usize)> = BTreeSet::new();
+        for &(id, s, ref old_tail) in &tails {
+            let new_tail = &steps_of(id)[s..];
+            let rank = self.rank[id as usize];
             for i in 0..new_tail.len() {
-                affected.insert((robot.as_str(), s + i));
+                affected.insert((rank, s + i));
             }
             for step in old_tail.iter().chain(new_tail) {
-                for &(other, rp) in in_cluster(step.cluster) {
-                    for i in overlapping(&rp.steps, step) {
-                        affected.insert((other, i));
+                for &other in in_cluster(step.cluster) {
+                    for i in overlapping(steps_of(other), step) {
+                        affected.insert((self.rank[other as usize], i));
                     }
                 }
             }
         }
         // A new step takes its partners; a step before its robot's tail is retracted
         // and added again when its partners changed.
-        let tail_from: BTreeMap<&str, usize> =
-            tails.iter().map(|(r, s, _)| (r.as_str(), *s)).collect();
-        let mut partners: Vec<(String, usize, bool, Vec<JointEvidence>)> = Vec::new();
-        for (robot, i) in affected {
-            let step = &self.robots[robot].steps[i];
+        let tail_from: HashMap<u32, usize> = tails.iter().map(|&(r, s, _)| (r, s)).collect();
+        let mut partners: Vec<(u32, usize, bool, Vec<JointEvidence>)> = Vec::new();
+        for (rank, i) in affected {
+            let id = self.by_name[rank as usize];
+            let step = &steps_of(id)[i];
             let with: Vec<JointEvidence> = in_cluster(step.cluster)
                 .iter()
-                .filter(|(other, _)| *other != robot)
-                .filter_map(|(other, rp)| self.partner(step, other, &rp.steps))
+                .filter(|&&other| other != id)
+                .filter_map(|&other| self.partner(id, step, other))
                 .collect();
-            let in_tail = tail_from.get(robot).is_some_and(|&s| i >= s);
+            let in_tail = tail_from.get(&id).is_some_and(|&s| i >= s);
             if in_tail || with != step.joint {
-                partners.push((robot.to_string(), i, in_tail, with));
+                partners.push((id, i, in_tail, with));
             }
         }
         let (mut retracted, mut added) = (Vec::new(), Vec::new());
-        for (robot, i, in_tail, with) in partners {
-            let Some(rp) = self.robots.get_mut(&robot) else {
-                continue;
-            };
-            let step = &mut rp.steps[i];
+        for (id, i, in_tail, with) in partners {
+            let step = &mut self.robots[id as usize].plan.steps[i];
             if !in_tail {
                 retracted.push(step.clone());
             }
@@ -437,8 +474,9 @@ impl PlanState {
                 added.push(step.clone());
             }
         }
-        for (robot, s, old_tail) in &tails {
-            diff_by_start(old_tail, &self.robots[robot].steps[*s..], |was, step| {
+        for (id, s, old_tail) in &tails {
+            let new_tail = &self.robots[*id as usize].plan.steps[*s..];
+            diff_by_start(old_tail, new_tail, |was, step| {
                 if was {
                     retracted.push(step.clone());
                 } else {
@@ -446,7 +484,6 @@ impl PlanState {
                 }
             });
         }
-        self.robots.retain(|_, rp| !rp.segs.is_empty());
         (retracted, added)
     }
 
@@ -455,9 +492,9 @@ impl PlanState {
         self.revise();
         let mut plan = Plan::empty();
         plan.steps = self
-            .robots
-            .values()
-            .flat_map(|rp| rp.steps.iter().cloned())
+            .by_name
+            .iter()
+            .flat_map(|&id| self.robots[id as usize].plan.steps.iter().cloned())
             .collect();
         plan.refresh_summary();
         plan

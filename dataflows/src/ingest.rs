@@ -64,7 +64,8 @@ impl Ingest {
     }
 
     /// One message on `robots/<key_robot>/observation` (`key_robot` is `None` when the
-    /// key names no robot). Appends what the dataflow should see to `out`.
+    /// key names no robot). Appends what the dataflow should see to `out`. The same as
+    /// [`Ingest::decoded`] of [`Ingest::decode`].
     pub fn message(
         &mut self,
         key_robot: Option<&str>,
@@ -72,16 +73,46 @@ impl Ingest {
         now: Instant,
         out: &mut Vec<SourceItem>,
     ) {
+        self.decoded(key_robot, Self::decode(key_robot, payload), now, out);
+    }
+
+    /// The checks of a message that depend on the message alone (its JSON, the
+    /// robot its key names, finite values), which need no ledger and so may run on
+    /// the thread that receives the message.
+    pub fn decode(key_robot: Option<&str>, payload: &[u8]) -> Result<Observation, RejectReason> {
+        let Some(key_robot) = key_robot else {
+            return Err(RejectReason::Malformed {
+                what: "key names no robot".into(),
+            });
+        };
+        let obs = observation_from_json(payload)?;
+        if obs.robot != key_robot {
+            return Err(RejectReason::RobotKeyMismatch);
+        }
+        check(&obs)?;
+        Ok(obs)
+    }
+
+    /// One message on `robots/<key_robot>/observation`, already through
+    /// [`Ingest::decode`]: the checks against the ledger (time order, lateness), then
+    /// the ledger. Appends what the dataflow should see to `out`.
+    pub fn decoded(
+        &mut self,
+        key_robot: Option<&str>,
+        decoded: Result<Observation, RejectReason>,
+        now: Instant,
+        out: &mut Vec<SourceItem>,
+    ) {
         self.last_input = Some(now);
         let Some(key_robot) = key_robot else {
-            let reason = RejectReason::Malformed {
+            let reason = decoded.err().unwrap_or_else(|| RejectReason::Malformed {
                 what: "key names no robot".into(),
-            };
+            });
             self.unknown_key.reject(&reason);
             out.push(SourceItem::Rejected(reason));
             return;
         };
-        match self.check(key_robot, payload) {
+        match decoded.and_then(|obs| self.check(key_robot, obs)) {
             Ok(obs) => {
                 self.counts
                     .entry(key_robot.to_string())
@@ -101,12 +132,7 @@ impl Ingest {
         }
     }
 
-    fn check(&self, key_robot: &str, payload: &[u8]) -> Result<Observation, RejectReason> {
-        let obs = observation_from_json(payload)?;
-        if obs.robot != key_robot {
-            return Err(RejectReason::RobotKeyMismatch);
-        }
-        check(&obs)?;
+    fn check(&self, key_robot: &str, obs: Observation) -> Result<Observation, RejectReason> {
         if let Some(last) = self.robots.get(key_robot).and_then(|r| r.last_t_ns) {
             if obs.t_ns < last {
                 return Err(RejectReason::TimeWentBackwards);

@@ -308,12 +308,8 @@ pub fn feed(
 ) -> Option<i64> {
     match entry {
         LogEntry::Message { robot, payload } => {
-            let before = out.len();
-            ingest.message(robot.as_deref(), payload, now, out);
-            match out.get(before) {
-                Some(SourceItem::Observation(o)) => Some(o.t_ns),
-                _ => None,
-            }
+            let decoded = Ingest::decode(robot.as_deref(), payload);
+            feed_decoded(robot.as_deref(), decoded, ingest, now, out)
         }
         LogEntry::Presence { robot, up: true } => {
             ingest.join(robot, now, out);
@@ -323,5 +319,22 @@ pub fn feed(
             ingest.leave(robot, now, out);
             None
         }
+    }
+}
+
+/// [`feed`] of a message already through [`Ingest::decode`] (on the thread that
+/// received it).
+pub fn feed_decoded(
+    robot: Option<&str>,
+    decoded: Result<jointplan_schemas::Observation, jointplan_schemas::RejectReason>,
+    ingest: &mut Ingest,
+    now: Instant,
+    out: &mut Vec<SourceItem>,
+) -> Option<i64> {
+    let before = out.len();
+    ingest.decoded(robot, decoded, now, out);
+    match out.get(before) {
+        Some(SourceItem::Observation(o)) => Some(o.t_ns),
+        _ => None,
     }
 }

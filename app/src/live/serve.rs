@@ -17,7 +17,7 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use jointplan_dataflows::run::{run, LiveSink, RunOptions, RunOutput, SourceItem};
 use jointplan_dataflows::Config;
-use jointplan_schemas::{LivePlan, Plan, RejectCounts, Revision};
+use jointplan_schemas::{LivePlan, Observation, Plan, RejectCounts, RejectReason, Revision};
 use zenoh::pubsub::Publisher;
 use zenoh::qos::CongestionControl;
 use zenoh::sample::SampleKind;
@@ -25,7 +25,7 @@ use zenoh::{Session, Wait};
 
 use super::ingest::Ingest;
 use super::keys::FleetKeys;
-use super::log::{feed, read_log, InputLog, LogEntry};
+use super::log::{feed, feed_decoded, read_log, InputLog, LogEntry};
 use super::messages::{PresenceEvent, ProgressMessage, RevisionMessage, SnapshotMessage};
 use super::session::Endpoints;
 use crate::output::RevisionFile;
@@ -105,15 +105,14 @@ pub struct ServeOutput {
 
 /// What the Zenoh callbacks hand to the dataflow's thread.
 enum Inbound {
+    /// An observation message, through [`Ingest::decode`] on the callback's thread.
     Message {
-        key: String,
+        robot: Option<String>,
         payload: Vec<u8>,
+        decoded: Box<Result<Observation, RejectReason>>,
     },
     /// A robot's token appeared (`up`) or went away.
-    Presence {
-        robot: String,
-        up: bool,
-    },
+    Presence { robot: String, up: bool },
 }
 
 /// Per-robot queue bound, shared by the callback (which counts up and drops) and
@@ -237,7 +236,6 @@ impl LiveSink for Published {
 /// The live input as a pipeline source: blocks on the queue, at most a few
 /// milliseconds at a time, so that the dataflow steps while the fleet is quiet.
 struct LiveSource {
-    keys: FleetKeys,
     rx: Receiver<Inbound>,
     queues: Arc<Mutex<Queues>>,
     ingest: Arc<Mutex<Ingest>>,
@@ -281,8 +279,11 @@ impl LiveSource {
             return;
         };
         match inbound {
-            Inbound::Message { key, payload } => {
-                let robot = self.keys.robot_of(&key).map(str::to_string);
+            Inbound::Message {
+                robot,
+                payload,
+                decoded,
+            } => {
                 if let Some(r) = &robot {
                     if let Ok(mut q) = self.queues.lock() {
                         if let Some(n) = q.waiting.get_mut(r) {
@@ -290,8 +291,14 @@ impl LiveSource {
                         }
                     }
                 }
+                let accepted = feed_decoded(
+                    robot.as_deref(),
+                    *decoded,
+                    &mut ingest,
+                    now,
+                    &mut self.scratch,
+                );
                 let entry = LogEntry::Message { robot, payload };
-                let accepted = feed(&entry, &mut ingest, now, &mut self.scratch);
                 if let Some(log) = &mut self.log {
                     log.append(&entry, accepted);
                 }
@@ -429,8 +436,8 @@ fn listen(
     let observations = session
         .declare_subscriber(keys.observations())
         .callback(move |sample| {
-            let key = sample.key_expr().as_str().to_string();
-            if let Some(robot) = obs_keys.robot_of(&key) {
+            let robot = obs_keys.robot_of(sample.key_expr().as_str());
+            if let Some(robot) = robot {
                 let Ok(mut q) = queues.lock() else { return };
                 let waiting = q.waiting.entry(robot.to_string()).or_default();
                 if *waiting >= bound {
@@ -439,9 +446,13 @@ fn listen(
                 }
                 *waiting += 1;
             }
+            // Decoding here keeps it off the dataflow's thread.
+            let payload = sample.payload().to_bytes().into_owned();
+            let decoded = Box::new(Ingest::decode(robot, &payload));
             let _ = obs_tx.send(Inbound::Message {
-                key,
-                payload: sample.payload().to_bytes().into_owned(),
+                robot: robot.map(str::to_string),
+                payload,
+                decoded,
             });
         })
         .wait()
@@ -569,7 +580,6 @@ pub fn serve(options: ServeOptions, stop: Arc<AtomicBool>) -> anyhow::Result<Ser
         .map_err(|e| anyhow::anyhow!("cannot answer {}: {e}", keys.snapshot()))?;
 
     let source = LiveSource {
-        keys: keys.clone(),
         rx,
         queues,
         ingest: Arc::clone(&ingest),

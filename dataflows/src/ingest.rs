@@ -47,6 +47,55 @@ pub struct Ingest {
     unknown_key: RejectCounts,
     presence: Vec<PresenceEvent>,
     last_input: Option<Instant>,
+    /// The last times of the robots that hold the frontier, so that a message moves
+    /// it without a scan of the fleet.
+    holders: Holders,
+    /// The latest time any robot has sent, ns.
+    latest_ns: Option<i64>,
+}
+
+/// The last times of the active robots, as a multiset, and how many active robots
+/// have sent nothing yet.
+#[derive(Debug, Default)]
+struct Holders {
+    times: BTreeMap<i64, u32>,
+    waiting: usize,
+}
+
+impl Holders {
+    fn add(&mut self, t_ns: Option<i64>) {
+        match t_ns {
+            Some(t) => *self.times.entry(t).or_default() += 1,
+            None => self.waiting += 1,
+        }
+    }
+
+    fn remove(&mut self, t_ns: Option<i64>) {
+        match t_ns {
+            Some(t) => {
+                if let Some(n) = self.times.get_mut(&t) {
+                    *n -= 1;
+                    if *n == 0 {
+                        self.times.remove(&t);
+                    }
+                }
+            }
+            None => self.waiting = self.waiting.saturating_sub(1),
+        }
+    }
+
+    fn is_empty(&self) -> bool {
+        self.waiting == 0 && self.times.is_empty()
+    }
+
+    /// The minimum time, unless a robot that has sent nothing holds it back.
+    fn min(&self) -> Option<i64> {
+        if self.waiting > 0 {
+            None
+        } else {
+            self.times.keys().next().copied()
+        }
+    }
 }
 
 impl Ingest {
@@ -60,6 +109,8 @@ impl Ingest {
             unknown_key: RejectCounts::default(),
             presence: Vec::new(),
             last_input: None,
+            holders: Holders::default(),
+            latest_ns: None,
         }
     }
 
@@ -181,6 +232,7 @@ impl Ingest {
             state.token = false;
             if state.active {
                 state.active = false;
+                self.holders.remove(state.last_t_ns);
                 let t_ns = state.last_t_ns;
                 self.presence.push(PresenceEvent {
                     robot: robot.to_string(),
@@ -199,6 +251,7 @@ impl Ingest {
         for (robot, state) in &mut self.robots {
             if state.active && now.duration_since(state.last_wall) >= self.idle_timeout {
                 state.active = false;
+                self.holders.remove(state.last_t_ns);
                 changed = true;
                 self.presence.push(PresenceEvent {
                     robot: robot.clone(),
@@ -215,27 +268,51 @@ impl Ingest {
 
     /// A robot sent something accepted: it is up (again) and its time moved.
     fn seen(&mut self, robot: &str, t_ns: i64, now: Instant) {
-        self.state(robot, now).last_t_ns = Some(t_ns);
+        let state = Self::state_in(&mut self.robots, robot, now);
+        if state.active {
+            self.holders.remove(state.last_t_ns);
+            self.holders.add(Some(t_ns));
+        }
+        state.last_t_ns = Some(t_ns);
+        self.latest_ns = self.latest_ns.max(Some(t_ns));
         self.activate(robot, now, Some(t_ns));
     }
 
     /// The state of `robot`, new (away, no time yet) if it was never heard of.
     fn state(&mut self, robot: &str, now: Instant) -> &mut RobotState {
-        self.robots.entry(robot.to_string()).or_insert(RobotState {
-            token: false,
-            active: false,
-            last_t_ns: None,
-            last_wall: now,
-        })
+        Self::state_in(&mut self.robots, robot, now)
+    }
+
+    fn state_in<'a>(
+        robots: &'a mut BTreeMap<String, RobotState>,
+        robot: &str,
+        now: Instant,
+    ) -> &'a mut RobotState {
+        if !robots.contains_key(robot) {
+            robots.insert(
+                robot.to_string(),
+                RobotState {
+                    token: false,
+                    active: false,
+                    last_t_ns: None,
+                    last_wall: now,
+                },
+            );
+        }
+        let Some(state) = robots.get_mut(robot) else {
+            unreachable!("inserted above")
+        };
+        state
     }
 
     /// `robot` is up as of `now`; if it did not hold the frontier, it joins, at
     /// `join_t_ns`.
     fn activate(&mut self, robot: &str, now: Instant, join_t_ns: Option<i64>) {
-        let state = self.state(robot, now);
+        let state = Self::state_in(&mut self.robots, robot, now);
         state.last_wall = now;
         if !state.active {
             state.active = true;
+            self.holders.add(state.last_t_ns);
             self.presence.push(PresenceEvent {
                 robot: robot.to_string(),
                 event: Presence::Join,
@@ -249,30 +326,35 @@ impl Ingest {
     /// where it is by an active robot that has sent nothing yet), or, with no robot
     /// active, to the latest time seen.
     fn advance(&mut self, out: &mut Vec<SourceItem>) {
-        let mut active = self.robots.values().filter(|r| r.active).peekable();
-        let candidate = if active.peek().is_none() {
-            self.robots.values().filter_map(|r| r.last_t_ns).max()
+        let candidate = if self.holders.is_empty() {
+            self.latest_ns
         } else {
-            let mut min: Option<i64> = None;
-            let mut held = false;
-            for r in active {
-                match r.last_t_ns {
-                    Some(t) => min = Some(min.map_or(t, |m| m.min(t))),
-                    None => held = true,
-                }
-            }
-            if held {
-                None
-            } else {
-                min
-            }
+            self.holders.min()
         };
+        debug_assert_eq!(candidate, self.scanned_candidate(), "the holders' index");
         if let Some(c) = candidate {
             if self.frontier_ns.is_none_or(|f| c > f) {
                 self.frontier_ns = Some(c);
                 out.push(SourceItem::Frontier(c));
             }
         }
+    }
+
+    /// What [`Ingest::advance`] moves the frontier to, by a scan of every robot: the
+    /// definition its index keeps (checked in debug builds).
+    fn scanned_candidate(&self) -> Option<i64> {
+        let mut active = self.robots.values().filter(|r| r.active).peekable();
+        if active.peek().is_none() {
+            return self.robots.values().filter_map(|r| r.last_t_ns).max();
+        }
+        let mut min: Option<i64> = None;
+        for r in active {
+            match r.last_t_ns {
+                Some(t) => min = Some(min.map_or(t, |m| m.min(t))),
+                None => return None,
+            }
+        }
+        min
     }
 
     /// The frontier handed to the dataflow so far, ns.

@@ -213,7 +213,10 @@ impl<T: ArrowRecord> BatchReader<T> {
     /// column of another type, another schema version) ends the iteration.
     pub fn rows(self) -> Rows<T> {
         Rows {
-            batch: RecordBatch::new_empty(self.schema.clone()),
+            // A placeholder until the first batch: an empty batch of the file's schema
+            // would make arrays of every column, and arrow panics on the column types
+            // of a damaged schema (a map without its struct, say) when it does.
+            batch: RecordBatch::new_empty(Arc::new(Schema::empty())),
             batches: self,
             first_row: 0,
             pending: Vec::new().into_iter().enumerate(),

@@ -54,6 +54,13 @@ pub struct Ingest {
     latest_ns: Option<i64>,
 }
 
+/// The rejection of a message whose key names no robot.
+fn no_robot_in_key() -> RejectReason {
+    RejectReason::Malformed {
+        what: "key names no robot".into(),
+    }
+}
+
 /// The last times of the active robots, as a multiset, and how many active robots
 /// have sent nothing yet.
 #[derive(Debug, Default)]
@@ -132,9 +139,7 @@ impl Ingest {
     /// the thread that receives the message.
     pub fn decode(key_robot: Option<&str>, payload: &[u8]) -> Result<Observation, RejectReason> {
         let Some(key_robot) = key_robot else {
-            return Err(RejectReason::Malformed {
-                what: "key names no robot".into(),
-            });
+            return Err(no_robot_in_key());
         };
         let obs = observation_from_json(payload)?;
         if obs.robot != key_robot {
@@ -145,7 +150,8 @@ impl Ingest {
     }
 
     /// One message on `robots/<key_robot>/observation`, already through
-    /// [`Ingest::decode`]: the checks against the ledger (time order, lateness), then
+    /// [`Ingest::decode`]: the checks against the ledger (time order, duplicates, negative
+    /// times, lateness), then
     /// the ledger. Appends what the dataflow should see to `out`.
     pub fn decoded(
         &mut self,
@@ -156,9 +162,7 @@ impl Ingest {
     ) {
         self.last_input = Some(now);
         let Some(key_robot) = key_robot else {
-            let reason = decoded.err().unwrap_or_else(|| RejectReason::Malformed {
-                what: "key names no robot".into(),
-            });
+            let reason = decoded.err().unwrap_or_else(no_robot_in_key);
             self.unknown_key.reject(&reason);
             out.push(SourceItem::Rejected(reason));
             return;
@@ -458,6 +462,57 @@ mod tests {
         let leave = ing.presence().last().unwrap();
         assert_eq!((leave.robot.as_str(), leave.event), ("b", Presence::Leave));
         assert_eq!(leave.cause.as_deref(), Some("idle"));
+    }
+
+    #[test]
+    fn decoding_elsewhere_gives_what_message_gives() {
+        let t0 = Instant::now();
+        let inputs: Vec<(Option<&str>, Vec<u8>)> = vec![
+            (Some("a"), obs("a", 10_000_000)),
+            (Some("b"), b"{not json".to_vec()),
+            (Some("b"), obs("a", 11_000_000)),
+            (Some("b"), obs("b", 12_000_000)),
+            (Some("a"), obs("a", 9_000_000)),
+            (Some("a"), obs("a", 12_000_000)),
+            (Some("b"), obs("b", 12_000_000)),
+            (None, obs("a", 13_000_000)),
+            (Some("a"), obs("a", -1)),
+        ];
+        let (mut one, mut two) = (
+            Ingest::new(Duration::from_secs(10)),
+            Ingest::new(Duration::from_secs(10)),
+        );
+        let (mut out_one, mut out_two) = (Vec::new(), Vec::new());
+        // Decoded on another thread, as the server's callback does.
+        let decoded = std::thread::scope(|scope| {
+            scope
+                .spawn(|| {
+                    inputs
+                        .iter()
+                        .map(|(k, p)| Ingest::decode(*k, p))
+                        .collect::<Vec<_>>()
+                })
+                .join()
+        })
+        .unwrap_or_default();
+        assert_eq!(decoded.len(), inputs.len());
+        for ((key, payload), d) in inputs.iter().zip(decoded) {
+            one.message(*key, payload, t0, &mut out_one);
+            two.decoded(*key, d, t0, &mut out_two);
+        }
+        assert_eq!(format!("{out_one:?}"), format!("{out_two:?}"));
+        assert_eq!(format!("{:?}", one.counts()), format!("{:?}", two.counts()));
+        assert_eq!(one.unknown_key().rejected(), 1);
+        assert_eq!(two.unknown_key().rejected(), 1);
+        // Bad JSON and a payload of another robot are found by the decoding; times
+        // going backwards and duplicates by the ledger.
+        let (a, b) = (&two.counts()["a"], &two.counts()["b"]);
+        assert_eq!(a.by_reason()["time went backwards"], 2);
+        assert_eq!((a.accepted(), a.rejected()), (2, 2));
+        assert_eq!(b.by_reason()["decode error"], 1);
+        assert_eq!(b.by_reason()["robot key does not match the payload"], 1);
+        assert_eq!(b.by_reason()["duplicate time stamp"], 1);
+        assert_eq!((b.accepted(), b.rejected()), (1, 3));
     }
 
     #[test]

@@ -14,8 +14,10 @@
 //!                                             revisions
 //! ```
 //!
-//! Per-robot operators use `Pipeline` after the exchange at validation, so a robot's
-//! work stays on one worker. Timely times are milliseconds of event time; the data keep
+//! Observations come in with their robot's [`RobotId`], given where the run first saw
+//! the robot (`run`'s driver, into [`Handles::robots`]); from there on every key is
+//! the id, and the names are looked up only for output. Per-robot operators use
+//! `Pipeline` after the exchange at validation, so a robot's work stays on one worker. Timely times are milliseconds of event time; the data keep
 //! their nanosecond stamps.
 
 use std::cell::RefCell;
@@ -24,16 +26,18 @@ use std::time::Instant;
 
 use differential_dataflow::{AsCollection, VecCollection};
 use jointplan_operators::confidence::confidence;
-use jointplan_operators::hammer::{Hammer, HammerInput};
+use jointplan_operators::hammer::{Hammer, HammerInput, Judgement};
 use jointplan_operators::memory::{Memory, Perceived};
 use jointplan_operators::odometry::{Odometry, Posed};
 use jointplan_operators::ordered::InOrder;
 use jointplan_operators::plan::coupling::Motion;
 use jointplan_operators::plan::{build_plan, PlanInput, PlanState};
-use jointplan_operators::segment::{segment, SegKey, SegmentInput, SegmentStats};
+use jointplan_operators::segment::{segment, SegKey, SegmentInput, SegmentStats, Tick};
 use jointplan_operators::shared::Shared;
 use jointplan_operators::validate::{Rejected, Validate};
-use jointplan_schemas::{Coherence, Event, Hypothesis, Observation, Percept, PoseRecord, Revision};
+use jointplan_schemas::{
+    Event, Hypothesis, Observation, Percept, PoseRecord, Revision, RobotId, RobotNames,
+};
 use timely::dataflow::channels::pact::Pipeline;
 use timely::dataflow::operators::core::{Concat, OkErr};
 use timely::dataflow::operators::generic::Operator;
@@ -50,6 +54,9 @@ pub struct Handles {
     pub plan: Rc<RefCell<PlanState>>,
     /// The segmenter's counters.
     pub stats: Rc<RefCell<SegmentStats>>,
+    /// The robots' names by id: the source's driver gives the ids (on the worker that
+    /// reads the input, worker 0, where the plan and the exports are gathered too).
+    pub robots: Rc<RefCell<RobotNames>>,
     /// When the run started.
     pub started: Instant,
 }
@@ -59,6 +66,7 @@ impl Default for Handles {
         Self {
             plan: Rc::new(RefCell::new(PlanState::default())),
             stats: Rc::new(RefCell::new(SegmentStats::default())),
+            robots: Rc::new(RefCell::new(RobotNames::default())),
             started: Instant::now(),
         }
     }
@@ -69,7 +77,7 @@ pub struct Outputs<'scope> {
     /// Plan revisions (on worker 0).
     pub revisions: StreamVec<'scope, u64, Revision>,
     /// Accepted observations, for counting.
-    pub accepted: StreamVec<'scope, u64, Observation>,
+    pub accepted: StreamVec<'scope, u64, (RobotId, Observation)>,
     /// Rejected observations with their reasons.
     pub rejected: StreamVec<'scope, u64, Rejected>,
     /// Poses.
@@ -78,10 +86,10 @@ pub struct Outputs<'scope> {
     pub percepts: StreamVec<'scope, u64, Percept>,
     /// Events.
     pub events: StreamVec<'scope, u64, Event>,
-    /// Coherences.
-    pub coherences: StreamVec<'scope, u64, Coherence>,
+    /// Coherences (robots by id: [`Judgement::named`] gives the records).
+    pub coherences: StreamVec<'scope, u64, Judgement>,
     /// Assignments of ticks to plan steps.
-    pub assignments: VecCollection<'scope, u64, ((String, i64), SegKey), isize>,
+    pub assignments: VecCollection<'scope, u64, (Tick, SegKey), isize>,
 }
 
 /// Attaches each record's timely time and a difference of +1, making a collection.
@@ -100,15 +108,17 @@ fn updates<'scope, D: timely::ExchangeData>(
     })
 }
 
-/// Wires the plan pipeline onto a stream of observations.
+/// Wires the plan pipeline onto a stream of observations, each with its robot's id.
 pub fn build<'scope>(
-    observations: StreamVec<'scope, u64, Observation>,
+    observations: StreamVec<'scope, u64, (RobotId, Observation)>,
     config: &Config,
     handles: &Handles,
 ) -> Outputs<'scope> {
     let (accepted, rejected) = observations
         .validate()
-        .ok_err::<Vec<Observation>, Observation, Vec<Rejected>, Rejected, _>(|r| r);
+        .ok_err::<Vec<(RobotId, Observation)>, (RobotId, Observation), Vec<Rejected>, Rejected, _>(
+            |r| r,
+        );
 
     let posed: StreamVec<'scope, u64, Posed> =
         accepted
@@ -133,24 +143,25 @@ pub fn build<'scope>(
             p.percepts
                 .iter()
                 .filter(|q| q.in_view && hammer_params.is_task_object(q.kind))
-                .cloned()
+                .map(|q| HammerInput::Sighting(p.id, q.clone()))
                 .collect::<Vec<_>>()
         })
-        .broadcast()
-        .map(HammerInput::Sighting);
-    // Each robot's first pose, to every worker: robots that set out together are a team.
-    // Memory emits a robot's ticks in time order on the robot's worker, so the first one
-    // it emits is the robot's first.
-    let mut started = std::collections::HashSet::new();
-    let starts = perceived
-        .clone()
-        .flat_map(move |p| {
-            started
-                .insert(p.pose.robot.clone())
-                .then(|| HammerInput::Start(p.pose.robot.clone(), p.pose.pose()))
-        })
         .broadcast();
-    let coherences: StreamVec<'scope, u64, Coherence> = perceived
+    // Each robot's first tick: its first pose goes to every worker (robots that set out
+    // together are a team), its name to the plan. Memory emits a robot's ticks in time
+    // order on the robot's worker, so the first one it emits is the robot's first.
+    let mut started = std::collections::HashSet::new();
+    let firsts = perceived.clone().flat_map(move |p| {
+        started
+            .insert(p.id)
+            .then(|| (p.id, p.pose.robot.clone(), p.pose.pose()))
+    });
+    let starts = firsts
+        .clone()
+        .map(|(id, _, pose)| HammerInput::Start(id, pose))
+        .broadcast();
+    let names = firsts.map(|(id, name, _)| PlanInput::Name(id, name));
+    let coherences: StreamVec<'scope, u64, Judgement> = perceived
         .clone()
         .map(HammerInput::Tick)
         .concat(sightings)
@@ -164,9 +175,9 @@ pub fn build<'scope>(
     let percepts = perceived.clone().flat_map(|p| p.percepts.clone());
 
     let object_kinds = config.segment.object_entities.clone();
-    let segment_input = poses
+    let segment_input = perceived
         .clone()
-        .map(SegmentInput::Pose)
+        .map(|p| SegmentInput::Pose(p.id, p.pose.clone()))
         .concat(
             percepts
                 .clone()
@@ -183,7 +194,7 @@ pub fn build<'scope>(
     let assignments = assignment_updates.clone().as_collection();
 
     // A coherent tick counts once; a revision flips it (see `Coherence::revised`).
-    let coherent: VecCollection<'scope, u64, ((String, i64), Hypothesis), isize> = updates(
+    let coherent: VecCollection<'scope, u64, (Tick, Hypothesis), isize> = updates(
         coherences
             .clone()
             .filter(|c| c.coherent || c.revised)
@@ -199,7 +210,10 @@ pub fn build<'scope>(
     *handles.plan.borrow_mut() =
         PlanState::with_max_gap(config.coupling.clone(), config.max_step_gap_ms);
     let revisions = build_plan(
-        assignment_updates.map(PlanInput::Assign).concat(motions),
+        assignment_updates
+            .map(PlanInput::Assign)
+            .concat(motions)
+            .concat(names),
         counts.inner,
         Rc::clone(&handles.plan),
         handles.started,

@@ -23,7 +23,7 @@ use std::time::{Duration, Instant};
 use jointplan_operators::segment::SegmentStats;
 use jointplan_schemas::{
     Assignment, Coherence, Event, Observation, Percept, Plan, PoseRecord, RejectCounts,
-    RejectReason, Revision,
+    RejectReason, Revision, RobotId,
 };
 use timely::dataflow::operators::core::{Exchange, Inspect, Probe};
 use timely::dataflow::operators::vec::Map;
@@ -176,7 +176,7 @@ struct WorkerResult {
     stats: Option<SegmentStats>,
     exports: Exports,
     /// Net multiplicity of each `(entity, t_ns, cluster)` assignment, when exporting.
-    assigned: BTreeMap<(String, i64, u32), isize>,
+    assigned: BTreeMap<(RobotId, i64, u32), isize>,
     ticks: Vec<TickTiming>,
 }
 
@@ -270,7 +270,7 @@ where
             ..Handles::default()
         };
         let result = Rc::new(RefCell::new(WorkerResult::default()));
-        let mut input = InputHandleVec::<u64, Observation>::new();
+        let mut input = InputHandleVec::<u64, (RobotId, Observation)>::new();
         let probe = ProbeHandle::new();
         let export = options.export;
         worker.dataflow::<u64, _, _>(|scope| {
@@ -325,9 +325,14 @@ where
                     .inspect(move |x| r.borrow_mut().exports.events.push(x.clone()))
                     .probe_with(&probe);
                 let r = Rc::clone(&result);
+                let names = Rc::clone(&handles.robots);
                 out.coherences
                     .exchange(|_| 0)
-                    .inspect(move |x| r.borrow_mut().exports.coherences.push(x.clone()))
+                    .inspect(move |x| {
+                        let names = names.borrow();
+                        let name = names.name(x.robot).unwrap_or_default();
+                        r.borrow_mut().exports.coherences.push(x.named(name));
+                    })
                     .probe_with(&probe);
                 let r = Rc::clone(&result);
                 out.assignments
@@ -337,8 +342,8 @@ where
                         // A map, not a list: a re-clustering retracts thousands of
                         // assignments, and each must find its match at once.
                         let a = &mut r.borrow_mut().assigned;
-                        let key = (tick.0.clone(), tick.1, seg.2);
-                        let m = a.entry(key.clone()).or_default();
+                        let key = (tick.0, tick.1, seg.2);
+                        let m = a.entry(key).or_default();
                         *m += diff;
                         if *m == 0 {
                             a.remove(&key);
@@ -373,14 +378,15 @@ where
             } else {
                 STEP_EVERY_ADVANCES
             };
-            let mut last_t_ns: std::collections::HashMap<String, i64> = Default::default();
+            // Each robot's last time, by id: the source is where robots get their ids.
+            let mut last_t_ns: Vec<Option<i64>> = Vec::new();
             // Records wait here until the watermark (latest time less the lateness)
             // passes them, then enter the dataflow in time order at their own time.
-            let mut buffer: BTreeMap<u64, Vec<Observation>> = BTreeMap::new();
+            let mut buffer: BTreeMap<u64, Vec<(RobotId, Observation)>> = BTreeMap::new();
             let mut advances: u64 = 0;
             let mut release = |upto: u64,
-                               buffer: &mut BTreeMap<u64, Vec<Observation>>,
-                               input: &mut InputHandleVec<u64, Observation>,
+                               buffer: &mut BTreeMap<u64, Vec<(RobotId, Observation)>>,
+                               input: &mut InputHandleVec<u64, (RobotId, Observation)>,
                                worker: &mut timely::worker::Worker| {
                 while let Some(entry) = buffer.first_entry() {
                     if *entry.key() > upto {
@@ -476,12 +482,16 @@ where
                 };
                 // A robot's own stream must move forward; skew between robots is what
                 // the lateness allows for.
-                match last_t_ns.get(&obs.robot) {
-                    Some(&last) if obs.t_ns < last => {
+                let id = handles.robots.borrow_mut().intern(&obs.robot);
+                if last_t_ns.len() <= id.index() {
+                    last_t_ns.resize(id.index() + 1, None);
+                }
+                match last_t_ns[id.index()] {
+                    Some(last) if obs.t_ns < last => {
                         reader_counts.reject(&RejectReason::TimeWentBackwards);
                         continue;
                     }
-                    Some(&last) if obs.t_ns == last => {
+                    Some(last) if obs.t_ns == last => {
                         reader_counts.reject(&RejectReason::DuplicateTimestamp);
                         continue;
                     }
@@ -491,7 +501,7 @@ where
                     reader_counts.reject(&RejectReason::Late);
                     continue;
                 }
-                last_t_ns.insert(obs.robot.clone(), obs.t_ns);
+                last_t_ns[id.index()] = Some(obs.t_ns);
                 if let Some(speed) = options.speed.filter(|s| *s > 0.0) {
                     let (t0, w0) = *first_event.get_or_insert((obs.t_ns, Instant::now()));
                     let due =
@@ -507,7 +517,7 @@ where
                         }
                     }
                 }
-                buffer.entry(t_ms).or_default().push(obs);
+                buffer.entry(t_ms).or_default().push((id, obs));
                 max_ms = max_ms.max(t_ms);
                 // A live source says itself when records may enter.
                 if options.live.is_none() {
@@ -532,10 +542,12 @@ where
             }
         }
         let mut r = std::mem::take(&mut *result.borrow_mut());
-        for ((entity, t_ns, cluster), m) in std::mem::take(&mut r.assigned) {
+        let names = handles.robots.borrow();
+        for ((robot, t_ns, cluster), m) in std::mem::take(&mut r.assigned) {
+            let entity = names.name(robot).unwrap_or_default();
             for _ in 0..m.max(0) {
                 r.exports.assignments.push(Assignment {
-                    entity: entity.clone(),
+                    entity: entity.to_owned(),
                     t_ns,
                     cluster,
                 });

@@ -97,6 +97,7 @@ mod tests {
             in_view,
         };
         let p = Perceived {
+            id: jointplan_schemas::RobotId(0),
             pose: PoseRecord {
                 robot: "r1".into(),
                 t_ns: 5,

@@ -12,12 +12,12 @@
 //!
 //! ```
 //! use jointplan_operators::odometry::{Odometry, OdometryParams};
-//! use jointplan_schemas::{Command, Observation};
+//! use jointplan_schemas::{Command, Observation, RobotId};
 //!
 //! let mut odometry = Odometry::new(OdometryParams::default());
 //! let mut obs = Observation::new("r1", 0);
 //! obs.command = Some(Command { v: 0.5, omega: 0.0 });
-//! let pose = odometry.pose_of(&obs);
+//! let pose = odometry.pose_of(RobotId(0), &obs);
 //! assert_eq!((pose.x, pose.v), (0.0, 0.5));
 //! ```
 #![warn(missing_docs)]
@@ -35,14 +35,3 @@ pub mod shared;
 pub mod spectral;
 pub mod stash;
 pub mod validate;
-
-/// A stable hash of a robot id, used to exchange per-robot work between workers.
-/// (FNV-1a: the same on every worker and process, unlike `std`'s randomised hasher.)
-pub fn robot_hash(robot: &str) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for b in robot.bytes() {
-        h ^= u64::from(b);
-        h = h.wrapping_mul(0x0000_0100_0000_01b3);
-    }
-    h
-}

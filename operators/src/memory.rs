@@ -13,19 +13,19 @@
 //! ```
 //! use jointplan_operators::memory::{Memory, MemoryParams};
 //! use jointplan_operators::odometry::Posed;
-//! use jointplan_schemas::{Detection, Measurement, ObjectKind, PoseRecord};
+//! use jointplan_schemas::{Detection, Measurement, ObjectKind, PoseRecord, RobotId};
 //!
 //! let mut memory = Memory::new(MemoryParams::default());
 //! let pose = PoseRecord { robot: "r1".into(), t_ns: 0, x: 1.0, y: 0.0, theta: 0.0, v: 0.0, omega: 0.0 };
 //! let seen = Detection { object_id: "box1".into(), kind: ObjectKind::Box,
 //!     measurement: Measurement::RangeBearing { range_m: 2.0, bearing_rad: 0.0 } };
-//! let p = memory.perceive(Posed { pose, detections: vec![seen] });
+//! let p = memory.perceive(Posed { id: RobotId(0), pose, detections: vec![seen] });
 //! assert_eq!(p.percepts[0].x, 3.0);
 //! ```
 
 use std::collections::{BTreeMap, HashMap};
 
-use jointplan_schemas::{ObjectKind, Percept, PoseRecord};
+use jointplan_schemas::{ObjectKind, Percept, PoseRecord, RobotId};
 use serde::{Deserialize, Serialize};
 
 use crate::odometry::Posed;
@@ -50,6 +50,8 @@ impl Default for MemoryParams {
 /// A robot's pose and what it remembers, at one observation.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Perceived {
+    /// The robot's id in this run.
+    pub id: RobotId,
     /// Pose and speeds.
     pub pose: PoseRecord,
     /// Remembered objects, sorted by object id.
@@ -68,7 +70,7 @@ struct Remembered {
 #[derive(Debug, Default)]
 pub struct Memory {
     params: MemoryParams,
-    robots: HashMap<String, BTreeMap<String, Remembered>>,
+    robots: HashMap<RobotId, BTreeMap<String, Remembered>>,
 }
 
 impl Memory {
@@ -84,7 +86,7 @@ impl Memory {
     pub fn perceive(&mut self, posed: Posed) -> Perceived {
         let t = posed.pose.t_ns;
         let pose = posed.pose.pose();
-        let memory = self.robots.entry(posed.pose.robot.clone()).or_default();
+        let memory = self.robots.entry(posed.id).or_default();
         let mut seen: BTreeMap<&str, (ObjectKind, f64, f64, u32)> = BTreeMap::new();
         for d in &posed.detections {
             let (lx, ly) = d.measurement.robot_frame_xy();
@@ -123,6 +125,7 @@ impl Memory {
             })
             .collect();
         Perceived {
+            id: posed.id,
             pose: posed.pose,
             percepts,
         }
@@ -138,7 +141,8 @@ impl Step for Memory {
     }
 
     fn sort(records: &mut [Posed]) {
-        records.sort_by(|a, b| (a.pose.t_ns, &a.pose.robot).cmp(&(b.pose.t_ns, &b.pose.robot)));
+        // Robots do not interact here: any fixed order will do.
+        records.sort_by_key(|p| (p.pose.t_ns, p.id));
     }
 }
 
@@ -149,6 +153,7 @@ mod tests {
 
     fn posed(t_ns: i64, theta: f64, detections: Vec<Detection>) -> Posed {
         Posed {
+            id: RobotId(0),
             pose: PoseRecord {
                 robot: "r1".into(),
                 t_ns,

@@ -23,7 +23,7 @@
 
 use std::collections::{BTreeMap, HashMap};
 
-use jointplan_schemas::{Command, Detection, Observation, Pose2, PoseRecord};
+use jointplan_schemas::{Command, Detection, Observation, Pose2, PoseRecord, RobotId};
 use serde::{Deserialize, Serialize};
 
 use crate::ordered::Step;
@@ -31,6 +31,8 @@ use crate::ordered::Step;
 /// An observation reduced to what later operators need: its pose, and what it saw.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Posed {
+    /// The robot's id in this run.
+    pub id: RobotId,
     /// The pose and speeds at the observation's time.
     pub pose: PoseRecord,
     /// The detections of the observation, in the robot frame.
@@ -82,7 +84,7 @@ struct RobotOdometry {
 #[derive(Debug, Default)]
 pub struct Odometry {
     params: OdometryParams,
-    robots: HashMap<String, RobotOdometry>,
+    robots: HashMap<RobotId, RobotOdometry>,
 }
 
 impl Odometry {
@@ -95,8 +97,8 @@ impl Odometry {
     }
 
     /// Computes the pose of one observation (records of one robot in time order).
-    pub fn pose_of(&mut self, obs: &Observation) -> PoseRecord {
-        let prev = self.robots.get(&obs.robot).cloned();
+    pub fn pose_of(&mut self, id: RobotId, obs: &Observation) -> PoseRecord {
+        let prev = self.robots.get(&id).cloned();
         let (pose, v, omega) = match (obs.pose, &prev) {
             (Some(p), Some(prev)) => {
                 let dt = (obs.t_ns - prev.t_ns) as f64 * 1e-9;
@@ -137,7 +139,7 @@ impl Odometry {
             }
         };
         self.robots.insert(
-            obs.robot.clone(),
+            id,
             RobotOdometry {
                 t_ns: obs.t_ns,
                 pose,
@@ -157,19 +159,21 @@ impl Odometry {
 }
 
 impl Step for Odometry {
-    type In = Observation;
+    type In = (RobotId, Observation);
     type Out = Posed;
 
-    fn step(&mut self, _time: u64, record: Observation, out: &mut Vec<Posed>) {
-        let pose = self.pose_of(&record);
+    fn step(&mut self, _time: u64, (id, record): (RobotId, Observation), out: &mut Vec<Posed>) {
+        let pose = self.pose_of(id, &record);
         out.push(Posed {
+            id,
             pose,
             detections: record.detections,
         });
     }
 
-    fn sort(records: &mut [Observation]) {
-        records.sort_by(|a, b| (a.t_ns, &a.robot).cmp(&(b.t_ns, &b.robot)));
+    fn sort(records: &mut [(RobotId, Observation)]) {
+        // Robots do not interact here: any fixed order will do.
+        records.sort_by_key(|(id, o)| (o.t_ns, *id));
     }
 }
 
@@ -201,8 +205,8 @@ mod tests {
         a.command = Some(Command { v: 1.0, omega: 0.0 });
         let mut b = Observation::new("r1", 500_000_000);
         b.command = Some(Command { v: 0.0, omega: 0.0 });
-        let pa = odo.pose_of(&a);
-        let pb = odo.pose_of(&b);
+        let pa = odo.pose_of(RobotId(0), &a);
+        let pb = odo.pose_of(RobotId(0), &b);
         assert_eq!((pa.x, pa.y), (1.0, 0.0));
         assert!((pb.x - 1.0).abs() < 1e-12 && (pb.y - 0.5).abs() < 1e-12);
     }
@@ -214,8 +218,8 @@ mod tests {
         a.pose = Some(Pose2::new(0.0, 0.0, 0.0));
         let mut b = Observation::new("r1", 1_000_000_000);
         b.pose = Some(Pose2::new(0.3, 0.0, 0.1));
-        odo.pose_of(&a);
-        let pb = odo.pose_of(&b);
+        odo.pose_of(RobotId(0), &a);
+        let pb = odo.pose_of(RobotId(0), &b);
         assert!((pb.v - 0.3).abs() < 1e-12 && (pb.omega - 0.1).abs() < 1e-12);
         assert_eq!(pb.x, 0.3);
     }

@@ -1,7 +1,8 @@
 //! Checks observations and splits them into accepted records and counted rejections.
 //!
-//! Exchanged by robot id (so one worker sees all of a robot's records, in the order
-//! the source produced them), each observation is checked: every number finite, the
+//! Exchanged by robot id (a [`RobotId`], given at the source; so one worker sees all
+//! of a robot's records, in the order the source produced them), each observation is
+//! checked: every number finite, the
 //! robot's time stamp strictly after its previous one. Failures become [`Rejected`]
 //! records with a [`RejectReason`], never panics and never silent drops.
 //!
@@ -9,24 +10,23 @@
 //!
 //! ```
 //! use jointplan_operators::validate::Validator;
-//! use jointplan_schemas::{Observation, RejectReason};
+//! use jointplan_schemas::{Observation, RejectReason, RobotId};
 //!
 //! let mut v = Validator::default();
-//! assert!(v.check(Observation::new("r1", 10)).is_ok());
-//! let dup = v.check(Observation::new("r1", 10)).unwrap_err();
+//! let r1 = RobotId(0);
+//! assert!(v.check(r1, Observation::new("r1", 10)).is_ok());
+//! let dup = v.check(r1, Observation::new("r1", 10)).unwrap_err();
 //! assert_eq!(dup.reason, RejectReason::DuplicateTimestamp);
 //! ```
 
 use std::collections::HashMap;
 
 use jointplan_schemas::decode::check;
-use jointplan_schemas::{Observation, RejectReason};
+use jointplan_schemas::{Observation, RejectReason, RobotId};
 use serde::{Deserialize, Serialize};
 use timely::dataflow::channels::pact::Exchange;
 use timely::dataflow::operators::generic::Operator;
 use timely::dataflow::StreamVec;
-
-use crate::robot_hash;
 
 /// A record the pipeline did not accept, and why.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -42,12 +42,16 @@ pub struct Rejected {
 /// Per-robot validation state: the last accepted time stamp.
 #[derive(Debug, Default)]
 pub struct Validator {
-    last_t_ns: HashMap<String, i64>,
+    last_t_ns: HashMap<RobotId, i64>,
 }
 
 impl Validator {
     /// Checks one observation (records of a robot in source order).
-    pub fn check(&mut self, obs: Observation) -> Result<Observation, Rejected> {
+    pub fn check(
+        &mut self,
+        id: RobotId,
+        obs: Observation,
+    ) -> Result<(RobotId, Observation), Rejected> {
         let reject = |obs: &Observation, reason| Rejected {
             robot: obs.robot.clone(),
             t_ns: obs.t_ns,
@@ -56,7 +60,7 @@ impl Validator {
         if let Err(reason) = check(&obs) {
             return Err(reject(&obs, reason));
         }
-        if let Some(&last) = self.last_t_ns.get(&obs.robot) {
+        if let Some(&last) = self.last_t_ns.get(&id) {
             if obs.t_ns < last {
                 return Err(reject(&obs, RejectReason::TimeWentBackwards));
             }
@@ -64,27 +68,28 @@ impl Validator {
                 return Err(reject(&obs, RejectReason::DuplicateTimestamp));
             }
         }
-        self.last_t_ns.insert(obs.robot.clone(), obs.t_ns);
-        Ok(obs)
+        self.last_t_ns.insert(id, obs.t_ns);
+        Ok((id, obs))
     }
 }
 
 /// Extension trait: validate a stream of observations.
 pub trait Validate<'scope> {
     /// Exchanges by robot and checks each observation.
-    fn validate(self) -> StreamVec<'scope, u64, Result<Observation, Rejected>>;
+    fn validate(self) -> StreamVec<'scope, u64, Result<(RobotId, Observation), Rejected>>;
 }
 
-impl<'scope> Validate<'scope> for StreamVec<'scope, u64, Observation> {
-    fn validate(self) -> StreamVec<'scope, u64, Result<Observation, Rejected>> {
-        let pact = Exchange::new(|o: &Observation| robot_hash(&o.robot));
+impl<'scope> Validate<'scope> for StreamVec<'scope, u64, (RobotId, Observation)> {
+    fn validate(self) -> StreamVec<'scope, u64, Result<(RobotId, Observation), Rejected>> {
+        // Ids are dense from 0: consecutive robots go to consecutive workers.
+        let pact = Exchange::new(|(id, _): &(RobotId, Observation)| u64::from(id.0));
         self.unary(pact, "Validate", |_cap, _info| {
             let mut validator = Validator::default();
             move |input, output| {
                 input.for_each(|cap, data| {
                     let mut session = output.session(&cap);
-                    for obs in data.drain(..) {
-                        session.give(validator.check(obs));
+                    for (id, obs) in data.drain(..) {
+                        session.give(validator.check(id, obs));
                     }
                 });
             }
@@ -103,15 +108,17 @@ mod tests {
         let mut bad = Observation::new("r1", 5);
         bad.pose = Some(Pose2::new(f64::NAN, 0.0, 0.0));
         assert!(matches!(
-            v.check(bad).unwrap_err().reason,
+            v.check(RobotId(0), bad).unwrap_err().reason,
             RejectReason::NonFinite { .. }
         ));
-        assert!(v.check(Observation::new("r1", 10)).is_ok());
+        assert!(v.check(RobotId(0), Observation::new("r1", 10)).is_ok());
         assert_eq!(
-            v.check(Observation::new("r1", 9)).unwrap_err().reason,
+            v.check(RobotId(0), Observation::new("r1", 9))
+                .unwrap_err()
+                .reason,
             RejectReason::TimeWentBackwards
         );
         // Other robots have their own clocks.
-        assert!(v.check(Observation::new("r2", 9)).is_ok());
+        assert!(v.check(RobotId(1), Observation::new("r2", 9)).is_ok());
     }
 }

@@ -29,6 +29,7 @@ pub mod plan;
 pub mod records;
 pub mod reject;
 pub mod rng;
+mod robot;
 
 pub use crate::arrow::{ArrowRecord, RECORD_KEY, SCHEMA_VERSION, SCHEMA_VERSION_KEY};
 pub use crate::plan::LivePlan;
@@ -38,6 +39,7 @@ pub use crate::records::{
     PoseRecord, Revision, TaskMap,
 };
 pub use crate::reject::{RejectCounts, RejectReason};
+pub use crate::robot::{RobotId, RobotNames};
 
 /// Errors of schema conversion and decoding.
 #[derive(Debug, thiserror::Error)]

@@ -13,7 +13,7 @@
 use std::fmt::Debug;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 
-use jointplan_operators::hammer::HammerInput;
+use jointplan_operators::hammer::{HammerInput, Judgement};
 use jointplan_operators::memory::Perceived;
 use jointplan_operators::plan::coupling::Motion;
 use jointplan_operators::plan::{CountTriple, PlanInput};
@@ -22,7 +22,7 @@ use jointplan_operators::validate::Rejected;
 use jointplan_schemas::{
     Assignment, Coherence, Command, Confidence, Detection, Event, Hypothesis, JointEvidence,
     Joystick, Measurement, ObjectKind, Observation, Percept, Plan, PlanStep, Pose2, PoseRecord,
-    RejectReason, Revision,
+    RejectReason, Revision, RobotId,
 };
 use timely::bytes::arc::BytesMut;
 use timely::communication::Bytesable;
@@ -175,7 +175,7 @@ fn step() -> PlanStep {
 /// A robot tick's motion, as the plan takes it.
 fn motion(near: Option<&str>) -> Motion {
     Motion {
-        robot: "r1".into(),
+        robot: RobotId(3),
         t_ns: 5,
         x: 1.0,
         y: 2.0,
@@ -187,58 +187,65 @@ fn motion(near: Option<&str>) -> Motion {
 
 #[test]
 fn every_exchanged_type_round_trips() {
-    let tick: Tick = ("r1".into(), 5);
-    let seg: SegKey = ("r1".into(), 5, 2);
+    let r1 = RobotId(3);
+    let tick: Tick = (r1, 5);
+    let seg: SegKey = (r1, 5, 2);
+    let judgement = Judgement {
+        robot: r1,
+        t_ns: 5,
+        hypothesis: Hypothesis::Push,
+        coherent: true,
+        revised: true,
+    };
     let mut failed = Vec::new();
 
-    // Source to Validate: exchanged by robot.
-    check(&mut failed, observations());
+    // Source to Validate: exchanged by robot id.
+    check(
+        &mut failed,
+        observations().into_iter().map(|o| (r1, o)).collect(),
+    );
     // Into HAMMER: ticks stay, sightings and starts are broadcast.
     check(
         &mut failed,
         vec![
             HammerInput::Tick(
                 Perceived {
+                    id: r1,
                     pose: pose(),
                     percepts: vec![percept()],
                 }
                 .into(),
             ),
-            HammerInput::Sighting(percept()),
-            HammerInput::Start("r2".into(), Pose2::new(1.0, 2.0, 0.5)),
+            HammerInput::Sighting(r1, percept()),
+            HammerInput::Start(RobotId(4), Pose2::new(1.0, 2.0, 0.5)),
         ],
     );
     // Into Segment: exchanged to worker 0.
     check(
         &mut failed,
         vec![
-            SegmentInput::Pose(pose()),
+            SegmentInput::Pose(r1, pose()),
             SegmentInput::Object(percept()),
             SegmentInput::Event(event()),
-            SegmentInput::Coherence(coherence()),
+            SegmentInput::Coherence(judgement),
         ],
     );
     // Differential's join and count arrange these by key.
+    check(&mut failed, vec![((tick, seg), 7u64, -1isize)]);
+    check(&mut failed, vec![((tick, Hypothesis::Dock), 7u64, 1isize)]);
     check(
         &mut failed,
-        vec![((tick.clone(), seg.clone()), 7u64, -1isize)],
-    );
-    check(
-        &mut failed,
-        vec![((tick.clone(), Hypothesis::Dock), 7u64, 1isize)],
-    );
-    check(
-        &mut failed,
-        vec![(((seg.clone(), Hypothesis::Approach), ()), 7u64, 1isize)],
+        vec![(((seg, Hypothesis::Approach), ()), 7u64, 1isize)],
     );
     // Into BuildPlan: exchanged to worker 0.
-    check::<AssignmentTriple>(&mut failed, vec![((tick.clone(), seg.clone()), 7, 1)]);
+    check::<AssignmentTriple>(&mut failed, vec![((tick, seg), 7, 1)]);
     check(
         &mut failed,
         vec![
-            PlanInput::Assign(((tick, seg.clone()), 7, 1)),
+            PlanInput::Assign(((tick, seg), 7, 1)),
             PlanInput::Motion(motion(None)),
             PlanInput::Motion(motion(Some("box1"))),
+            PlanInput::Name(r1, "r1".into()),
         ],
     );
     check::<CountTriple>(&mut failed, vec![(((seg, Hypothesis::Idle), 3), 7, -1)]);
@@ -264,6 +271,7 @@ fn every_exchanged_type_round_trips() {
     check(&mut failed, vec![pose()]);
     check(&mut failed, vec![percept()]);
     check(&mut failed, vec![event()]);
+    check(&mut failed, vec![judgement]);
     check(&mut failed, vec![coherence()]);
     check(
         &mut failed,

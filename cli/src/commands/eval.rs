@@ -10,7 +10,7 @@ use anyhow::Context;
 use clap::Args as ClapArgs;
 use jointplan_datasets::eval::score;
 use jointplan_datasets::sim::read_truth_csv;
-use jointplan_schemas::Plan;
+use jointplan_schemas::{Plan, RobotNames};
 
 /// Score a plan against ground truth, or (with `--mrclam`) dead reckoning against an
 /// MRCLAM dataset's Vicon ground truth.
@@ -136,10 +136,13 @@ fn mrclam_report(dir: &std::path::Path) -> anyhow::Result<serde_json::Value> {
     let mut events: BTreeMap<String, u64> = BTreeMap::new();
     let mut detections = 0u64;
     let mut tagged = Vec::new();
+    let mut names = RobotNames::default();
     for obs in &data.observations {
-        let pose = odometry.pose_of(obs);
+        let id = names.intern(&obs.robot);
+        let pose = odometry.pose_of(id, obs);
         detections += obs.detections.len() as u64;
         let perceived = memory.perceive(Posed {
+            id,
             pose: pose.clone(),
             detections: obs.detections.clone(),
         });

@@ -33,13 +33,14 @@
 //! ```
 //! use jointplan_operators::hammer::{Hammer, HammerParams};
 //! use jointplan_operators::memory::Perceived;
-//! use jointplan_schemas::{Hypothesis, PoseRecord};
+//! use jointplan_schemas::{Hypothesis, PoseRecord, RobotId};
 //!
 //! let mut hammer = Hammer::new(HammerParams::default(), None);
 //! let pose = |t_ns| PoseRecord { robot: "r1".into(), t_ns, x: 0.0, y: 0.0, theta: 0.0, v: 0.0, omega: 0.0 };
 //! let mut out = Vec::new();
-//! hammer.observe(&Perceived { pose: pose(0), percepts: vec![] }, &mut out);
-//! hammer.observe(&Perceived { pose: pose(500_000_000), percepts: vec![] }, &mut out);
+//! let id = RobotId(0);
+//! hammer.observe(&Perceived { id, pose: pose(0), percepts: vec![] }, &mut out);
+//! hammer.observe(&Perceived { id, pose: pose(500_000_000), percepts: vec![] }, &mut out);
 //! // A robot that stays put is coherent with Idle.
 //! assert!(out.iter().any(|c| c.hypothesis == Hypothesis::Idle && c.coherent));
 //! ```
@@ -52,7 +53,9 @@ mod team;
 use std::collections::hash_map::Entry;
 use std::collections::{HashMap, VecDeque};
 
-use jointplan_schemas::{Coherence, Command, Hypothesis, Percept, Pose2, PoseRecord, TaskMap};
+use jointplan_schemas::{
+    Coherence, Command, Hypothesis, Percept, Pose2, PoseRecord, RobotId, TaskMap,
+};
 
 pub use models::{ExploredGrid, HammerParams, Noise, State};
 
@@ -71,10 +74,41 @@ use team::Team;
 pub enum HammerInput {
     /// One tick of one robot (shared with the other operators that read it).
     Tick(Shared<Perceived>),
-    /// An object of an approach kind in some robot's view.
-    Sighting(Percept),
+    /// An object of an approach kind in some robot's view: the observer's id, and
+    /// what it saw.
+    Sighting(RobotId, Percept),
     /// A robot's first pose: robots that set out together are a team.
-    Start(String, Pose2),
+    Start(RobotId, Pose2),
+}
+
+/// One [`Coherence`] as the dataflow carries it: the robot by its [`RobotId`], so the
+/// record is small and `Copy` and a tick's key `(robot, t_ns)` needs no string.
+/// [`Judgement::named`] gives the file's record.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Judgement {
+    /// The robot.
+    pub robot: RobotId,
+    /// Time of the state the prediction started from, ns.
+    pub t_ns: i64,
+    /// The hypothesis.
+    pub hypothesis: Hypothesis,
+    /// Binary coherence.
+    pub coherent: bool,
+    /// Whether this revises an earlier judgement (see [`Coherence::revised`]).
+    pub revised: bool,
+}
+
+impl Judgement {
+    /// The coherence record, with the robot's name.
+    pub fn named(&self, robot: &str) -> Coherence {
+        Coherence {
+            robot: robot.to_owned(),
+            t_ns: self.t_ns,
+            hypothesis: self.hypothesis,
+            coherent: self.coherent,
+            revised: self.revised,
+        }
+    }
 }
 
 /// Samples of still motion kept per robot for its noise estimate.
@@ -191,7 +225,7 @@ struct RobotHammer {
 pub struct Hammer {
     params: HammerParams,
     task: Option<TaskMap>,
-    robots: HashMap<String, RobotHammer>,
+    robots: HashMap<RobotId, RobotHammer>,
     /// Every robot's first pose, and the team's sightings of task objects.
     team: Team,
     /// This tick's team sightings within `approach_memory_s` (a scratch list).
@@ -216,13 +250,13 @@ impl Hammer {
     }
 
     /// Records a robot's first pose.
-    pub fn start(&mut self, robot: String, pose: Pose2) {
+    pub fn start(&mut self, robot: RobotId, pose: Pose2) {
         self.team.start(robot, pose);
     }
 
     /// Records a sighting by any robot of the team: what a teammate saw, a robot may be
     /// told. A box seen inside the destination is delivered and no longer a target.
-    pub fn sighting(&mut self, p: Percept) {
+    pub fn sighting(&mut self, observer: RobotId, p: Percept) {
         if !self.params.is_task_object(p.kind) {
             return;
         }
@@ -230,21 +264,22 @@ impl Hammer {
             .task
             .as_ref()
             .is_some_and(|t| t.destination.contains(p.x, p.y));
-        self.team.sighting(p, delivered);
+        self.team.sighting(observer, p, delivered);
     }
 
     /// Consumes the next tick of one robot, pushing the coherences of its earlier ticks
     /// that now have a pose at least `min_baseline_s` after them.
-    pub fn observe(&mut self, now: &Perceived, out: &mut Vec<Coherence>) {
-        if self.team.first_pose(&now.pose.robot).is_none() {
-            self.team.start(now.pose.robot.clone(), now.pose.pose());
+    pub fn observe(&mut self, now: &Perceived, out: &mut Vec<Judgement>) {
+        let me = now.id;
+        if self.team.first_pose(me).is_none() {
+            self.team.start(me, now.pose.pose());
         }
         let params = &self.params;
         let task = self.task.as_ref();
         let pose = now.pose.pose();
         let t_ns = now.pose.t_ns;
         let still = commanded_still(&now.pose);
-        let robot = match self.robots.entry(now.pose.robot.clone()) {
+        let robot = match self.robots.entry(me) {
             Entry::Occupied(e) => {
                 let r = e.into_mut();
                 let (t0, p0, still0) = r.last;
@@ -340,8 +375,8 @@ impl Hammer {
         if robot.searching_again && !was_searching_again {
             for (t, dock, search) in robot.homeward.drain(..) {
                 let mut revise = |hypothesis, coherent| {
-                    out.push(Coherence {
-                        robot: now.pose.robot.clone(),
+                    out.push(Judgement {
+                        robot: me,
                         t_ns: t,
                         hypothesis,
                         coherent,
@@ -382,9 +417,7 @@ impl Hammer {
             .known
             .extend(robot.sightings.iter().filter(recent).cloned());
         let tell_ns = (params.tell_delay_s * 1e9) as i64;
-        let has_been_told =
-            self.team
-                .told(&now.pose.robot, t_ns, memory_ns, tell_ns, &mut self.told);
+        let has_been_told = self.team.told(me, t_ns, memory_ns, tell_ns, &mut self.told);
 
         // The pending ticks whose baseline this tick completes.
         let baseline_ns = (params.min_baseline_s * 1e9) as i64;
@@ -424,8 +457,8 @@ impl Hammer {
                     _ => consistent && coherent_with(cmd),
                 };
                 coherences[h.index()] = coherent;
-                out.push(Coherence {
-                    robot: now.pose.robot.clone(),
+                out.push(Judgement {
+                    robot: me,
                     t_ns: p.t_ns,
                     hypothesis: h,
                     coherent,
@@ -494,24 +527,26 @@ impl Hammer {
 
 impl Step for Hammer {
     type In = HammerInput;
-    type Out = Coherence;
+    type Out = Judgement;
 
-    fn step(&mut self, _time: u64, record: HammerInput, out: &mut Vec<Coherence>) {
+    fn step(&mut self, _time: u64, record: HammerInput, out: &mut Vec<Judgement>) {
         match record {
             HammerInput::Tick(p) => self.observe(&p, out),
-            HammerInput::Sighting(p) => self.sighting(p),
+            HammerInput::Sighting(observer, p) => self.sighting(observer, p),
             HammerInput::Start(robot, pose) => self.start(robot, pose),
         }
     }
 
     /// Starts, then sightings, so a robot's tick knows who set out with it and what they
-    /// saw up to its time; then by time and robot.
+    /// saw up to its time; then by time and robot. Sightings of one time go in the
+    /// observers' names' order (the latest of an object wins, and ids follow arrival);
+    /// starts and ticks do not depend on each other's order.
     fn sort(records: &mut [HammerInput]) {
-        fn key(r: &HammerInput) -> (u8, i64, &str, &str) {
+        fn key(r: &HammerInput) -> (u8, i64, RobotId, &str, &str) {
             match r {
-                HammerInput::Start(robot, _) => (0, 0, robot, ""),
-                HammerInput::Sighting(p) => (1, p.t_ns, &p.robot, &p.object_id),
-                HammerInput::Tick(p) => (2, p.pose.t_ns, &p.pose.robot, ""),
+                HammerInput::Start(robot, _) => (0, 0, *robot, "", ""),
+                HammerInput::Sighting(_, p) => (1, p.t_ns, RobotId(0), &p.robot, &p.object_id),
+                HammerInput::Tick(p) => (2, p.pose.t_ns, p.id, "", ""),
             }
         }
         records.sort_by(|a, b| key(a).cmp(&key(b)));
@@ -539,6 +574,7 @@ mod tests {
 
     fn tick(t_ns: i64, pose: Pose2, v: f64, percepts: Vec<Percept>) -> Perceived {
         Perceived {
+            id: RobotId(0),
             pose: PoseRecord {
                 robot: "r1".into(),
                 t_ns,
@@ -566,8 +602,8 @@ mod tests {
     }
 
     /// The fraction of coherences of `h` that are coherent.
-    fn share(out: &[Coherence], h: Hypothesis) -> f64 {
-        let of: Vec<&Coherence> = out.iter().filter(|c| c.hypothesis == h).collect();
+    fn share(out: &[Judgement], h: Hypothesis) -> f64 {
+        let of: Vec<&Judgement> = out.iter().filter(|c| c.hypothesis == h).collect();
         of.iter().filter(|c| c.coherent).count() as f64 / of.len().max(1) as f64
     }
 
@@ -591,7 +627,7 @@ mod tests {
             hammer.observe(&tick(k * 100_000_000, pose, 0.0, vec![b]), &mut out);
         }
         // Skip the ticks before the noise estimate has its samples.
-        let late: Vec<Coherence> = out.into_iter().skip(5 * 50).collect();
+        let late: Vec<Judgement> = out.into_iter().skip(5 * 50).collect();
         assert!(
             share(&late, Hypothesis::Idle) > 0.95,
             "{}",
@@ -644,7 +680,7 @@ mod tests {
 
     /// A robot that sees the box it delivered at the destination's edge, then drives
     /// `ticks` ticks of 0.2 m westwards from x = 15.8 (towards the base), at 2 Hz.
-    fn delivered_then_west(ticks: u32) -> (Hammer, Vec<Coherence>, i64) {
+    fn delivered_then_west(ticks: u32) -> (Hammer, Vec<Judgement>, i64) {
         let west = std::f64::consts::PI;
         let mut hammer = Hammer::new(HammerParams::default(), Some(task()));
         let mut out = Vec::new();
@@ -704,7 +740,7 @@ mod tests {
 
     /// Each tick's latest judgement of `h` (a revision replaces what it revises), in
     /// time order.
-    fn latest(out: &[Coherence], h: Hypothesis) -> Vec<(i64, bool)> {
+    fn latest(out: &[Judgement], h: Hypothesis) -> Vec<(i64, bool)> {
         let mut by_tick = BTreeMap::new();
         for c in out.iter().filter(|c| c.hypothesis == h) {
             by_tick.insert(c.t_ns, c.coherent);
@@ -803,7 +839,7 @@ mod tests {
             hammer.observe(&tick(t, pose, 0.3, vec![]), &mut out);
             t += dt;
         }
-        let blind: Vec<Coherence> = out.drain(..).filter(|c| c.t_ns >= 10_000_000_000).collect();
+        let blind: Vec<Judgement> = out.drain(..).filter(|c| c.t_ns >= 10_000_000_000).collect();
         assert_eq!(share(&blind, Hypothesis::Search), 0.0, "the box is known");
         assert!(share(&blind, Hypothesis::Approach) > 0.5);
         // The last metre: east up to the box, which is in view and stays put.
@@ -839,11 +875,11 @@ mod tests {
         let run = |observer_start: Pose2| {
             let mut hammer = Hammer::new(HammerParams::default(), Some(task()));
             let mut out = Vec::new();
-            hammer.start("r1".into(), Pose2::new(1.0, 5.0, 0.0));
-            hammer.start("r2".into(), observer_start);
+            hammer.start(RobotId(0), Pose2::new(1.0, 5.0, 0.0));
+            hammer.start(RobotId(1), observer_start);
             let mut finder = seen(0, 10.0, 8.0, true);
             finder.robot = "r2".into();
-            hammer.step(0, HammerInput::Sighting(finder), &mut out);
+            hammer.step(0, HammerInput::Sighting(RobotId(1), finder), &mut out);
             // r1 drives from (8, 3) straight for the push position west of the box.
             let heading = (8.0f64 - 3.0).atan2(9.3 - 8.0);
             for k in 0..10 {
@@ -870,19 +906,19 @@ mod tests {
     fn a_tick_is_told_what_robots_that_set_out_within_the_team_radius_saw() {
         let told = |mate_start: Pose2, delivered: bool| {
             let mut hammer = Hammer::new(HammerParams::default(), Some(task()));
-            hammer.start("r1".into(), Pose2::new(-0.5, 5.0, 0.0));
-            hammer.start("r2".into(), mate_start);
+            hammer.start(RobotId(0), Pose2::new(-0.5, 5.0, 0.0));
+            hammer.start(RobotId(1), mate_start);
             for (id, y) in [("box2", 8.0), ("box1", 2.0)] {
                 let mut b = seen(0, 10.0, y, true);
                 b.robot = "r2".into();
                 b.object_id = id.into();
-                hammer.sighting(b);
+                hammer.sighting(RobotId(1), b);
             }
             if delivered {
                 let mut b = seen(500_000_000, 18.0, 8.0, true);
                 b.robot = "r2".into();
                 b.object_id = "box2".into();
-                hammer.sighting(b);
+                hammer.sighting(RobotId(1), b);
             }
             let mut out = Vec::new();
             let now = tick(1_000_000_000, Pose2::new(8.0, 3.0, 0.0), 0.3, vec![]);
@@ -917,15 +953,15 @@ mod tests {
         let run = |towards: bool| {
             let mut hammer = Hammer::new(HammerParams::default(), Some(task()));
             let mut out = Vec::new();
-            hammer.start("r1".into(), Pose2::new(1.0, 5.0, 0.0));
-            hammer.start("r2".into(), Pose2::new(1.0, 7.0, 0.0));
+            hammer.start(RobotId(0), Pose2::new(1.0, 5.0, 0.0));
+            hammer.start(RobotId(1), Pose2::new(1.0, 7.0, 0.0));
             let west = std::f64::consts::PI;
             for k in 0..30 {
                 let t = i64::from(k) * 500_000_000;
                 // r2 keeps the box at (12, 8) in view.
                 let mut finder = seen(t, 12.0, 8.0, true);
                 finder.robot = "r2".into();
-                hammer.step(0, HammerInput::Sighting(finder), &mut out);
+                hammer.step(0, HammerInput::Sighting(RobotId(1), finder), &mut out);
                 // r1 drives west from (10, 5), away from the box, or east towards it.
                 let d = 0.15 * f64::from(k);
                 let pose = if towards {
@@ -940,7 +976,7 @@ mod tests {
                 );
             }
             // The ticks after `tell_delay_s`.
-            let late: Vec<Coherence> = out
+            let late: Vec<Judgement> = out
                 .into_iter()
                 .filter(|c| c.t_ns >= 5_500_000_000)
                 .collect();

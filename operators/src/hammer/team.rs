@@ -5,13 +5,14 @@
 
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 
-use jointplan_schemas::{Percept, Pose2};
+use jointplan_schemas::{Percept, Pose2, RobotId};
 
 /// The latest sighting of one task object, with where its observer set out (looked up
 /// once here, not on every tick that reads it).
 #[derive(Debug)]
 struct TeamSighting {
     seen: Percept,
+    observer: RobotId,
     observer_start: Option<Pose2>,
     /// When the team first saw the object.
     first_seen_ns: i64,
@@ -22,7 +23,7 @@ struct TeamSighting {
 pub(super) struct Team {
     radius_m: f64,
     /// Every robot's first pose.
-    starts: HashMap<String, Pose2>,
+    starts: HashMap<RobotId, Pose2>,
     /// The latest sighting of each task object outside the destination, by object id.
     sightings: BTreeMap<String, TeamSighting>,
     /// The objects of `sightings` by the cell of their observer's first pose: a tick
@@ -43,18 +44,18 @@ impl Team {
     }
 
     /// Records a robot's first pose (a later one changes nothing).
-    pub(super) fn start(&mut self, robot: String, pose: Pose2) {
+    pub(super) fn start(&mut self, robot: RobotId, pose: Pose2) {
         self.starts.entry(robot).or_insert(pose);
     }
 
     /// A robot's first pose, if it has one.
-    pub(super) fn first_pose(&self, robot: &str) -> Option<Pose2> {
-        self.starts.get(robot).copied()
+    pub(super) fn first_pose(&self, robot: RobotId) -> Option<Pose2> {
+        self.starts.get(&robot).copied()
     }
 
     /// Records a sighting of a task object; one `delivered` (seen inside the
     /// destination) is no longer a target and is forgotten.
-    pub(super) fn sighting(&mut self, p: Percept, delivered: bool) {
+    pub(super) fn sighting(&mut self, observer: RobotId, p: Percept, delivered: bool) {
         if delivered {
             if let Some(gone) = self.sightings.remove(&p.object_id) {
                 self.unindex(&p.object_id, gone.observer_start);
@@ -66,7 +67,7 @@ impl Team {
             return;
         }
         let first_seen_ns = before.map_or(p.last_seen_ns, |t| t.first_seen_ns);
-        let observer_start = self.first_pose(&p.robot);
+        let observer_start = self.first_pose(observer);
         if let Some(before) = before.map(|t| t.observer_start) {
             self.unindex(&p.object_id, before);
         }
@@ -80,6 +81,7 @@ impl Team {
             p.object_id.clone(),
             TeamSighting {
                 seen: p,
+                observer,
                 observer_start,
                 first_seen_ns,
             },
@@ -93,7 +95,7 @@ impl Team {
     /// told where it is.
     pub(super) fn told(
         &self,
-        me: &str,
+        me: RobotId,
         t_ns: i64,
         memory_ns: i64,
         tell_ns: i64,
@@ -119,7 +121,7 @@ impl Team {
             let mate = t
                 .observer_start
                 .is_some_and(|q| (mine.x - q.x).hypot(mine.y - q.y) <= self.radius_m);
-            if mate && t.seen.robot != me && t_ns - t.seen.last_seen_ns <= memory_ns {
+            if mate && t.observer != me && t_ns - t.seen.last_seen_ns <= memory_ns {
                 has_been_told |= t_ns - t.first_seen_ns >= tell_ns;
                 told.push(t.seen.clone());
             }

@@ -28,7 +28,7 @@
 //! ticks inside the overlap: a step's evidence never changes once both steps are
 //! over. Fewer than `min_ticks` pairs are not enough evidence.
 
-use jointplan_schemas::{JointEvidence, ObjectKind, PoseRecord};
+use jointplan_schemas::{JointEvidence, ObjectKind, PoseRecord, RobotId};
 use serde::{Deserialize, Serialize};
 
 use crate::memory::Perceived;
@@ -116,8 +116,8 @@ impl CouplingParams {
 /// What the plan needs of one robot tick to judge coupling.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Motion {
-    /// Robot id.
-    pub robot: String,
+    /// The robot.
+    pub robot: RobotId,
     /// Time, ns.
     pub t_ns: i64,
     /// x, m.
@@ -137,7 +137,6 @@ impl Motion {
     /// The motion of one perceived tick.
     pub fn of(p: &Perceived, params: &CouplingParams) -> Self {
         let PoseRecord {
-            robot,
             t_ns,
             x,
             y,
@@ -158,7 +157,7 @@ impl Motion {
             .min_by(|a, b| a.0.total_cmp(&b.0).then(a.1.object_id.cmp(&b.1.object_id)))
             .map(|(_, o)| o.object_id.clone());
         Self {
-            robot: robot.clone(),
+            robot: p.id,
             t_ns: *t_ns,
             x: *x,
             y: *y,

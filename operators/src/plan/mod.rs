@@ -24,14 +24,17 @@
 //!
 //! ```
 //! use jointplan_operators::plan::PlanState;
-//! use jointplan_schemas::Hypothesis;
+//! use jointplan_schemas::{Hypothesis, RobotId};
 //!
 //! let mut state = PlanState::default();
-//! let seg = ("r1".to_string(), 0i64, 3u32);
-//! state.assign(("r1".into(), 0), seg.clone(), 1);
-//! state.assign(("r1".into(), 500), seg.clone(), 1);
+//! let r1 = RobotId(0);
+//! state.name(r1, "r1");
+//! let seg = (r1, 0i64, 3u32);
+//! state.assign((r1, 0), seg, 1);
+//! state.assign((r1, 500), seg, 1);
 //! state.count((seg, Hypothesis::Search), 2, 1);
 //! let plan = state.plan();
+//! assert_eq!(plan.steps[0].robot, "r1");
 //! assert_eq!(plan.steps[0].action, Hypothesis::Search);
 //! assert_eq!((plan.steps[0].start_ns, plan.steps[0].end_ns), (0, 500));
 //! ```

@@ -5,7 +5,7 @@ use std::cell::RefCell;
 use std::rc::Rc;
 use std::time::Instant;
 
-use jointplan_schemas::Revision;
+use jointplan_schemas::{Revision, RobotId};
 use serde::{Deserialize, Serialize};
 use timely::dataflow::channels::pact::Exchange;
 use timely::dataflow::operators::generic::Operator;
@@ -24,10 +24,18 @@ pub enum PlanInput {
     Assign(AssignmentTriple),
     /// A robot tick's motion.
     Motion(Motion),
+    /// A robot's name, at its first tick.
+    Name(RobotId, String),
 }
 
-/// The updates of one time: assignments, motions and counts.
-type Batch = (Vec<AssignmentTriple>, Vec<Motion>, Vec<CountTriple>);
+/// The updates of one time: names, assignments, motions and counts.
+#[derive(Default)]
+struct Batch {
+    names: Vec<(RobotId, String)>,
+    assigned: Vec<AssignmentTriple>,
+    moved: Vec<Motion>,
+    counts: Vec<CountTriple>,
+}
 
 /// Builds revisions from assignment, motion and confidence updates, in `state` (its
 /// parameters as given). Between activations, `state.borrow_mut().plan()` is the plan
@@ -57,10 +65,13 @@ pub fn build_plan<'scope>(
                     for d in data.flat_map(|d| d.drain(..)) {
                         match d {
                             PlanInput::Assign(u) => {
-                                pending.entry_at(&c, u.1.max(*c.time())).0.push(u);
+                                pending.entry_at(&c, u.1.max(*c.time())).assigned.push(u);
                             }
                             PlanInput::Motion(m) => {
-                                pending.entry_at(&c, *c.time()).1.push(m);
+                                pending.entry_at(&c, *c.time()).moved.push(m);
+                            }
+                            PlanInput::Name(id, name) => {
+                                pending.entry_at(&c, *c.time()).names.push((id, name));
                             }
                         }
                     }
@@ -70,20 +81,24 @@ pub fn build_plan<'scope>(
                         return;
                     };
                     for u in data.flat_map(|d| d.drain(..)) {
-                        pending.entry_at(&c, u.1.max(*c.time())).2.push(u);
+                        pending.entry_at(&c, u.1.max(*c.time())).counts.push(u);
                     }
                 });
                 let passed = |t: &u64| !frontier1.less_equal(t) && !frontier2.less_equal(t);
                 let mut state = state.borrow_mut();
-                while let Some((cap, (a, m, c))) = pending.pop_ready(passed) {
+                while let Some((cap, batch)) = pending.pop_ready(passed) {
                     let t = *cap.time();
-                    for motion in m {
+                    // Names first: a robot's first updates come at its first tick.
+                    for (id, name) in batch.names {
+                        state.name(id, &name);
+                    }
+                    for motion in batch.moved {
                         state.moved(motion);
                     }
-                    for ((tick, seg), _, diff) in a {
+                    for ((tick, seg), _, diff) in batch.assigned {
                         state.assign(tick, seg, diff);
                     }
-                    for ((key, count), _, diff) in c {
+                    for ((key, count), _, diff) in batch.counts {
                         state.count(key, count, diff);
                     }
                     let (retracted, added) = state.revise();

@@ -3,7 +3,7 @@
 use std::cell::RefCell;
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 
-use jointplan_schemas::{Hypothesis, JointEvidence, Plan, PlanStep};
+use jointplan_schemas::{Hypothesis, JointEvidence, Plan, PlanStep, RobotId};
 
 use super::coupling::{self, CouplingParams, EvidenceCache, Motion, Tick};
 use super::steps::{build_steps, diff_by_start, first_difference, overlapping};
@@ -18,12 +18,13 @@ use crate::segment::SegKey;
 /// steps of its own cluster that overlap it alone.
 ///
 /// Robots are numbered as they are first seen; every per-tick structure is indexed by
-/// that number, so an update looks its robot's name up once. What the output's order
-/// depends on (revisions, partner lists, the plan) follows the names' order.
+/// that number (a robot's [`RobotId`] is looked up once per update, as a hash of a
+/// `u32`). Names come with [`PlanState::name`]; what the output's order depends on
+/// (revisions, partner lists, the plan) follows the names' order.
 #[derive(Debug)]
 pub struct PlanState {
-    /// The id of each robot name.
-    ids: HashMap<String, u32>,
+    /// The index of each robot.
+    ids: HashMap<RobotId, u32>,
     /// Per robot id: its name and state.
     robots: Vec<RobotState>,
     /// Robot ids in the order of their names, and each id's place in it.
@@ -130,32 +131,64 @@ impl PlanState {
         }
     }
 
-    /// The id of robot `name`, numbered now if it is new.
-    fn id(&mut self, name: &str) -> u32 {
-        if let Some(&id) = self.ids.get(name) {
-            return id;
+    /// Names robot `robot` `name`. The pipeline names each robot before its first
+    /// update; a robot updated before it is named is called by its id (`#n`) until
+    /// it is, as long as none of its steps has gone out. A robot keeps the name its
+    /// steps went out with.
+    pub fn name(&mut self, robot: RobotId, name: &str) {
+        let Some(&id) = self.ids.get(&robot) else {
+            self.create(robot, name.to_owned());
+            return;
+        };
+        let state = &self.robots[id as usize];
+        if state.name != name && state.plan.steps.is_empty() {
+            let at = self.rank[id as usize] as usize;
+            self.by_name.remove(at);
+            for (i, &r) in self.by_name.iter().enumerate().skip(at) {
+                self.rank[r as usize] = i as u32;
+            }
+            self.robots[id as usize].name = name.to_owned();
+            self.place(id);
         }
+    }
+
+    /// The index of `robot`, numbered now if it is new.
+    fn id(&mut self, robot: RobotId) -> u32 {
+        match self.ids.get(&robot) {
+            Some(&id) => id,
+            None => self.create(robot, robot.to_string()),
+        }
+    }
+
+    /// Numbers a new robot.
+    fn create(&mut self, robot: RobotId, name: String) -> u32 {
         let id = u32::try_from(self.robots.len()).unwrap_or(u32::MAX);
-        self.ids.insert(name.to_string(), id);
+        self.ids.insert(robot, id);
         self.robots.push(RobotState {
-            name: name.to_string(),
+            name,
             ..RobotState::default()
         });
+        self.rank.resize(self.robots.len(), 0);
+        self.place(id);
+        id
+    }
+
+    /// Puts robot `id` (not in `by_name`) in its place in the names' order.
+    fn place(&mut self, id: u32) {
+        let name = self.robots[id as usize].name.as_str();
         let at = self
             .by_name
             .partition_point(|&r| self.robots[r as usize].name.as_str() < name);
         self.by_name.insert(at, id);
-        self.rank.resize(self.robots.len(), 0);
         for (i, &r) in self.by_name.iter().enumerate().skip(at) {
             self.rank[r as usize] = i as u32;
         }
-        id
     }
 
     /// Records one robot tick's motion. Motion is evidence for the steps overlapping
     /// its time; it arrives with the tick's assignment, which marks the robot changed.
     pub fn moved(&mut self, m: Motion) {
-        let id = self.id(&m.robot);
+        let id = self.id(m.robot);
         let t = m.t_ns;
         let robot = &mut self.robots[id as usize];
         let track = &mut robot.motion;
@@ -211,7 +244,7 @@ impl PlanState {
 
     /// The robot of `seg`, marked changed in that segment.
     fn touch(&mut self, seg: &SegKey) -> u32 {
-        let id = self.id(&seg.0);
+        let id = self.id(seg.0);
         if let Dirty::Segs(keys) = self
             .dirty
             .entry(id)
@@ -231,7 +264,7 @@ impl PlanState {
     }
 
     /// Applies an assignment update.
-    pub fn assign(&mut self, tick: (String, i64), seg: SegKey, diff: isize) {
+    pub fn assign(&mut self, tick: (RobotId, i64), seg: SegKey, diff: isize) {
         let id = self.touch(&seg);
         let key = (seg.1, seg.2);
         let ticks = &mut self.robots[id as usize]
@@ -506,14 +539,30 @@ mod tests {
     use super::*;
     use jointplan_schemas::Revision;
 
+    /// The robots' ids in these tests: their places in `NAMES`.
+    const NAMES: [&str; 7] = ["a", "b", "c", "r0", "r1", "r2", "r3"];
+
+    fn rid(robot: &str) -> RobotId {
+        RobotId(NAMES.iter().position(|n| *n == robot).unwrap_or(99) as u32)
+    }
+
+    /// `s` with every robot of these tests named, as the pipeline names robots before
+    /// their first updates.
+    fn named(mut s: PlanState) -> PlanState {
+        for n in NAMES {
+            s.name(rid(n), n);
+        }
+        s
+    }
+
     fn seg(robot: &str, start: i64, cluster: u32) -> SegKey {
-        (robot.to_string(), start, cluster)
+        (rid(robot), start, cluster)
     }
 
     /// A robot tick's motion at `(x, 0)`, at object `near`.
     fn motion(robot: &str, t_ns: i64, x: f64, near: Option<&str>) -> Motion {
         Motion {
-            robot: robot.to_string(),
+            robot: rid(robot),
             t_ns,
             x,
             y: 0.0,
@@ -525,10 +574,10 @@ mod tests {
 
     #[test]
     fn joint_steps_share_a_cluster_overlap_and_an_object() {
-        let mut s = PlanState::default();
+        let mut s = named(PlanState::default());
         for t in [0, 10, 20, 30] {
-            s.assign(("a".into(), t), seg("a", 0, 1), 1);
-            s.assign(("b".into(), t + 5), seg("b", 5, 1), 1);
+            s.assign((rid("a"), t), seg("a", 0, 1), 1);
+            s.assign((rid("b"), t + 5), seg("b", 5, 1), 1);
             s.moved(motion("a", t, 0.0, Some("box1")));
             s.moved(motion("b", t + 5, 0.6, Some("box1")));
         }
@@ -568,9 +617,9 @@ mod tests {
         let ms = 1_000_000;
         let times: Vec<i64> = (0..20).chain(44..54).map(|k| k * 500 * ms).collect();
         for gap_ms in [DEFAULT_MAX_GAP_MS, 20_000] {
-            let mut s = PlanState::with_max_gap(CouplingParams::default(), gap_ms);
+            let mut s = named(PlanState::with_max_gap(CouplingParams::default(), gap_ms));
             for &t in &times {
-                s.assign(("a".into(), t), seg("a", 0, 1), 1);
+                s.assign((rid("a"), t), seg("a", 0, 1), 1);
                 s.moved(motion("a", t, 0.0, None));
             }
             s.count((seg("a", 0, 1), Hypothesis::Search), 30, 1);
@@ -584,14 +633,14 @@ mod tests {
         }
         // A second segment after the silence: the first step still ends at its last
         // tick, not where the next begins.
-        let mut s = PlanState::default();
+        let mut s = named(PlanState::default());
         for &t in &times {
             let key = if t < 10_000 * ms {
                 seg("a", 0, 1)
             } else {
                 seg("a", 22_000 * ms, 2)
             };
-            s.assign(("a".into(), t), key, 1);
+            s.assign((rid("a"), t), key, 1);
             s.moved(motion("a", t, 0.0, None));
         }
         assert_eq!(spans(&mut s), [(0, 9_500 * ms), (22_000 * ms, 26_500 * ms)]);
@@ -599,10 +648,10 @@ mod tests {
 
     #[test]
     fn same_cluster_and_overlap_without_coupling_is_not_joint() {
-        let mut s = PlanState::default();
+        let mut s = named(PlanState::default());
         for t in [0, 10, 20, 30] {
-            s.assign(("a".into(), t), seg("a", 0, 1), 1);
-            s.assign(("b".into(), t), seg("b", 0, 1), 1);
+            s.assign((rid("a"), t), seg("a", 0, 1), 1);
+            s.assign((rid("b"), t), seg("b", 0, 1), 1);
             // Far apart, at no common object: two robots searching one room.
             s.moved(motion("a", t, 0.0, None));
             s.moved(motion("b", t, 6.0, Some("box1")));
@@ -625,7 +674,7 @@ mod tests {
             ..CouplingParams::default()
         };
         for _ in 0..20 {
-            let mut s = PlanState::new(coupling.clone());
+            let mut s = named(PlanState::new(coupling.clone()));
             for r in 0..4 {
                 let robot = format!("r{r}");
                 let mut start = 0;
@@ -634,7 +683,7 @@ mod tests {
                         start = t * 10;
                     }
                     let cluster = (start / 10 % 3) as u32;
-                    s.assign((robot.clone(), t * 10), seg(&robot, start, cluster), 1);
+                    s.assign((rid(&robot), t * 10), seg(&robot, start, cluster), 1);
                     s.moved(motion(&robot, t * 10, 0.0, Some("box1")));
                 }
             }
@@ -660,7 +709,7 @@ mod tests {
     #[test]
     fn revisions_equal_a_fresh_build_after_every_update() {
         let mut rng = jointplan_schemas::rng::SplitMix64::new(21);
-        let mut live = PlanState::default();
+        let mut live = named(PlanState::default());
         let mut applied = Plan::empty();
         let mut log: Vec<(bool, SegKey, i64, isize)> = Vec::new();
         let mut moves: Vec<Motion> = Vec::new();
@@ -673,12 +722,12 @@ mod tests {
             if rng.next_f64() < 0.1 {
                 // A re-clustering moves one earlier tick to another segment.
                 if let Some((&(rr, tt), old)) = current.iter().find(|((rr, _), _)| *rr == r) {
-                    let old = old.clone();
+                    let old = *old;
                     let new = seg(&robot, tt, (rng.next_f64() * 4.0) as u32);
-                    live.assign((robot.clone(), tt), old.clone(), -1);
+                    live.assign((rid(&robot), tt), old, -1);
                     log.push((true, old, tt, -1));
-                    live.assign((robot.clone(), tt), new.clone(), 1);
-                    log.push((true, new.clone(), tt, 1));
+                    live.assign((rid(&robot), tt), new, 1);
+                    log.push((true, new, tt, 1));
                     current.insert((rr, tt), new);
                 }
             } else if let std::collections::btree_map::Entry::Vacant(slot) = current.entry((r, t)) {
@@ -692,22 +741,22 @@ mod tests {
                 let m = motion(&robot, t, r as f64 * 0.5, near);
                 live.moved(m.clone());
                 moves.push(m);
-                live.assign((robot.clone(), t), sg.clone(), 1);
-                log.push((true, sg.clone(), t, 1));
+                live.assign((rid(&robot), t), sg, 1);
+                log.push((true, sg, t, 1));
                 let h = (rng.next_f64() * 5.0) as usize;
-                live.count((sg.clone(), Hypothesis::ALL[h]), 1, 1);
-                log.push((false, sg.clone(), h as i64, 1));
+                live.count((sg, Hypothesis::ALL[h]), 1, 1);
+                log.push((false, sg, h as i64, 1));
                 slot.insert(sg);
             }
-            let mut fresh = PlanState::default();
+            let mut fresh = named(PlanState::default());
             for m in &moves {
                 fresh.moved(m.clone());
             }
             for (is_assign, sg, x, d) in &log {
                 if *is_assign {
-                    fresh.assign((sg.0.clone(), *x), sg.clone(), *d);
+                    fresh.assign((sg.0, *x), *sg, *d);
                 } else {
-                    fresh.count((sg.clone(), Hypothesis::ALL[*x as usize]), 1, *d);
+                    fresh.count((*sg, Hypothesis::ALL[*x as usize]), 1, *d);
                 }
             }
             // Each revision, applied to the plan before it, gives the fresh plan.
@@ -726,17 +775,45 @@ mod tests {
         assert!(joint_seen, "the updates made joint steps");
     }
 
+    /// Ids follow arrival, names give the order: robots numbered in one order and
+    /// named in another come out in their names' order, each step under its robot's
+    /// name.
+    #[test]
+    fn output_follows_names_not_ids() {
+        let mut s = PlanState::default();
+        let (first, second) = (RobotId(7), RobotId(3));
+        for (robot, t) in [(first, 0), (second, 0), (first, 10), (second, 10)] {
+            s.assign((robot, t), (robot, 0, 1), 1);
+        }
+        s.name(first, "b");
+        s.name(second, "z");
+        s.name(first, "a");
+        let robots: Vec<String> = s.plan().steps.into_iter().map(|p| p.robot).collect();
+        assert_eq!(robots, ["a", "z"]);
+        // Once its steps are out, a robot keeps its name.
+        s.name(first, "zz");
+        let robots: Vec<String> = s.plan().steps.into_iter().map(|p| p.robot).collect();
+        assert_eq!(robots, ["a", "z"]);
+        let unnamed = RobotId(9);
+        s.assign((unnamed, 20), (unnamed, 20, 1), 1);
+        assert_eq!(
+            s.plan().steps[0].robot,
+            "#9",
+            "an unnamed robot goes by its id"
+        );
+    }
+
     #[test]
     fn retraction_moves_a_boundary() {
-        let mut s = PlanState::default();
+        let mut s = named(PlanState::default());
         for t in 0..4 {
-            s.assign(("a".into(), t), seg("a", 0, 1), 1);
+            s.assign((rid("a"), t), seg("a", 0, 1), 1);
         }
         s.count((seg("a", 0, 1), Hypothesis::Search), 4, 1);
         // Re-clustering: ticks 2 and 3 move to a new step with Dock.
         for t in 2..4 {
-            s.assign(("a".into(), t), seg("a", 0, 1), -1);
-            s.assign(("a".into(), t), seg("a", 2, 2), 1);
+            s.assign((rid("a"), t), seg("a", 0, 1), -1);
+            s.assign((rid("a"), t), seg("a", 2, 2), 1);
         }
         s.count((seg("a", 0, 1), Hypothesis::Search), 4, -1);
         s.count((seg("a", 0, 1), Hypothesis::Search), 2, 1);

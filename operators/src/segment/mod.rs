@@ -82,9 +82,10 @@
 //! behaviour, chosen alike by robots acting together; `relabel.rs` steps from classes
 //! over the windows not settled, stable cluster ids, and settling.
 
-use jointplan_schemas::{Coherence, Event, ObjectKind, Percept, PoseRecord};
+use jointplan_schemas::{Event, ObjectKind, Percept, PoseRecord, RobotId};
 use serde::{Deserialize, Serialize};
 
+use crate::hammer::Judgement;
 use crate::spectral::SpectralParams;
 
 mod groups;
@@ -100,10 +101,10 @@ pub use operator::segment;
 pub use segmenter::{Reclustering, Segmenter, Solved};
 
 /// A plan step's identity: robot, start time (ns) and cluster id.
-pub type SegKey = (String, i64, u32);
+pub type SegKey = (RobotId, i64, u32);
 
 /// A robot tick: `(robot, t_ns)`.
-pub type Tick = (String, i64);
+pub type Tick = (RobotId, i64);
 
 /// An assignment update: `((robot, t_ns), segment)` and its difference.
 pub type AssignmentUpdate = ((Tick, SegKey), isize);
@@ -114,14 +115,14 @@ pub type AssignmentTriple = ((Tick, SegKey), u64, isize);
 /// What the segmenter consumes.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub enum SegmentInput {
-    /// A robot pose.
-    Pose(PoseRecord),
+    /// A robot pose (the record names the robot; the id is its key).
+    Pose(RobotId, PoseRecord),
     /// A sighting of a tracked object.
     Object(Percept),
     /// A tagged event.
     Event(Event),
     /// A coherence.
-    Coherence(Coherence),
+    Coherence(Judgement),
 }
 
 /// Parameters of segmentation.
@@ -208,14 +209,17 @@ pub struct SegmentStats {
     pub windows_unsettled: u64,
 }
 
-fn input_time(i: &SegmentInput) -> (i64, u8, &str, &str, usize, bool) {
+fn input_time(i: &SegmentInput) -> (i64, u8, &str, &str, RobotId, usize, bool) {
     // A total order, so that arrival order (which differs with the number of workers)
-    // never changes the result; a revision after the judgement it revises.
+    // never changes the result; a revision after the judgement it revises. Poses go
+    // in the names' order (a robot's first pose takes the next cluster id), never in
+    // the ids' (which follow arrival); coherences of different robots do not depend
+    // on each other's order.
     match i {
-        SegmentInput::Pose(p) => (p.t_ns, 0, &p.robot, "", 0, false),
-        SegmentInput::Object(o) => (o.t_ns, 1, &o.robot, &o.object_id, 0, false),
-        SegmentInput::Event(e) => (e.t_ns, 2, &e.observer, &e.subject, 0, false),
-        SegmentInput::Coherence(c) => (c.t_ns, 3, &c.robot, "", c.hypothesis.index(), c.revised),
+        SegmentInput::Pose(_, p) => (p.t_ns, 0, &p.robot, "", RobotId(0), 0, false),
+        SegmentInput::Object(o) => (o.t_ns, 1, &o.robot, &o.object_id, RobotId(0), 0, false),
+        SegmentInput::Event(e) => (e.t_ns, 2, &e.observer, &e.subject, RobotId(0), 0, false),
+        SegmentInput::Coherence(c) => (c.t_ns, 3, "", "", c.robot, c.hypothesis.index(), c.revised),
     }
 }
 

@@ -232,9 +232,9 @@ impl Segmenter {
                 let k = (start, ids.get(&cb.0).copied().unwrap_or(0));
                 let old = track.assigned[i];
                 if old != k {
-                    let at = (robot.clone(), track.ticks[i].0);
-                    out.push(((at.clone(), (robot.clone(), old.0, old.1)), -1));
-                    out.push(((at, (robot.clone(), k.0, k.1)), 1));
+                    let at = (track.id, track.ticks[i].0);
+                    out.push(((at, (track.id, old.0, old.1)), -1));
+                    out.push(((at, (track.id, k.0, k.1)), 1));
                     self.stats.updates += 1;
                     track.assigned[i] = k;
                 }
@@ -248,7 +248,7 @@ impl Segmenter {
             }
             if let (Some((start_ns, cluster)), true) = (key, part.hi == track.ticks.len()) {
                 self.last_segment
-                    .insert(robot.clone(), (robot.clone(), start_ns, cluster));
+                    .insert(track.id, (track.id, start_ns, cluster));
             }
         }
     }

@@ -3,7 +3,7 @@
 use std::collections::{BTreeMap, HashMap};
 use std::time::Instant;
 
-use jointplan_schemas::Event;
+use jointplan_schemas::{Event, RobotId};
 
 use super::window::{ms_of, window_of, Frozen, LinkCache, Window, WindowProblem};
 use super::{input_time, AssignmentUpdate, SegKey, SegmentInput, SegmentParams, SegmentStats};
@@ -12,6 +12,8 @@ use crate::spectral::{self, Clustering, SpectralParams};
 /// One robot's ticks, their coherences and their assignments.
 #[derive(Debug, Default)]
 pub(super) struct RobotTrack {
+    /// The robot's id.
+    pub(super) id: RobotId,
     /// Poses `(t_ns, x, y)`, in time order.
     pub(super) ticks: Vec<(i64, f64, f64)>,
     /// Coherences of each tick, aligned with `ticks`.
@@ -130,7 +132,11 @@ pub struct Segmenter {
     pub(super) objects: BTreeMap<String, Vec<(i64, f64, f64)>>,
     pub(super) events: Vec<Event>,
     pub(super) link_cache: LinkCache,
-    pub(super) last_segment: HashMap<String, SegKey>,
+    /// Each robot's name, by id (tracks are kept in the names' order).
+    pub(super) names: HashMap<RobotId, String>,
+    /// Judgements of robots with no pose yet.
+    orphans: HashMap<RobotId, BTreeMap<i64, [bool; 5]>>,
+    pub(super) last_segment: HashMap<RobotId, SegKey>,
     pub(super) next_cluster: u32,
     /// The ms of the first robot tick: windows are counted from it.
     pub(super) origin_ms: Option<i64>,
@@ -154,6 +160,8 @@ impl Segmenter {
             objects: BTreeMap::new(),
             events: Vec::new(),
             link_cache: LinkCache::default(),
+            names: HashMap::new(),
+            orphans: HashMap::new(),
             last_segment: HashMap::new(),
             next_cluster: 0,
             origin_ms: None,
@@ -186,8 +194,18 @@ impl Segmenter {
             self.reopen(t_ns);
         }
         match input {
-            SegmentInput::Pose(p) => {
-                let track = self.robots.entry(p.robot.clone()).or_default();
+            SegmentInput::Pose(id, p) => {
+                let track = match self.robots.get_mut(&p.robot) {
+                    Some(track) => track,
+                    None => {
+                        self.names.insert(id, p.robot.clone());
+                        self.robots.entry(p.robot.clone()).or_insert(RobotTrack {
+                            id,
+                            early: self.orphans.remove(&id).unwrap_or_default(),
+                            ..RobotTrack::default()
+                        })
+                    }
+                };
                 if track.ticks.last().is_some_and(|last| last.0 >= p.t_ns) {
                     return;
                 }
@@ -197,17 +215,17 @@ impl Segmenter {
                 track
                     .rows
                     .push(track.early.remove(&p.t_ns).unwrap_or_default());
-                let key = match self.last_segment.get(&p.robot) {
-                    Some(k) => k.clone(),
+                let key = match self.last_segment.get(&id) {
+                    Some(&k) => k,
                     None => {
-                        let k = (p.robot.clone(), p.t_ns, self.next_cluster);
+                        let k = (id, p.t_ns, self.next_cluster);
                         self.next_cluster += 1;
-                        self.last_segment.insert(p.robot.clone(), k.clone());
+                        self.last_segment.insert(id, k);
                         k
                     }
                 };
                 track.assigned.push((key.1, key.2));
-                out.push((((p.robot, p.t_ns), key), 1));
+                out.push((((id, p.t_ns), key), 1));
                 self.stats.updates += 1;
             }
             SegmentInput::Object(o) => {
@@ -229,7 +247,18 @@ impl Segmenter {
                 }
             }
             SegmentInput::Coherence(c) => {
-                let track = self.robots.entry(c.robot).or_default();
+                // A robot's judgements come after its first pose (HAMMER judges a tick
+                // once a later pose is in); should one come first, it waits for the
+                // robot's track.
+                let Some(track) = self
+                    .names
+                    .get(&c.robot)
+                    .and_then(|name| self.robots.get_mut(name))
+                else {
+                    let row = self.orphans.entry(c.robot).or_default().entry(c.t_ns);
+                    row.or_default()[c.hypothesis.index()] = c.coherent;
+                    return;
+                };
                 let row = match track.ticks.binary_search_by_key(&c.t_ns, |t| t.0) {
                     Ok(i) => &mut track.rows[i],
                     Err(_) => track.early.entry(c.t_ns).or_default(),
@@ -374,8 +403,9 @@ impl Segmenter {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::hammer::Judgement;
     use crate::segment::{input_time, sort_inputs};
-    use jointplan_schemas::{Coherence, Event, Hypothesis, PoseRecord};
+    use jointplan_schemas::{Event, Hypothesis, PoseRecord};
 
     /// Two robots that meet, part and meet again over `secs` seconds at 2 Hz, seeing
     /// each other while together, with a coherence per tick.
@@ -388,17 +418,21 @@ mod tests {
                 let side = if i == 0 { 1.0 } else { -1.0 };
                 let x = side * 4.0 * phase.abs() + (k as f64 * 0.3).cos() * 0.2;
                 let y = (k as f64 * 0.01).sin() * 3.0 + side * 0.1;
-                out.push(SegmentInput::Pose(PoseRecord {
-                    robot: robot.into(),
-                    t_ns,
-                    x,
-                    y,
-                    theta: 0.0,
-                    v: 0.1,
-                    omega: 0.0,
-                }));
-                out.push(SegmentInput::Coherence(Coherence {
-                    robot: robot.into(),
+                let id = RobotId(i as u32);
+                out.push(SegmentInput::Pose(
+                    id,
+                    PoseRecord {
+                        robot: robot.into(),
+                        t_ns,
+                        x,
+                        y,
+                        theta: 0.0,
+                        v: 0.1,
+                        omega: 0.0,
+                    },
+                ));
+                out.push(SegmentInput::Coherence(Judgement {
+                    robot: id,
                     t_ns,
                     hypothesis: if phase.abs() < 0.3 {
                         Hypothesis::Approach

@@ -209,6 +209,66 @@ fn a_fleet_played_live_ends_with_the_plan_of_replay_and_every_late_supervisor_ag
     );
 }
 
+/// Served by two timely processes over loopback TCP (`-n 2 -h hosts`, each on a
+/// thread of this test): process 0 serves, process 1 is a peer that runs its workers'
+/// share of the pipeline and holds no network and no output. The served plan is
+/// replay's; the peer's output is empty.
+#[test]
+fn a_fleet_served_by_two_processes_ends_with_the_plan_of_replay() {
+    let (observations, config) = trial(3, 2);
+    let replayed = run_with(&observations, &config, 1).plan;
+    let at = endpoint();
+    let dir = tempfile::tempdir().expect("a temporary folder");
+    let hosts = dir.path().join("hosts");
+    let peers: Vec<String> = (0..2)
+        .map(|_| {
+            let l = TcpListener::bind("127.0.0.1:0").expect("a free port");
+            l.local_addr().expect("an address").to_string()
+        })
+        .collect();
+    std::fs::write(&hosts, peers.join("\n") + "\n").expect("writes the hostfile");
+    let cluster = |process: usize| -> Vec<String> {
+        [
+            "-n",
+            "2",
+            "-p",
+            &process.to_string(),
+            "-h",
+            &hosts.display().to_string(),
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect()
+    };
+    let server = start_server("two-processes", &at, &config, {
+        let args = cluster(0);
+        move |o| o.timely_args = args
+    });
+    let mut peer_options =
+        ServeOptions::new("two-processes", Endpoints::listen(&at), config.clone());
+    peer_options.timely_args = cluster(1);
+    let peer = thread::spawn(move || {
+        serve(peer_options, Arc::new(AtomicBool::new(false))).expect("the peer runs")
+    });
+    let report = publish(
+        observations.clone(),
+        &publish_options("two-processes", &at, 20.0, Vec::new()),
+        Arc::new(AtomicBool::new(false)),
+    )
+    .expect("publish runs");
+    assert_eq!(report.sent.values().sum::<u64>(), observations.len() as u64);
+    let out = server.join().expect("server thread");
+    let peer = peer.join().expect("peer thread");
+    assert_counts_reconcile(&out);
+    assert_eq!(out.run.counts.accepted(), observations.len() as u64);
+    assert!(out.run.primary, "process 0 holds the output");
+    same_plan(&out.run.plan, &replayed, "two served processes vs replay");
+    same_plan(&out.served, &out.run.plan, "served plan vs the run's plan");
+    assert!(!peer.run.primary, "the peer holds no output");
+    assert!(peer.run.plan.steps.is_empty() && peer.published == 0);
+    assert_eq!(peer.run.counts.read(), 0, "the peer reads nothing itself");
+}
+
 #[test]
 fn robots_leave_and_come_back_and_the_plan_is_that_of_what_they_sent() {
     let (observations, config) = trial(2, 4);

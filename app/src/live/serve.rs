@@ -41,7 +41,9 @@ pub struct ServeOptions {
     pub endpoints: Endpoints,
     /// Pipeline parameters; the detailed cadence is `segment.recluster_every_ms`.
     pub config: Config,
-    /// Timely arguments (`-w`); empty means one worker.
+    /// Timely arguments (`-w`, and `-n/-p/-h` for a cluster); empty means one worker.
+    /// In a cluster, process 0 is the server and the others are its peers (see
+    /// [`serve`]).
     pub timely_args: Vec<String>,
     /// In a cluster, how long to wait for every peer to connect.
     pub connect_timeout: std::time::Duration,
@@ -480,6 +482,10 @@ fn listen(
 /// Runs the service until `stop` is set (SIGINT, SIGTERM) or the fleet has been idle
 /// for `until_idle`, and returns what it produced.
 pub fn serve(options: ServeOptions, stop: Arc<AtomicBool>) -> anyhow::Result<ServeOutput> {
+    let (_, cluster) = jointplan_dataflows::cluster::timely_config(&options.timely_args)?;
+    if cluster.is_some_and(|c| c.process != 0) {
+        return serve_peer(&options);
+    }
     let keys = FleetKeys::new(&options.fleet)?;
     let session = options.endpoints.open()?;
     let state = Arc::new(Mutex::new(ServedState {
@@ -637,5 +643,33 @@ pub fn serve(options: ServeOptions, stop: Arc<AtomicBool>) -> anyhow::Result<Ser
         presence: ingest.presence().to_vec(),
         resumed,
         revisions_error,
+    })
+}
+
+/// A process other than 0 of a served cluster (`-n N -p P`, `P > 0`): it runs its
+/// workers' share of the pipeline (the robots exchanged to them) and nothing else. It
+/// opens no Zenoh session and no files: process 0 holds the network, the ledger, the
+/// input log and every output. It ends when process 0 ends its input.
+fn serve_peer(options: &ServeOptions) -> anyhow::Result<ServeOutput> {
+    let out = run(
+        std::iter::empty(),
+        RunOptions {
+            config: options.config.clone(),
+            timely_args: options.timely_args.clone(),
+            connect_timeout: options.connect_timeout,
+            keep_revisions: false,
+            ..RunOptions::default()
+        },
+    )
+    .context("the pipeline failed")?;
+    Ok(ServeOutput {
+        run: out,
+        served: Plan::empty(),
+        published: 0,
+        per_robot: Vec::new(),
+        unknown_key: RejectCounts::default(),
+        presence: Vec::new(),
+        resumed: 0,
+        revisions_error: None,
     })
 }

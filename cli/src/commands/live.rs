@@ -21,6 +21,7 @@ use jointplan_datasets::sim::simulate;
 use super::input_args::InputArgs;
 use super::pipeline_args::PipelineArgs;
 use super::viewer_args::ViewerArgs;
+use crate::output::output_elsewhere;
 
 /// Where to reach the Zenoh network.
 #[derive(Debug, Clone, ClapArgs)]
@@ -123,10 +124,6 @@ pub struct ServeArgs {
 
 /// Runs `jointplan serve`.
 pub fn serve_run(args: ServeArgs) -> anyhow::Result<()> {
-    anyhow::ensure!(
-        args.pipeline.processes <= 1,
-        "serve runs in one process (-w for more worker threads)"
-    );
     let mut config = args.pipeline.config()?;
     if let Some(s) = args.detailed_every {
         anyhow::ensure!(s.is_finite() && s > 0.0, "--detailed-every must be > 0");
@@ -162,6 +159,21 @@ pub fn serve_run(args: ServeArgs) -> anyhow::Result<()> {
     options.log = args.log.clone();
     options.resume = args.resume.clone();
     options.revisions_file = Some(args.out.join("revisions.ndjson"));
+    if args.pipeline.process > 0 {
+        // A peer of a served cluster: its share of the pipeline, no network, no
+        // files, and the default signal handling (ending it ends the cluster).
+        if !args.quiet {
+            eprintln!(
+                "jointplan serve: process {} of {}, a peer of process 0, which serves fleet `{}`",
+                args.pipeline.process,
+                args.pipeline.processes.max(1),
+                args.net.fleet
+            );
+        }
+        let out = serve(options, Arc::new(AtomicBool::new(false)))?;
+        output_elsewhere(&out.run, &args.pipeline);
+        return Ok(());
+    }
     let viewers = args.viewers.start(config.task.clone(), args.quiet)?;
     options.viewers = viewers.clone();
     if !args.quiet {

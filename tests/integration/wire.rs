@@ -17,7 +17,10 @@ use jointplan_operators::hammer::{HammerInput, Judgement};
 use jointplan_operators::memory::Perceived;
 use jointplan_operators::plan::coupling::Motion;
 use jointplan_operators::plan::{CountTriple, PlanInput};
-use jointplan_operators::segment::{AssignmentTriple, SegKey, SegmentInput, Tick};
+use jointplan_operators::segment::{
+    AssignmentTriple, GroupJob, GroupSolved, SegKey, SegmentInput, Tick,
+};
+use jointplan_operators::spectral::{Clustering, EventLink, Sample};
 use jointplan_operators::validate::Rejected;
 use jointplan_schemas::{
     Assignment, Coherence, Command, Confidence, Detection, Event, Hypothesis, JointEvidence,
@@ -229,6 +232,36 @@ fn every_exchanged_type_round_trips() {
             SegmentInput::Event(event()),
             SegmentInput::Coherence(judgement),
         ],
+    );
+    // A re-clustering's interaction groups, to the workers that solve them and back.
+    check(
+        &mut failed,
+        vec![GroupJob {
+            index: 3,
+            samples: vec![Sample {
+                entity: 1,
+                t: 0.5,
+                x: -1.0,
+                y: 2.0,
+            }],
+            links: vec![EventLink {
+                a: 0,
+                b: 1,
+                t: 0.5,
+                importance: 1.0,
+            }],
+        }],
+    );
+    check(
+        &mut failed,
+        vec![GroupSolved {
+            index: 3,
+            clustering: Clustering {
+                labels: vec![0, 1, 1],
+                k: 2,
+                ncut_values: vec![0.01],
+            },
+        }],
     );
     // Differential's join and count arrange these by key.
     check(&mut failed, vec![((tick, seg), 7u64, -1isize)]);

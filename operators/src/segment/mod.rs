@@ -94,11 +94,12 @@ mod operator;
 mod phases;
 mod relabel;
 mod segmenter;
+mod solve;
 mod window;
 
 pub use labels::merge_short_runs;
 pub use operator::segment;
-pub use segmenter::{Reclustering, Segmenter, Solved};
+pub use segmenter::{GroupJob, GroupSolved, Reclustering, Segmenter, Solved};
 
 /// A plan step's identity: robot, start time (ns) and cluster id.
 pub type SegKey = (RobotId, i64, u32);

@@ -7,7 +7,9 @@ use jointplan_schemas::{Event, RobotId};
 
 use super::window::{ms_of, window_of, Frozen, LinkCache, Window, WindowProblem};
 use super::{input_time, AssignmentUpdate, SegKey, SegmentInput, SegmentParams, SegmentStats};
-use crate::spectral::{self, Clustering, SpectralParams};
+use serde::{Deserialize, Serialize};
+
+use crate::spectral::{self, Clustering, EventLink, Sample, SpectralParams};
 
 /// One robot's ticks, their coherences and their assignments.
 #[derive(Debug, Default)]
@@ -49,73 +51,141 @@ pub struct Solved {
     wall_ns: u64,
 }
 
+/// One interaction group's clustering problem, as it goes to the worker that solves
+/// it: `index` numbers the groups of one re-clustering (windows in order, groups in
+/// order within each), so the segmenter puts the answers back in place wherever they
+/// were solved.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GroupJob {
+    /// The group's number within its re-clustering.
+    pub index: u32,
+    /// Its entities' samples.
+    pub samples: Vec<Sample>,
+    /// Its event links.
+    pub links: Vec<EventLink>,
+}
+
+/// A [`GroupJob`]'s clustering, on its way back to the segmenter.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GroupSolved {
+    /// The job's `index`.
+    pub index: u32,
+    /// Its clustering.
+    pub clustering: Clustering,
+}
+
+impl GroupJob {
+    /// Clusters the group.
+    pub fn solve(&self, params: &SpectralParams) -> GroupSolved {
+        GroupSolved {
+            index: self.index,
+            clustering: spectral::cluster(&self.samples, &self.links, params),
+        }
+    }
+}
+
+/// Solves `jobs` on up to `threads` threads (largest problems first, each taken by
+/// whichever thread is free; the result does not depend on the number), in `jobs`'
+/// order.
+pub fn solve_all(jobs: &[GroupJob], params: &SpectralParams, threads: usize) -> Vec<GroupSolved> {
+    let threads = threads.clamp(1, jobs.len().max(1));
+    if threads == 1 {
+        return jobs.iter().map(|j| j.solve(params)).collect();
+    }
+    let mut order: Vec<usize> = (0..jobs.len()).collect();
+    order.sort_by_key(|&i| std::cmp::Reverse(jobs[i].samples.len()));
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let results: Vec<Vec<(usize, GroupSolved)>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..threads)
+            .map(|_| {
+                scope.spawn(|| {
+                    let mut done = Vec::new();
+                    loop {
+                        let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        let Some(&i) = order.get(k) else { break };
+                        done.push((i, jobs[i].solve(params)));
+                    }
+                    done
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
+            .collect()
+    });
+    let mut flat: Vec<(usize, GroupSolved)> = results.into_iter().flatten().collect();
+    flat.sort_by_key(|(i, _)| *i);
+    flat.into_iter().map(|(_, s)| s).collect()
+}
+
 impl Reclustering {
+    /// Splits every window into its interaction groups (the groups' grid and
+    /// union–find: worth a thread of its own at many robots).
+    pub fn split(&mut self) {
+        for w in &mut self.windows {
+            w.split();
+        }
+    }
+
+    /// Every group's problem (after [`Reclustering::split`]), numbered in order; the
+    /// re-clustering keeps what applying their clusterings needs.
+    pub fn take_jobs(&mut self) -> Vec<GroupJob> {
+        let mut jobs = Vec::new();
+        for w in &mut self.windows {
+            for g in 0..w.groups.len() {
+                let (samples, links) = w.take_group(g);
+                jobs.push(GroupJob {
+                    index: u32::try_from(jobs.len()).unwrap_or(u32::MAX),
+                    samples,
+                    links,
+                });
+            }
+        }
+        jobs
+    }
+
+    /// The spectral parameters the jobs are solved with.
+    pub fn spectral(&self) -> &SpectralParams {
+        &self.spectral
+    }
+
+    /// The clusterings of [`Reclustering::take_jobs`]'s problems, by index (a missing
+    /// one is empty), as [`Segmenter::finish_recluster`] takes them; `wall_ns`: how
+    /// long they took.
+    pub fn solved(&self, solved: Vec<GroupSolved>, wall_ns: u64) -> Solved {
+        let mut flat: Vec<Option<Clustering>> = Vec::new();
+        flat.resize_with(self.windows.iter().map(|w| w.groups.len()).sum(), || None);
+        for s in solved {
+            if let Some(slot) = flat.get_mut(s.index as usize) {
+                *slot = Some(s.clustering);
+            }
+        }
+        let mut flat = flat.into_iter();
+        let clusterings = self
+            .windows
+            .iter()
+            .map(|w| {
+                (0..w.groups.len())
+                    .map(|_| flat.next().flatten().unwrap_or_default())
+                    .collect()
+            })
+            .collect();
+        Solved {
+            clusterings,
+            wall_ns,
+        }
+    }
+
     /// Clusters every interaction group of every window, on up to `threads` threads
     /// (each group on one thread; the result does not depend on the number). The
     /// windows are split into their interaction groups first.
     pub fn solve_on(&mut self, threads: usize) -> Solved {
         let started = Instant::now();
-        for w in &mut self.windows {
-            w.split();
-        }
-        let jobs: Vec<(usize, usize)> = self
-            .windows
-            .iter()
-            .enumerate()
-            .flat_map(|(w, p)| (0..p.groups.len()).map(move |g| (w, g)))
-            .collect();
-        let solve = |&(w, g): &(usize, usize)| {
-            let p = &self.windows[w].groups[g];
-            spectral::cluster(&p.samples, &p.links, &self.spectral)
-        };
-        let threads = threads.clamp(1, jobs.len().max(1));
-        let mut flat: Vec<Option<Clustering>> = Vec::new();
-        if threads == 1 {
-            flat.extend(jobs.iter().map(|j| Some(solve(j))));
-        } else {
-            // Largest problems first, taken by whichever thread is free.
-            let mut order: Vec<usize> = (0..jobs.len()).collect();
-            order.sort_by_key(|&i| {
-                let (w, g) = jobs[i];
-                std::cmp::Reverse(self.windows[w].groups[g].samples.len())
-            });
-            let next = std::sync::atomic::AtomicUsize::new(0);
-            let results: Vec<Vec<(usize, Clustering)>> = std::thread::scope(|scope| {
-                let handles: Vec<_> = (0..threads)
-                    .map(|_| {
-                        scope.spawn(|| {
-                            let mut done = Vec::new();
-                            loop {
-                                let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                                let Some(&i) = order.get(k) else { break };
-                                done.push((i, solve(&jobs[i])));
-                            }
-                            done
-                        })
-                    })
-                    .collect();
-                handles
-                    .into_iter()
-                    .map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
-                    .collect()
-            });
-            flat.resize_with(jobs.len(), || None);
-            for (i, c) in results.into_iter().flatten() {
-                flat[i] = Some(c);
-            }
-        }
-        let mut clusterings: Vec<Vec<Clustering>> = self
-            .windows
-            .iter()
-            .map(|p| Vec::with_capacity(p.groups.len()))
-            .collect();
-        for (&(w, _), c) in jobs.iter().zip(flat) {
-            clusterings[w].push(c.unwrap_or_default());
-        }
-        Solved {
-            clusterings,
-            wall_ns: started.elapsed().as_nanos() as u64,
-        }
+        self.split();
+        let jobs = self.take_jobs();
+        let solved = solve_all(&jobs, &self.spectral, threads);
+        self.solved(solved, started.elapsed().as_nanos() as u64)
     }
 
     /// Clusters every interaction group of every window on this thread.

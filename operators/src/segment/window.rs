@@ -93,6 +93,8 @@ pub(super) struct WindowProblem {
     pub(super) window: Window,
     pub(super) groups: Vec<GroupProblem>,
     whole: Option<Whole>,
+    /// Samples of the groups whose problems were taken out to be solved elsewhere.
+    taken_samples: usize,
 }
 
 /// A window's problem before it is split into interaction groups.
@@ -185,9 +187,22 @@ impl WindowProblem {
         out
     }
 
-    /// Samples in all groups.
+    /// Samples in all groups (those taken out by [`WindowProblem::take_group`] too).
     pub(super) fn samples(&self) -> usize {
-        self.groups.iter().map(|g| g.samples.len()).sum()
+        self.taken_samples + self.groups.iter().map(|g| g.samples.len()).sum::<usize>()
+    }
+
+    /// Group `g`'s samples and event links, taken out to be solved elsewhere; what
+    /// maps its labels back to the robots' ticks stays.
+    pub(super) fn take_group(&mut self, g: usize) -> (Vec<Sample>, Vec<EventLink>) {
+        let Some(group) = self.groups.get_mut(g) else {
+            return (Vec::new(), Vec::new());
+        };
+        self.taken_samples += group.samples.len();
+        (
+            std::mem::take(&mut group.samples),
+            std::mem::take(&mut group.links),
+        )
     }
 }
 
@@ -394,6 +409,7 @@ impl Segmenter {
         WindowProblem {
             window: *window,
             groups: Vec::new(),
+            taken_samples: 0,
             whole: Some(Whole {
                 problem: GroupProblem {
                     samples,

@@ -36,8 +36,9 @@
 //! robots that never meet never share a cluster, and the cost of a re-clustering
 //! follows the sizes of the groups, not of the fleet. Groups merge and split from one
 //! window to the next as robots meet and part. The groups of one re-clustering are
-//! independent problems, solved on `solve_threads` threads; a window of one group is
-//! the problem of the whole window, unchanged.
+//! independent problems, exchanged to every worker by number and solved there (on
+//! `solve_threads` threads per worker; see `operator.rs` and `solve.rs`); a window of
+//! one group is the problem of the whole window, unchanged.
 //!
 //! Windows are joined by their robots: a window's cluster continues the class of the
 //! previous window that most robots move from straight into it at the edge (one to
@@ -51,10 +52,13 @@
 //! A boundary's re-clustering has three parts: [`Segmenter::begin_recluster`] makes
 //! each open window's problem (samples and event links), [`Reclustering::solve`] runs
 //! the spectral clustering and touches no segmenter state, and
-//! [`Segmenter::finish_recluster`] applies the result. The operator runs `solve` on a
-//! thread and holds the boundary's capability meanwhile; it takes no input until the
-//! result is back (a `SyncActivator` wakes the worker), so the output is that of
-//! [`Segmenter::recluster`], while the operators before it go on with later ticks.
+//! [`Segmenter::finish_recluster`] applies the result. The operator splits the
+//! windows into groups on a thread, sends the groups out to be solved where their
+//! numbers send them ([`Reclustering::take_jobs`], [`GroupJob`]) and holds the
+//! boundary's capability meanwhile; it takes no input until every answer is back (a
+//! `SyncActivator` wakes the worker when the split is done; the answers come through
+//! a feedback edge), so the output is that of [`Segmenter::recluster`], while the
+//! operators before it go on with later ticks.
 //!
 //! Cluster ids stay stable across re-clusterings: a class of a settled tick keeps its
 //! id, other classes are matched to old ids by the number of observations they share

@@ -91,6 +91,8 @@ pub struct LiveLoad {
     /// every this many ms of event time, as a teleoperated robot streams its motor
     /// commands faster than its telemetry; `None`: telemetry only.
     pub command_ms: Option<u64>,
+    /// Worker threads of the server (timely `-w`).
+    pub workers: usize,
 }
 
 impl Default for LiveLoad {
@@ -100,6 +102,7 @@ impl Default for LiveLoad {
             speed: 1.0,
             tick_ms: 500,
             command_ms: None,
+            workers: 1,
         }
     }
 }
@@ -278,6 +281,9 @@ pub fn bench_live(
     config.segment.recluster_every_ms = Some((cadence_s * 1000.0).round() as u64);
     let mut options = ServeOptions::new(&fleet, Endpoints::listen(endpoint), config);
     options.until_idle = Some(Duration::from_millis(800));
+    if load.workers > 1 {
+        options.timely_args = vec!["-w".into(), load.workers.to_string()];
+    }
     let viewers = if stalled.is_some() {
         let loopback = std::net::SocketAddr::from(([127, 0, 0, 1], 0));
         let v = Arc::new(Viewers::start(

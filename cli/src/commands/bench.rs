@@ -85,6 +85,9 @@ pub struct Args {
     /// observations.
     #[arg(long, value_name = "MS")]
     pub live_command_ms: Option<u64>,
+    /// Live: the server's worker threads (timely `-w`).
+    #[arg(long, value_name = "N", default_value_t = 1)]
+    pub live_workers: usize,
     /// Live: run each configuration again with this many viewers that connect and
     /// never read (half plan pages, half Foxglove clients), to see that they do not
     /// slow ingestion and are dropped.
@@ -128,8 +131,9 @@ fn bench_live(
         .map_or(String::new(), |c| format!(" and a command every {c} ms"));
     println!(
         "\n-- live: serve + publisher over loopback Zenoh, simulated fleets at {}x real time, \
-         an observation per robot every {} ms{commands}, {seconds} s of event time each",
-        load.speed, load.tick_ms
+         an observation per robot every {} ms{commands}, {seconds} s of event time each, \
+         {} server worker(s)",
+        load.speed, load.tick_ms, load.workers
     );
     println!(
         "{:>6} {:>8} {:>7} {:>9} {:>9} {:>7} {:>10} {:>11} {:>10} {:>10} {:>5} {:>10} {:>8}",
@@ -436,6 +440,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 speed: args.live_speed,
                 tick_ms: args.live_tick_ms,
                 command_ms: args.live_command_ms,
+                workers: args.live_workers.max(1),
             },
         );
     }

@@ -78,8 +78,10 @@
 //!
 //! # Layout
 //!
-//! `operator.rs` holds the timely operator [`segment`]; `segmenter.rs` the
-//! [`Segmenter`] state, its `push` and the three parts of a re-clustering;
+//! `operator.rs` holds the timely operator [`segment`] and its loop through
+//! `solve.rs`, the operator that solves interaction groups on every worker;
+//! `segmenter.rs` the [`Segmenter`] state, its `push` and the three parts of a
+//! re-clustering; `tracks.rs` the robots' tracks, by id and in the names' order;
 //! `window.rs` the windows of event time and each window's clustering problem;
 //! `labels.rs` what turns a window's labels into classes (windows stitched together,
 //! [`merge_short_runs`], behaviour labels); `phases.rs` one cluster per phase of one
@@ -99,6 +101,7 @@ mod phases;
 mod relabel;
 mod segmenter;
 mod solve;
+mod tracks;
 mod window;
 
 pub use labels::merge_short_runs;

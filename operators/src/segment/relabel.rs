@@ -128,7 +128,7 @@ impl Segmenter {
         let p = &self.params;
         let mut names: Vec<(String, usize)> = Vec::new();
         let mut labelled: Vec<Labelled> = Vec::new();
-        for (robot, track) in &self.robots {
+        for (robot, track) in self.robots.iter() {
             let first = track.ticks.partition_point(|t| t.0 < lo_ns);
             let end = track.ticks.partition_point(|t| t.0 < to_ns);
             if first >= end {
@@ -261,7 +261,9 @@ impl Segmenter {
         let mut ids: HashMap<u32, u32> = HashMap::new();
         let mut overlap: BTreeMap<(u32, u32), u64> = BTreeMap::new();
         for part in parts {
-            let track = &self.robots[&part.labels.robot];
+            let Some(track) = self.robots.get(&part.labels.robot) else {
+                continue;
+            };
             // Counted by runs: classes and ids change seldom from one tick to the next.
             let mut run: Option<((u32, u32), u64)> = None;
             for i in part.lo..part.hi {

@@ -5,6 +5,7 @@ use std::time::Instant;
 
 use jointplan_schemas::{Event, RobotId};
 
+use super::tracks::Tracks;
 use super::window::{ms_of, window_of, Frozen, LinkCache, Window, WindowProblem};
 use super::{input_time, AssignmentUpdate, SegKey, SegmentInput, SegmentParams, SegmentStats};
 use serde::{Deserialize, Serialize};
@@ -198,12 +199,10 @@ impl Reclustering {
 #[derive(Debug)]
 pub struct Segmenter {
     pub(super) params: SegmentParams,
-    pub(super) robots: BTreeMap<String, RobotTrack>,
+    pub(super) robots: Tracks,
     pub(super) objects: BTreeMap<String, Vec<(i64, f64, f64)>>,
     pub(super) events: Vec<Event>,
     pub(super) link_cache: LinkCache,
-    /// Each robot's name, by id (tracks are kept in the names' order).
-    pub(super) names: HashMap<RobotId, String>,
     /// Judgements of robots with no pose yet.
     orphans: HashMap<RobotId, BTreeMap<i64, [bool; 5]>>,
     pub(super) last_segment: HashMap<RobotId, SegKey>,
@@ -226,11 +225,10 @@ impl Segmenter {
     pub fn new(params: SegmentParams) -> Self {
         Self {
             params,
-            robots: BTreeMap::new(),
+            robots: Tracks::default(),
             objects: BTreeMap::new(),
             events: Vec::new(),
             link_cache: LinkCache::default(),
-            names: HashMap::new(),
             orphans: HashMap::new(),
             last_segment: HashMap::new(),
             next_cluster: 0,
@@ -265,16 +263,17 @@ impl Segmenter {
         }
         match input {
             SegmentInput::Pose(id, p) => {
-                let track = match self.robots.get_mut(&p.robot) {
-                    Some(track) => track,
-                    None => {
-                        self.names.insert(id, p.robot.clone());
-                        self.robots.entry(p.robot.clone()).or_insert(RobotTrack {
-                            id,
-                            early: self.orphans.remove(&id).unwrap_or_default(),
-                            ..RobotTrack::default()
-                        })
-                    }
+                if !self.robots.has(id) {
+                    let early = self.orphans.remove(&id).unwrap_or_default();
+                    let track = RobotTrack {
+                        id,
+                        early,
+                        ..RobotTrack::default()
+                    };
+                    self.robots.insert(id, &p.robot, track);
+                }
+                let Some(track) = self.robots.by_id_mut(id) else {
+                    return;
                 };
                 if track.ticks.last().is_some_and(|last| last.0 >= p.t_ns) {
                     return;
@@ -320,11 +319,7 @@ impl Segmenter {
                 // A robot's judgements come after its first pose (HAMMER judges a tick
                 // once a later pose is in); should one come first, it waits for the
                 // robot's track.
-                let Some(track) = self
-                    .names
-                    .get(&c.robot)
-                    .and_then(|name| self.robots.get_mut(name))
-                else {
+                let Some(track) = self.robots.by_id_mut(c.robot) else {
                     let row = self.orphans.entry(c.robot).or_default().entry(c.t_ns);
                     row.or_default()[c.hypothesis.index()] = c.coherent;
                     return;
@@ -660,7 +655,7 @@ mod tests {
         let edges: Vec<i64> = (1..4)
             .map(|i| 1_000_000_000_000 + i * 40_000_000_000)
             .collect();
-        let track = &w.robots["a"];
+        let track = w.robots.get("a").expect("robot a has a track");
         for edge in edges {
             let i = track.ticks.partition_point(|t| t.0 < edge);
             let (before, after) = (track.assigned[i - 1], track.assigned[i]);

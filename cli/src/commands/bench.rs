@@ -57,6 +57,11 @@ pub struct Args {
     /// and the process's peak memory so far.
     #[arg(long, value_delimiter = ',', value_name = "N,...")]
     pub fleets: Vec<usize>,
+    /// Fleets: also replay each fleet as this many timely processes of one worker,
+    /// connected over loopback TCP (threads of this process, each a process of a
+    /// `-n N` cluster: the data crosses real sockets and timely's serializer). 1: none.
+    #[arg(long, value_name = "N", default_value_t = 1)]
+    pub processes: usize,
     /// Live: fleet sizes to play at real time through `serve` and a publisher over
     /// loopback Zenoh, each with every `--cadences` value: sparse latency p50/p99,
     /// detailed staleness, bytes per second per channel, CPU.
@@ -238,6 +243,7 @@ fn peak_rss_mib() -> Option<f64> {
 fn bench_fleets(
     sizes: &[usize],
     workers: &[usize],
+    processes: usize,
     repeat: usize,
     seed: u64,
 ) -> anyhow::Result<()> {
@@ -269,11 +275,21 @@ fn bench_fleets(
             .iter()
             .map(|_| (Vec::new(), Vec::new(), None))
             .collect();
+        // The configurations: worker counts, then (as 0) the processes of one worker.
+        let mut configurations: Vec<usize> = workers.to_vec();
+        if processes > 1 {
+            configurations.push(0);
+            runs.push((Vec::new(), Vec::new(), None));
+        }
         for _ in 0..repeat {
-            for (i, &w) in workers.iter().enumerate() {
+            for (i, &w) in configurations.iter().enumerate() {
                 let cpu_before = cpu_seconds();
                 let started = Instant::now();
-                let out = run_pipeline(source(&sim.observations), options(&config, w))?;
+                let out = if w == 0 {
+                    run_processes(&sim.observations, &config, processes)?
+                } else {
+                    run_pipeline(source(&sim.observations), options(&config, w))?
+                };
                 let wall = started.elapsed();
                 if let (Some(a), Some(b)) = (cpu_before, cpu_seconds()) {
                     runs[i].1.push(Duration::from_secs_f64((b - a).max(0.0)));
@@ -282,12 +298,17 @@ fn bench_fleets(
                 runs[i].2 = Some(out);
             }
         }
-        for (&w, (wall_s, cpu_s, out)) in workers.iter().zip(runs) {
+        for (&w, (wall_s, cpu_s, out)) in configurations.iter().zip(runs) {
             let Some(out) = out else { continue };
             let lo = wall_s.iter().min().map_or(0.0, Duration::as_secs_f64);
             let hi = wall_s.iter().max().map_or(0.0, Duration::as_secs_f64);
             let wall = median(wall_s).as_secs_f64();
             walls.push((n, w, wall));
+            let what = if w == 0 {
+                format!("processes_{processes}")
+            } else {
+                format!("workers_{w}")
+            };
             let range = if repeat > 1 {
                 format!(" ({lo:.2}–{hi:.2})")
             } else {
@@ -299,7 +320,7 @@ fn bench_fleets(
                 format!("{:.2}", median(cpu_s).as_secs_f64() / wall.max(1e-9))
             };
             println!(
-                "fleet/{n}_robots/workers_{w:<2} {:>8} records, {span_s:>6.1} s of event time \
+                "fleet/{n}_robots/{what:<10} {:>8} records, {span_s:>6.1} s of event time \
                  (simulated in {:.1} s): replay {wall:>7.2} s{range} = {:>6.1}x real time, \
                  {cores} cores busy, {} groups, {} clusters, {} coalitions, peak memory so far {}",
                 sim.observations.len(),
@@ -328,8 +349,61 @@ fn bench_fleets(
                 one / two
             );
         }
+        if let (Some(one), Some(many)) = (at(n, 1), at(n, 0)) {
+            println!(
+                "fleet: {n} robots, {processes} processes / 1 worker speed-up = {:.2}x",
+                one / many
+            );
+        }
     }
     Ok(())
+}
+
+/// Replays `obs` as `processes` timely processes of one worker over loopback TCP, each
+/// on a thread of its own; returns process 0's output (the plan's).
+fn run_processes(
+    obs: &[Observation],
+    config: &Config,
+    processes: usize,
+) -> anyhow::Result<jointplan_dataflows::run::RunOutput> {
+    let dir = tempfile::tempdir().context("a temporary folder for the hostfile")?;
+    let hostfile = dir.path().join("hosts");
+    let mut addresses = Vec::with_capacity(processes);
+    for _ in 0..processes {
+        // A port that was free a moment ago: the OS picks it for a listener dropped now.
+        let listener = std::net::TcpListener::bind("127.0.0.1:0").context("a loopback port")?;
+        addresses.push(listener.local_addr()?.to_string());
+    }
+    std::fs::write(&hostfile, addresses.join("\n") + "\n")
+        .with_context(|| format!("cannot write {}", hostfile.display()))?;
+    let threads: Vec<_> = (0..processes)
+        .map(|p| {
+            let options = RunOptions {
+                config: config.clone(),
+                timely_args: vec![
+                    "-n".into(),
+                    processes.to_string(),
+                    "-p".into(),
+                    p.to_string(),
+                    "-h".into(),
+                    hostfile.display().to_string(),
+                ],
+                ..RunOptions::default()
+            };
+            let source = source(obs);
+            std::thread::spawn(move || run_pipeline(source, options))
+        })
+        .collect();
+    let mut primary = None;
+    for (p, t) in threads.into_iter().enumerate() {
+        let out = t
+            .join()
+            .map_err(|_| anyhow::anyhow!("process {p} of the cluster panicked"))??;
+        if out.primary {
+            primary = Some(out);
+        }
+    }
+    primary.context("no process of the cluster held the plan")
 }
 
 /// Total wall time of batch plans from scratch over every prefix `obs[..=i]` that ends
@@ -462,7 +536,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     );
     println!("\n-- replay throughput (median of {})", args.repeat);
     if !args.fleets.is_empty() {
-        return bench_fleets(&args.fleets, &args.workers, args.repeat, args.seed);
+        return bench_fleets(
+            &args.fleets,
+            &args.workers,
+            args.processes,
+            args.repeat,
+            args.seed,
+        );
     }
     let mut one_worker = None;
     for &w in &args.workers {

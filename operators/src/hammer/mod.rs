@@ -46,16 +46,17 @@
 //! ```
 
 mod grid;
+mod judgement;
 pub mod models;
 pub mod spline;
 mod team;
 
+pub use judgement::Judgement;
+
 use std::collections::hash_map::Entry;
 use std::collections::{HashMap, VecDeque};
 
-use jointplan_schemas::{
-    Coherence, Command, Hypothesis, Percept, Pose2, PoseRecord, RobotId, TaskMap,
-};
+use jointplan_schemas::{Command, Hypothesis, Percept, Pose2, PoseRecord, RobotId, TaskMap};
 
 pub use models::{ExploredGrid, HammerParams, Noise, State};
 
@@ -79,36 +80,6 @@ pub enum HammerInput {
     Sighting(RobotId, Percept),
     /// A robot's first pose: robots that set out together are a team.
     Start(RobotId, Pose2),
-}
-
-/// One [`Coherence`] as the dataflow carries it: the robot by its [`RobotId`], so the
-/// record is small and `Copy` and a tick's key `(robot, t_ns)` needs no string.
-/// [`Judgement::named`] gives the file's record.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-pub struct Judgement {
-    /// The robot.
-    pub robot: RobotId,
-    /// Time of the state the prediction started from, ns.
-    pub t_ns: i64,
-    /// The hypothesis.
-    pub hypothesis: Hypothesis,
-    /// Binary coherence.
-    pub coherent: bool,
-    /// Whether this revises an earlier judgement (see [`Coherence::revised`]).
-    pub revised: bool,
-}
-
-impl Judgement {
-    /// The coherence record, with the robot's name.
-    pub fn named(&self, robot: &str) -> Coherence {
-        Coherence {
-            robot: robot.to_owned(),
-            t_ns: self.t_ns,
-            hypothesis: self.hypothesis,
-            coherent: self.coherent,
-            revised: self.revised,
-        }
-    }
 }
 
 /// Samples of still motion kept per robot for its noise estimate.

@@ -19,6 +19,7 @@
 //! ```
 #![warn(missing_docs)]
 
+pub mod catch_up;
 pub mod cluster;
 pub mod config;
 pub mod ingest;

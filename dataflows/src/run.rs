@@ -29,6 +29,7 @@ use timely::dataflow::operators::core::{Exchange, Inspect, Probe};
 use timely::dataflow::operators::vec::Map;
 use timely::dataflow::{InputHandleVec, ProbeHandle};
 
+use crate::catch_up::{CatchUp, Histogram};
 use crate::config::Config;
 use crate::pipeline::{build, Handles};
 use crate::Error;
@@ -151,6 +152,9 @@ pub struct RunOutput {
     /// With `sync_every_tick`: per input tick, the wall time to bring the plan up to
     /// date and whether the tick re-clustered.
     pub ticks: Vec<TickTiming>,
+    /// A live run: how long the output took to pass each move of the input's
+    /// frontier (see [`crate::catch_up`]).
+    pub catch_up: Histogram,
     /// Whether this process ran worker 0, which holds everything above. False on the
     /// processes of a cluster other than process 0, whose output is empty.
     pub primary: bool,
@@ -178,6 +182,7 @@ struct WorkerResult {
     /// Net multiplicity of each `(entity, t_ns, cluster)` assignment, when exporting.
     assigned: BTreeMap<(RobotId, i64, u32), isize>,
     ticks: Vec<TickTiming>,
+    catch_up: Histogram,
 }
 
 /// Without `sync_every_tick`, the driver steps the dataflow once per this many input
@@ -428,25 +433,28 @@ where
             let live = options.live.clone();
             let mut reported: Option<u64> = None;
             let mut watched: Option<u64> = None;
-            let mut report_progress = |worker: &mut timely::worker::Worker, upto: u64| {
-                if let Some(sink) = &live {
-                    // Progress crosses the pipeline's operators over several steps:
-                    // step until the output has caught up (bounded, since a
-                    // re-clustering on its thread may hold it back; the source's next
-                    // idle poll steps again).
-                    for _ in 0..LIVE_CATCH_UP_STEPS {
-                        worker.step();
-                        if !probe.less_equal(&upto) {
-                            break;
+            let mut catch_up = CatchUp::default();
+            let mut report_progress =
+                |worker: &mut timely::worker::Worker, upto: u64, catch_up: &mut CatchUp| {
+                    if let Some(sink) = &live {
+                        // Progress crosses the pipeline's operators over several steps:
+                        // step until the output has caught up (bounded, since a
+                        // re-clustering on its thread may hold it back; the source's next
+                        // idle poll steps again).
+                        for _ in 0..LIVE_CATCH_UP_STEPS {
+                            worker.step();
+                            if !probe.less_equal(&upto) {
+                                break;
+                            }
+                        }
+                        let now = probe.with_frontier(|f| f.first().copied());
+                        if now.is_some() && now != reported {
+                            reported = now;
+                            sink.progress(now);
+                            catch_up.reached(now, Instant::now());
                         }
                     }
-                    let now = probe.with_frontier(|f| f.first().copied());
-                    if now.is_some() && now != reported {
-                        reported = now;
-                        sink.progress(now);
-                    }
-                }
-            };
+                };
             for item in source.into_iter().flatten() {
                 let obs = match item {
                     SourceItem::Observation(o) => o,
@@ -459,15 +467,16 @@ where
                         // input moves past it, so that its revisions go out now, not when
                         // the next record comes.
                         let upto = u64::try_from(t_ns / 1_000_000).unwrap_or(0);
+                        catch_up.moved(upto, Instant::now());
                         release(upto, &mut buffer, &mut input, worker);
                         if *input.time() <= upto {
                             input.advance_to(upto + 1);
                         }
-                        report_progress(worker, *input.time() - 1);
+                        report_progress(worker, *input.time() - 1, &mut catch_up);
                         continue;
                     }
                     SourceItem::Idle => {
-                        report_progress(worker, input.time().saturating_sub(1));
+                        report_progress(worker, input.time().saturating_sub(1), &mut catch_up);
                         continue;
                     }
                 };
@@ -530,7 +539,9 @@ where
                 }
             }
             release(u64::MAX, &mut buffer, &mut input, worker);
-            result.borrow_mut().counts.merge(&reader_counts);
+            let mut r = result.borrow_mut();
+            r.counts.merge(&reader_counts);
+            r.catch_up = catch_up.done;
         }
         drop(input);
         while !probe.done() {
@@ -563,7 +574,7 @@ where
             r.counts,
             r.stats,
             r.exports,
-            r.ticks,
+            (r.ticks, r.catch_up),
         )
     })
     .map_err(|message| Error::Start {
@@ -584,16 +595,18 @@ where
         wall: Duration::ZERO,
         exports: None,
         ticks: Vec::new(),
+        catch_up: Histogram::default(),
         primary: false,
     };
     let mut exports = Exports::default();
     for (index, result) in guards.join().into_iter().enumerate() {
-        let (plan, (revisions, revision_count), counts, stats, ex, ticks) =
-            result.map_err(|message| Error::Worker {
+        let (plan, (revisions, revision_count), counts, stats, ex, (ticks, catch_up)) = result
+            .map_err(|message| Error::Worker {
                 worker: first_worker + index,
                 message,
             })?;
         out.ticks.extend(ticks);
+        out.catch_up.merge(&catch_up);
         // Only worker 0 returns a plan (see the module docs).
         if let Some(p) = plan {
             out.plan = p;

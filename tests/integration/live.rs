@@ -172,6 +172,13 @@ fn a_fleet_played_live_ends_with_the_plan_of_replay_and_every_late_supervisor_ag
     );
     assert_eq!(out.published, out.run.revision_count);
     assert_eq!(out.revisions_error, None);
+    // The server timed how long the plan took to pass the input's frontier: once per
+    // move of it at most, and never longer than the run.
+    let c = &out.run.catch_up;
+    assert!(c.len() > 10, "catch-up timed {} times", c.len());
+    assert!(c.len() <= out.run.counts.accepted() + out.presence.len() as u64);
+    let (p50, max) = (c.quantile_ms(0.5).unwrap(), c.quantile_ms(1.0).unwrap());
+    assert!(p50 <= max && max <= out.run.wall.as_secs_f64() * 1e3);
     let text = std::fs::read_to_string(&written).expect("revisions.ndjson written");
     let mut from_file = Plan::empty();
     let mut lines = 0;

@@ -4,7 +4,8 @@
 //!
 //! - **Sparse latency** of a tick: from the moment its last observation is sent to
 //!   the moment a progress marker past it arrives at a subscriber (its revisions
-//!   were published before the marker).
+//!   were published before the marker), and the server's part of it: from the
+//!   input frontier passing the tick to the marker being published.
 //! - **Detailed staleness**: how old the clustering a supervisor sees is, on
 //!   average: half the cadence (in event time, played at real time) plus the mean
 //!   wall time of one re-clustering.
@@ -53,6 +54,13 @@ pub struct LiveBenchRow {
     pub sparse_p50_ms: f64,
     /// See `sparse_p50_ms`.
     pub sparse_p99_ms: f64,
+    /// The server's part of it, ms: from the input frontier passing a tick to the
+    /// plan's progress past it being published (`RunOutput::catch_up`), median and
+    /// 99th percentile. The rest is the network's: the observation's way in (for the
+    /// tick's last observation, behind the others of its burst) and the marker's out.
+    pub server_p50_ms: f64,
+    /// See `server_p50_ms`.
+    pub server_p99_ms: f64,
     /// Re-clusterings run, and their mean wall time, ms.
     pub reclusterings: u64,
     /// See `reclusterings`.
@@ -422,6 +430,8 @@ pub fn bench_live(
         ticks: latencies.len(),
         sparse_p50_ms: percentile(&latencies, 0.5),
         sparse_p99_ms: percentile(&latencies, 0.99),
+        server_p50_ms: out.run.catch_up.quantile_ms(0.5).unwrap_or(f64::NAN),
+        server_p99_ms: out.run.catch_up.quantile_ms(0.99).unwrap_or(f64::NAN),
         reclusterings,
         recluster_mean_ms,
         detailed_staleness_ms: cadence_s * 500.0 + recluster_mean_ms,

@@ -516,10 +516,19 @@ pub fn serve(options: ServeOptions, stop: Arc<AtomicBool>) -> anyhow::Result<Ser
         }
         None => None,
     };
+    // A progress marker goes out at once (express: not held back to be batched), and
+    // takes the revisions queued before it along: a subscriber has them as soon as the
+    // server does.
+    let progress = session
+        .declare_publisher(keys.progress())
+        .congestion_control(CongestionControl::Block)
+        .express(true)
+        .wait()
+        .map_err(|e| anyhow::anyhow!("cannot publish on {}: {e}", keys.progress()))?;
     let sink = Arc::new(Published {
         state: Arc::clone(&state),
         revisions: declare(keys.revisions())?,
-        progress: declare(keys.progress())?,
+        progress,
         viewers: options.viewers.clone(),
         record,
     });

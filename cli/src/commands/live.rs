@@ -218,6 +218,16 @@ fn serve_summary(out: &ServeOutput, config: &jointplan_dataflows::Config, worker
     use std::fmt::Write as _;
     let mut s = summary(&out.run, None, config, workers);
     let _ = writeln!(s, "  published:   {} revisions", out.published);
+    let c = &out.run.catch_up;
+    if let (Some(p50), Some(p99), Some(max)) =
+        (c.quantile_ms(0.5), c.quantile_ms(0.99), c.quantile_ms(1.0))
+    {
+        let _ = writeln!(
+            s,
+            "  caught up:   {} input frontiers passed by the plan in p50 {p50:.2} ms, p99 {p99:.2} ms, max {max:.1} ms",
+            c.len()
+        );
+    }
     if out.resumed > 0 {
         let _ = writeln!(s, "  resumed:     {} log entries", out.resumed);
     }

@@ -113,6 +113,10 @@ pub fn publish(
         let p = session
             .declare_publisher(keys.observation(r))
             .congestion_control(CongestionControl::Block)
+            // Each observation leaves at once, as from a robot of its own: batched,
+            // the robots' messages of one tick wait for each other in this session
+            // (measured: 3 ms more sparse latency at 100 robots).
+            .express(true)
             .wait()
             .map_err(|e| anyhow::anyhow!("cannot publish on {}: {e}", keys.observation(r)))?;
         let matched = Arc::new(AtomicBool::new(false));

@@ -82,6 +82,7 @@ fn publish_options(fleet: &str, at: &str, speed: f64, script: Vec<Scripted>) -> 
         script,
         wait_for_server: Duration::from_secs(30),
         hold: Duration::from_secs(30),
+        batched: false,
     }
 }
 

@@ -101,6 +101,8 @@ pub struct LiveLoad {
     pub command_ms: Option<u64>,
     /// Worker threads of the server (timely `-w`).
     pub workers: usize,
+    /// The publisher lets Zenoh batch each tick's messages (`publish --batched`).
+    pub batched: bool,
 }
 
 impl Default for LiveLoad {
@@ -111,6 +113,7 @@ impl Default for LiveLoad {
             tick_ms: 500,
             command_ms: None,
             workers: 1,
+            batched: false,
         }
     }
 }
@@ -373,6 +376,7 @@ pub fn bench_live(
             script: Vec::new(),
             wait_for_server: Duration::from_secs(30),
             hold: Duration::from_secs(5),
+            batched: load.batched,
         },
         Arc::new(AtomicBool::new(false)),
     )?;

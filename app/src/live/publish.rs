@@ -63,6 +63,10 @@ pub struct PublishOptions {
     /// While no server subscribes (it crashed and is being restarted), a robot holds
     /// its next message up to this long before sending it anyway.
     pub hold: Duration,
+    /// Let Zenoh batch the robots' messages of a tick (fewer writes; for a large fleet
+    /// played from one machine) instead of sending each at once, as a robot with a
+    /// session of its own would.
+    pub batched: bool,
 }
 
 /// What `publish` sent.
@@ -115,8 +119,8 @@ pub fn publish(
             .congestion_control(CongestionControl::Block)
             // Each observation leaves at once, as from a robot of its own: batched,
             // the robots' messages of one tick wait for each other in this session
-            // (measured: 3 ms more sparse latency at 100 robots).
-            .express(true)
+            // (measured: 3 ms more sparse latency at 100 robots, but less at 1000).
+            .express(!options.batched)
             .wait()
             .map_err(|e| anyhow::anyhow!("cannot publish on {}: {e}", keys.observation(r)))?;
         let matched = Arc::new(AtomicBool::new(false));

@@ -93,6 +93,10 @@ pub struct Args {
     /// Live: the server's worker threads (timely `-w`).
     #[arg(long, value_name = "N", default_value_t = 1)]
     pub live_workers: usize,
+    /// Live: the publisher lets Zenoh batch each tick's messages
+    /// (`publish --batched`).
+    #[arg(long)]
+    pub live_batched: bool,
     /// Live: run each configuration again with this many viewers that connect and
     /// never read (half plan pages, half Foxglove clients), to see that they do not
     /// slow ingestion and are dropped.
@@ -519,6 +523,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 tick_ms: args.live_tick_ms,
                 command_ms: args.live_command_ms,
                 workers: args.live_workers.max(1),
+                batched: args.live_batched,
             },
         );
     }

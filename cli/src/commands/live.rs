@@ -294,6 +294,11 @@ pub struct PublishArgs {
     /// up to S seconds, then sends it anyway.
     #[arg(long, value_name = "S", default_value_t = 30.0)]
     pub hold: f64,
+    /// Let Zenoh batch the robots' messages of one tick into fewer writes (for a large
+    /// fleet played from one machine) instead of sending each observation at once, as
+    /// a robot with a session of its own would.
+    #[arg(long)]
+    pub batched: bool,
 }
 
 /// Runs `jointplan publish`.
@@ -332,6 +337,7 @@ pub fn publish_run(args: PublishArgs) -> anyhow::Result<()> {
         script,
         wait_for_server: seconds("--wait", args.wait)?,
         hold: seconds("--hold", args.hold)?,
+        batched: args.batched,
     };
     let started = Instant::now();
     let report = publish(observations, &options, stop_on_signals()?)?;

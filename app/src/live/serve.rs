@@ -495,10 +495,11 @@ pub fn serve(options: ServeOptions, stop: Arc<AtomicBool>) -> anyhow::Result<Ser
         plan: LivePlan::default(),
         presence: Vec::new(),
     }));
-    let declare = |key: String| {
+    let declare = |key: String, express: bool| {
         session
             .declare_publisher(key.clone())
             .congestion_control(CongestionControl::Block)
+            .express(express)
             .wait()
             .map_err(|e| anyhow::anyhow!("cannot publish on {key}: {e}"))
     };
@@ -516,19 +517,13 @@ pub fn serve(options: ServeOptions, stop: Arc<AtomicBool>) -> anyhow::Result<Ser
         }
         None => None,
     };
-    // A progress marker goes out at once (express: not held back to be batched), and
-    // takes the revisions queued before it along: a subscriber has them as soon as the
-    // server does.
-    let progress = session
-        .declare_publisher(keys.progress())
-        .congestion_control(CongestionControl::Block)
-        .express(true)
-        .wait()
-        .map_err(|e| anyhow::anyhow!("cannot publish on {}: {e}", keys.progress()))?;
     let sink = Arc::new(Published {
         state: Arc::clone(&state),
-        revisions: declare(keys.revisions())?,
-        progress,
+        revisions: declare(keys.revisions(), false)?,
+        // A progress marker goes out at once (express: not held back to be batched),
+        // and takes the revisions queued before it along: a subscriber has them as
+        // soon as the server does.
+        progress: declare(keys.progress(), true)?,
         viewers: options.viewers.clone(),
         record,
     });

@@ -188,6 +188,13 @@ pub fn summary(
         out.stats.last_groups,
         out.stats.last_samples
     );
+    if out.stats.ticks_forgotten > 0 || out.stats.beyond_reach > 0 {
+        let _ = writeln!(
+            s,
+            "  forgotten:   {} settled robot ticks no input could reach any more; {} input(s) beyond reach dropped",
+            out.stats.ticks_forgotten, out.stats.beyond_reach
+        );
+    }
     let _ = writeln!(s, "  coalitions:  {}", out.plan.coalitions.len());
     let _ = writeln!(s, "  coupling:    {}", config.coupling.summary());
     let _ = writeln!(s, "  workers:     {workers}");

@@ -199,6 +199,15 @@ impl Config {
             b,
             "0 ..= 60",
         );
+        // What a judgement reaches back is what the segmenter keeps: at least the
+        // baseline, at most a day.
+        let r = h.reach_s;
+        c.that(
+            r.is_finite() && r >= b && r <= 86_400.0,
+            "hammer.reach_s",
+            r,
+            ">= hammer.min_baseline_s and <= 86400",
+        );
         c.non_negative("hammer.noise_sigmas", h.noise_sigmas);
         let d = h.drift_margin_per_m;
         c.that(

@@ -6,8 +6,8 @@
 //!                                                                       ├─Events─ events ─────┤
 //!                                                                       └── poses, objects ───┤
 //!                                                            Segment (exchange to 0) ◀────────┘
-//!                                                               │ assignments ((robot, t), step)
-//!                          coherent ticks ── join ── count ◀────┘
+//!                            tallies ((step, hypothesis), ±1) │ │ assignments ((robot, t), step)
+//!                                                  count ◀────┘ │
 //!                                                 │ confidences ((step, hypothesis), n)
 //!                                 BuildPlan (exchange to 0) ◀── assignments, motion
 //!                                                 │   (pose, speed, object at: coupling)
@@ -35,12 +35,9 @@ use jointplan_operators::plan::{build_plan, PlanInput, PlanState};
 use jointplan_operators::segment::{segment, SegKey, SegmentInput, SegmentStats, Tick};
 use jointplan_operators::shared::Shared;
 use jointplan_operators::validate::{Rejected, Validate};
-use jointplan_schemas::{
-    Event, Hypothesis, Observation, Percept, PoseRecord, Revision, RobotId, RobotNames,
-};
+use jointplan_schemas::{Event, Observation, Percept, PoseRecord, Revision, RobotId, RobotNames};
 use timely::dataflow::channels::pact::Pipeline;
 use timely::dataflow::operators::core::{Concat, OkErr};
-use timely::dataflow::operators::generic::Operator;
 use timely::dataflow::operators::vec::{Broadcast, Filter, Map};
 use timely::dataflow::StreamVec;
 
@@ -90,22 +87,6 @@ pub struct Outputs<'scope> {
     pub coherences: StreamVec<'scope, u64, Judgement>,
     /// Assignments of ticks to plan steps.
     pub assignments: VecCollection<'scope, u64, (Tick, SegKey), isize>,
-}
-
-/// Attaches each record's timely time and a difference of +1, making a collection.
-fn updates<'scope, D: timely::ExchangeData>(
-    stream: StreamVec<'scope, u64, (D, isize)>,
-) -> StreamVec<'scope, u64, (D, u64, isize)> {
-    stream.unary(Pipeline, "Updates", |_cap, _info| {
-        move |input, output| {
-            input.for_each(|cap, data| {
-                let Some(&t) = cap.least() else { return };
-                output
-                    .session(&cap)
-                    .give_iterator(data.drain(..).map(|(d, diff)| (d, t, diff)));
-            });
-        }
-    })
 }
 
 /// Wires the plan pipeline onto a stream of observations, each with its robot's id.
@@ -186,25 +167,16 @@ pub fn build<'scope>(
         )
         .concat(events.clone().map(SegmentInput::Event))
         .concat(coherences.clone().map(SegmentInput::Coherence));
-    let assignment_updates = segment(
-        segment_input,
-        config.segment.clone(),
-        Rc::clone(&handles.stats),
-    );
+    // The segmenter holds each tick's step and coherences (a revision flips one: see
+    // `Coherence::revised`), so it tallies the coherent ticks per step itself.
+    // No input reaches further back than a judgement does: what lies before that is
+    // forgotten (a second over it for the ms rounding of times).
+    let mut segment_params = config.segment.clone();
+    segment_params.retain_ms = Some((config.hammer.reach_ns() / 1_000_000) as u64 + 1_000);
+    let segmented = segment(segment_input, segment_params, Rc::clone(&handles.stats));
+    let assignment_updates = segmented.assignments;
     let assignments = assignment_updates.clone().as_collection();
-
-    // A coherent tick counts once; a revision flips it (see `Coherence::revised`).
-    let coherent: VecCollection<'scope, u64, (Tick, Hypothesis), isize> = updates(
-        coherences
-            .clone()
-            .filter(|c| c.coherent || c.revised)
-            .map(|c| {
-                let diff = if c.coherent { 1 } else { -1 };
-                (((c.robot, c.t_ns), c.hypothesis), diff)
-            }),
-    )
-    .as_collection();
-    let counts = confidence(coherent, assignments.clone());
+    let counts = confidence(segmented.tallies.as_collection());
     let coupling = config.coupling.clone();
     let motions = perceived.map(move |p| PlanInput::Motion(Motion::of(&p, &coupling)));
     *handles.plan.borrow_mut() =

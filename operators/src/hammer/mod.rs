@@ -343,8 +343,10 @@ impl Hammer {
         // A drive home that turns away before the base was the next search: the
         // judgements of its ticks so far are revised (Dock was not what the robot did;
         // Search, had it been searching, may have been).
+        let reach_ns = params.reach_ns();
         if robot.searching_again && !was_searching_again {
-            for (t, dock, search) in robot.homeward.drain(..) {
+            let reached = |h: &(i64, bool, bool)| t_ns - h.0 <= reach_ns;
+            for (t, dock, search) in robot.homeward.drain(..).filter(reached) {
                 let mut revise = |hypothesis, coherent| {
                     out.push(Judgement {
                         robot: me,
@@ -397,6 +399,12 @@ impl Hammer {
             if t_ns - p.t_ns < baseline_ns.max(1) {
                 break;
             }
+            // Beyond reach: not judged (no hypothesis coherent), as though the robot
+            // had not logged it.
+            if t_ns - p.t_ns > reach_ns {
+                robot.pending.pop_front();
+                continue;
+            }
             let dt_s = (t_ns - p.t_ns) as f64 * 1e-9;
             let followed = params.box_followed(p.pose, p.pushed.as_ref(), pose, &now.percepts);
             let moved_m = pose.distance(&p.pose);
@@ -441,6 +449,9 @@ impl Hammer {
                 robot
                     .homeward
                     .push((p.t_ns, coherences[Hypothesis::Dock.index()], search));
+                // A revision covers the drive's last `reach_s` only.
+                let old = robot.homeward.partition_point(|h| p.t_ns - h.0 > reach_ns);
+                robot.homeward.drain(..old);
             }
             robot.pending.pop_front();
         }

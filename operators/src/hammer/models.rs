@@ -125,6 +125,12 @@ pub struct HammerParams {
     /// Coherence compares a tick's prediction with the first pose at least this long
     /// after it, s: one tick at the trials' 2 Hz, several at higher rates.
     pub min_baseline_s: f64,
+    /// A judgement reaches at most this far back from the tick that makes it, s: a
+    /// tick whose comparison pose comes later than this (its robot silent that long)
+    /// is not judged, and the revision of a drive home covers its last this many
+    /// seconds. Later stages forget what lies further back (see
+    /// [`HammerParams::reach_ns`]); reconstructed: 300 s, longer than a drive home.
+    pub reach_s: f64,
     /// Displacements and turns below this many standard deviations of the robot's
     /// measured pose noise count as standing still.
     pub noise_sigmas: f64,
@@ -175,6 +181,7 @@ impl Default for HammerParams {
             home_window_s: 10.0,
             home_window_path_m: 2.0,
             min_baseline_s: 0.45,
+            reach_s: 300.0,
             noise_sigmas: 3.0,
             drift_margin_per_m: 0.02,
             approach_memory_s: 30.0,
@@ -290,6 +297,12 @@ fn heading_to(from: Pose2, to: (f64, f64)) -> f64 {
 }
 
 impl HammerParams {
+    /// [`HammerParams::reach_s`] in ns: every judgement of a tick at `t` is of a tick
+    /// at or after `t - reach_ns()`.
+    pub fn reach_ns(&self) -> i64 {
+        (self.reach_s.max(0.0) * 1e9).min(i64::MAX as f64) as i64
+    }
+
     fn steering(&self) -> Steering {
         Steering {
             lookahead_m: self.lookahead_m,

@@ -88,7 +88,7 @@
 //! behaviour, chosen alike by robots acting together; `relabel.rs` steps from classes
 //! over the windows not settled, stable cluster ids, and settling.
 
-use jointplan_schemas::{Event, ObjectKind, Percept, PoseRecord, RobotId};
+use jointplan_schemas::{Event, Hypothesis, ObjectKind, Percept, PoseRecord, RobotId};
 use serde::{Deserialize, Serialize};
 
 use crate::hammer::Judgement;
@@ -105,7 +105,7 @@ mod tracks;
 mod window;
 
 pub use labels::merge_short_runs;
-pub use operator::segment;
+pub use operator::{segment, Segmented};
 pub use segmenter::{GroupJob, GroupSolved, Reclustering, Segmenter, Solved};
 
 /// A plan step's identity: robot, start time (ns) and cluster id.
@@ -119,6 +119,39 @@ pub type AssignmentUpdate = ((Tick, SegKey), isize);
 
 /// An assignment update as a differential `(data, time, diff)` triple.
 pub type AssignmentTriple = ((Tick, SegKey), u64, isize);
+
+/// A coherent tick's tally: `(step, hypothesis)` and its difference. A tick whose
+/// hypothesis is coherent counts `+1` for its step; when its step or its coherence
+/// changes, the tally is retracted (and re-added where it now belongs).
+pub type TallyUpdate = ((SegKey, Hypothesis), isize);
+
+/// A tally as a differential `(data, time, diff)` triple.
+pub type TallyTriple = ((SegKey, Hypothesis), u64, isize);
+
+/// What the segmenter emits for one input or one re-clustering.
+#[derive(Debug, Default)]
+pub struct Emitted {
+    /// Assignment changes of ticks to steps.
+    pub assignments: Vec<AssignmentUpdate>,
+    /// Tally changes of coherent ticks per step and hypothesis.
+    pub tallies: Vec<TallyUpdate>,
+}
+
+impl Emitted {
+    /// Nothing emitted.
+    pub fn is_empty(&self) -> bool {
+        self.assignments.is_empty() && self.tallies.is_empty()
+    }
+
+    /// Tallies `diff` for each hypothesis coherent in `row`, for step `key`.
+    fn tally(&mut self, key: SegKey, row: &[bool; 5], diff: isize) {
+        for h in Hypothesis::ALL {
+            if row[h.index()] {
+                self.tallies.push(((key, h), diff));
+            }
+        }
+    }
+}
 
 /// What the segmenter consumes.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -170,6 +203,13 @@ pub struct SegmentParams {
     pub interaction_radius_m: Option<f64>,
     /// Threads that solve one re-clustering's group problems (at least 1).
     pub solve_threads: usize,
+    /// How far before a re-clustering's horizon an input still to come may reach, ms
+    /// (a judgement reaches [`HammerParams::reach_s`](crate::hammer::HammerParams::reach_s)
+    /// back): what lies further back than any such input could unsettle is forgotten
+    /// (see `Segmenter::forget`), so the segmenter's memory does not grow with the run.
+    /// `None` keeps everything. The pipeline sets it from HAMMER's parameters.
+    #[serde(skip)]
+    pub retain_ms: Option<u64>,
 }
 
 impl Default for SegmentParams {
@@ -186,6 +226,7 @@ impl Default for SegmentParams {
             object_entities: vec![ObjectKind::Box],
             interaction_radius_m: Some(3.0),
             solve_threads: 2,
+            retain_ms: None,
         }
     }
 }
@@ -215,6 +256,11 @@ pub struct SegmentStats {
     pub windows_settled: u64,
     /// Times settled windows were unsettled because an input arrived for them after all.
     pub windows_unsettled: u64,
+    /// Robot ticks forgotten: settled, and further back than any input could reach.
+    pub ticks_forgotten: u64,
+    /// Inputs dropped because they reached further back than what is kept (none
+    /// while every input keeps to `SegmentParams::retain_ms`).
+    pub beyond_reach: u64,
 }
 
 fn input_time(i: &SegmentInput) -> (i64, u8, &str, &str, RobotId, usize, bool) {

@@ -3,7 +3,7 @@
 //! groups solved on every worker.
 //!
 //! ```text
-//!  inputs ──(exchange to 0)── Segment ──ok── assignments
+//!  inputs ──(exchange to 0)── Segment ──ok── assignments, tallies
 //!                               ▲   └──err── group jobs ──(exchange by number)── SolveGroups
 //!                               └──── solutions (exchange to 0, time + 1) ◀──────────┘
 //! ```
@@ -31,12 +31,21 @@ use timely::dataflow::StreamVec;
 use super::segmenter::{GroupJob, GroupSolved, Reclustering, Segmenter};
 use super::solve::solve_groups;
 use super::{
-    sort_inputs, AssignmentTriple, AssignmentUpdate, SegmentInput, SegmentParams, SegmentStats,
+    sort_inputs, AssignmentTriple, Emitted, SegmentInput, SegmentParams, SegmentStats, TallyTriple,
 };
 use crate::stash::Stash;
 
-/// What the segment operator sends: assignment updates, and group jobs to solve.
-type Out = Result<AssignmentTriple, GroupJob>;
+/// What the segment operator sends: assignment updates and tallies, and group jobs to
+/// solve.
+type Out = Result<Result<AssignmentTriple, TallyTriple>, GroupJob>;
+
+/// The segment operator's outputs.
+pub struct Segmented<'scope> {
+    /// Assignment updates of ticks to steps.
+    pub assignments: StreamVec<'scope, u64, AssignmentTriple>,
+    /// Tallies of coherent ticks per step and hypothesis.
+    pub tallies: StreamVec<'scope, u64, TallyTriple>,
+}
 
 /// Runs the [`Segmenter`] as an operator (see the module docs for its time semantics),
 /// its interaction groups solved wherever their numbers send them. `stats` is updated
@@ -45,15 +54,36 @@ pub fn segment<'scope>(
     input: StreamVec<'scope, u64, SegmentInput>,
     params: SegmentParams,
     stats: Rc<RefCell<SegmentStats>>,
-) -> StreamVec<'scope, u64, AssignmentTriple> {
+) -> Segmented<'scope> {
     let scope = input.scope();
     let (handle, solutions) = scope.feedback::<Vec<GroupSolved>>(1);
     let spectral = params.spectral;
     let threads = params.solve_threads.max(1);
-    let (assignments, jobs) = segmenter(input, solutions, params, stats)
-        .ok_err::<Vec<AssignmentTriple>, AssignmentTriple, Vec<GroupJob>, GroupJob, _>(|r| r);
+    let (emitted, jobs) = segmenter(input, solutions, params, stats).ok_err::<Vec<
+        Result<AssignmentTriple, TallyTriple>,
+    >, Result<
+        AssignmentTriple,
+        TallyTriple,
+    >, Vec<GroupJob>, GroupJob, _>(
+        |r| r
+    );
     solve_groups(jobs, spectral, threads).connect_loop(handle);
-    assignments
+    let (assignments, tallies) = emitted
+        .ok_err::<Vec<AssignmentTriple>, AssignmentTriple, Vec<TallyTriple>, TallyTriple, _>(|r| r);
+    Segmented {
+        assignments,
+        tallies,
+    }
+}
+
+/// `out`'s updates at time `t`, as the operator sends them.
+fn drain_at(out: &mut Emitted, t: u64) -> impl Iterator<Item = Out> + '_ {
+    let assignments = out
+        .assignments
+        .drain(..)
+        .map(move |(d, r)| Ok(Ok((d, t, r))));
+    let tallies = out.tallies.drain(..).map(move |(d, r)| Ok(Err((d, t, r))));
+    assignments.chain(tallies)
 }
 
 /// Where the re-clustering of a boundary is.
@@ -97,7 +127,7 @@ fn segmenter<'scope>(
             let mut boundaries: Stash<()> = Stash::default();
             let mut final_cap: Option<Capability<u64>> = None;
             let mut dirty = false;
-            let mut out: Vec<AssignmentUpdate> = Vec::new();
+            let mut out = Emitted::default();
             let mut phase = Phase::Idle;
             // Made here, on the worker's thread: it wakes this thread.
             let activator = scope.worker().sync_activator_for(info.address.to_vec());
@@ -194,9 +224,7 @@ fn segmenter<'scope>(
                             *stats.borrow_mut() = seg.stats().clone();
                             let b = *cap.time();
                             if !out.is_empty() {
-                                output
-                                    .session(&cap)
-                                    .give_iterator(out.drain(..).map(|(d, r)| Ok((d, b, r))));
+                                output.session(&cap).give_iterator(drain_at(&mut out, b));
                             }
                         }
                     }
@@ -214,9 +242,7 @@ fn segmenter<'scope>(
                             }
                             dirty = true;
                             if !out.is_empty() {
-                                output
-                                    .session(&cap)
-                                    .give_iterator(out.drain(..).map(|(d, r)| Ok((d, t, r))));
+                                output.session(&cap).give_iterator(drain_at(&mut out, t));
                             }
                             continue;
                         }

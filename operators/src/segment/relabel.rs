@@ -28,7 +28,7 @@ use super::labels::{behaviour_labels, merge_short_runs};
 use super::phases::{merge_phases, Labelled};
 use super::segmenter::Segmenter;
 use super::window::{window_of, Window};
-use super::AssignmentUpdate;
+use super::Emitted;
 
 /// One robot's labels over a region: the class and behaviour of its ticks
 /// `first..first + classes.len()`.
@@ -56,7 +56,7 @@ impl Part {
 
 impl Segmenter {
     /// How far before a region its relabel reads: the longest reach of the step rules.
-    fn margin_ns(&self) -> i64 {
+    pub(super) fn margin_ns(&self) -> i64 {
         let p = &self.params;
         let s = p.min_phase_s.max(p.min_step_s).max(p.behaviour_window_s);
         (s.max(0.0) * 1e9) as i64
@@ -72,7 +72,7 @@ impl Segmenter {
         starts: &[i64],
         complete: impl Fn(usize) -> bool,
         open: &BTreeMap<String, Vec<u32>>,
-        out: &mut Vec<AssignmentUpdate>,
+        out: &mut Emitted,
     ) {
         if starts.is_empty() {
             return;
@@ -191,7 +191,7 @@ impl Segmenter {
         from_ns: i64,
         until_ns: i64,
         settle: Option<usize>,
-        out: &mut Vec<AssignmentUpdate>,
+        out: &mut Emitted,
     ) {
         let mut parts: Vec<Part> = Vec::with_capacity(regions.len());
         for labels in regions {
@@ -233,8 +233,11 @@ impl Segmenter {
                 let old = track.assigned[i];
                 if old != k {
                     let at = (track.id, track.ticks[i].0);
-                    out.push(((at, (track.id, old.0, old.1)), -1));
-                    out.push(((at, (track.id, k.0, k.1)), 1));
+                    let (was, now) = ((track.id, old.0, old.1), (track.id, k.0, k.1));
+                    out.assignments.push(((at, was), -1));
+                    out.assignments.push(((at, now), 1));
+                    out.tally(was, &track.rows[i], -1);
+                    out.tally(now, &track.rows[i], 1);
                     self.stats.updates += 1;
                     track.assigned[i] = k;
                 }

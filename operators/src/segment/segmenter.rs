@@ -7,7 +7,7 @@ use jointplan_schemas::{Event, RobotId};
 
 use super::tracks::Tracks;
 use super::window::{ms_of, window_of, Frozen, LinkCache, Window, WindowProblem};
-use super::{input_time, AssignmentUpdate, SegKey, SegmentInput, SegmentParams, SegmentStats};
+use super::{input_time, Emitted, SegKey, SegmentInput, SegmentParams, SegmentStats};
 use serde::{Deserialize, Serialize};
 
 use crate::spectral::{self, Clustering, EventLink, Sample, SpectralParams};
@@ -217,6 +217,9 @@ pub struct Segmenter {
     pub(super) settled: usize,
     /// The cluster id of each class of a settled tick, and the window it was settled in.
     pub(super) fixed: HashMap<u32, (u32, usize)>,
+    /// An input before this time (ns) could change what is forgotten: it is dropped
+    /// and counted (see [`Segmenter::forget`]).
+    forgotten_ns: Option<i64>,
     pub(super) stats: SegmentStats,
 }
 
@@ -237,6 +240,7 @@ impl Segmenter {
             next_class: 0,
             settled: 0,
             fixed: HashMap::new(),
+            forgotten_ns: None,
             stats: SegmentStats::default(),
         }
     }
@@ -251,9 +255,14 @@ impl Segmenter {
         &self.stats
     }
 
-    /// Consumes one input (in time order), pushing the per-tick assignment updates.
-    pub fn push(&mut self, input: SegmentInput, out: &mut Vec<AssignmentUpdate>) {
+    /// Consumes one input (in time order), pushing the per-tick assignment updates and
+    /// the tallies of coherent ticks that change.
+    pub fn push(&mut self, input: SegmentInput, out: &mut Emitted) {
         let t_ns = input_time(&input).0;
+        if self.forgotten_ns.is_some_and(|f| t_ns < f) {
+            self.stats.beyond_reach += 1;
+            return;
+        }
         // Any input may change the steps of the settled window before its own; any but
         // a first judgement may change a kept window's clustering (a revised one may
         // fall in a kept window).
@@ -281,9 +290,8 @@ impl Segmenter {
                 track.ticks.push((p.t_ns, p.x, p.y));
                 let ms = ms_of(p.t_ns);
                 self.origin_ms = Some(self.origin_ms.map_or(ms, |o| o.min(ms)));
-                track
-                    .rows
-                    .push(track.early.remove(&p.t_ns).unwrap_or_default());
+                let row = track.early.remove(&p.t_ns).unwrap_or_default();
+                track.rows.push(row);
                 let key = match self.last_segment.get(&id) {
                     Some(&k) => k,
                     None => {
@@ -294,7 +302,8 @@ impl Segmenter {
                     }
                 };
                 track.assigned.push((key.1, key.2));
-                out.push((((id, p.t_ns), key), 1));
+                out.assignments.push((((id, p.t_ns), key), 1));
+                out.tally(key, &row, 1);
                 self.stats.updates += 1;
             }
             SegmentInput::Object(o) => {
@@ -324,11 +333,21 @@ impl Segmenter {
                     row.or_default()[c.hypothesis.index()] = c.coherent;
                     return;
                 };
-                let row = match track.ticks.binary_search_by_key(&c.t_ns, |t| t.0) {
-                    Ok(i) => &mut track.rows[i],
-                    Err(_) => track.early.entry(c.t_ns).or_default(),
-                };
-                row[c.hypothesis.index()] = c.coherent;
+                let h = c.hypothesis.index();
+                match track.ticks.binary_search_by_key(&c.t_ns, |t| t.0) {
+                    Ok(i) => {
+                        // The tick's step tallies the change of its coherence.
+                        if track.rows[i][h] != c.coherent {
+                            track.rows[i][h] = c.coherent;
+                            let (start_ns, cluster) = track.assigned[i];
+                            let mut only = [false; 5];
+                            only[h] = true;
+                            let diff = if c.coherent { 1 } else { -1 };
+                            out.tally((track.id, start_ns, cluster), &only, diff);
+                        }
+                    }
+                    Err(_) => track.early.entry(c.t_ns).or_default()[h] = c.coherent,
+                }
             }
         }
     }
@@ -359,12 +378,82 @@ impl Segmenter {
         self.stats.windows_reopened += 1;
     }
 
+    /// Forgets what no input still to come can change, after a re-clustering with
+    /// horizon `horizon_ms` (later inputs have times after it, and reach at most
+    /// `SegmentParams::retain_ms` before it).
+    ///
+    /// An input at `t` unsettles the window before its own (see `unsettle`), whose
+    /// relabel reads from a margin before that window's start, and a step going on
+    /// reads the tick just before; a reopened window re-clusters its own ticks,
+    /// sightings and events. So everything before that margin, for the earliest `t`
+    /// still possible, is read by no later re-clustering: the settled ticks there (all
+    /// but the last of each robot), the sightings and the events are dropped. Their
+    /// steps and tallies were emitted and stay as they are. Nothing is forgotten
+    /// without windows, or before windows are settled.
+    fn forget(&mut self, horizon_ms: i64) {
+        let (Some(retain), Some(w), Some(t0)) = (
+            self.params.retain_ms,
+            self.params.window_ms.filter(|&w| w > 0),
+            self.origin_ms,
+        ) else {
+            return;
+        };
+        let (retain, w) = (
+            i64::try_from(retain).unwrap_or(i64::MAX),
+            i64::try_from(w).unwrap_or(i64::MAX),
+        );
+        let reach_ns = horizon_ms.saturating_sub(retain).saturating_mul(1_000_000);
+        // The window an input at `reach_ns` would unsettle, at most the first one not
+        // settled (read whole by every relabel).
+        let s = (window_of(reach_ns, w, t0) - 1).min(self.settled as i64);
+        if s <= 0 {
+            return;
+        }
+        let keep_ns = Window::of(s, w, t0)
+            .start_ns
+            .saturating_sub(self.margin_ns());
+        // An input from the next window on unsettles window `s` at most.
+        let reach_from = Window::of(s + 1, w, t0).start_ns;
+        if self.forgotten_ns.is_some_and(|f| f >= reach_from) {
+            return;
+        }
+        self.forgotten_ns = Some(reach_from);
+        for track in self.robots.values_mut() {
+            // The last tick before `keep_ns` stays: a step may go on from it.
+            let cut = track.ticks.partition_point(|t| t.0 < keep_ns);
+            let d = cut.saturating_sub(1).min(track.settled.len());
+            if d > 0 {
+                track.ticks.drain(..d);
+                track.rows.drain(..d);
+                track.assigned.drain(..d);
+                track.classes.drain(..d);
+                track.settled.drain(..d);
+                self.stats.ticks_forgotten += d as u64;
+            }
+            track.early.retain(|&t, _| t >= keep_ns);
+        }
+        for o in self.orphans.values_mut() {
+            o.retain(|&t, _| t >= keep_ns);
+        }
+        for sightings in self.objects.values_mut() {
+            let d = sightings.partition_point(|o| o.0 < keep_ns);
+            sightings.drain(..d);
+        }
+        self.objects.retain(|_, s| !s.is_empty());
+        let d = self.events.partition_point(|e| e.t_ns < keep_ns);
+        if d > 0 {
+            // The links made of them go too (rare: once per window settled).
+            self.events.drain(..d);
+            self.link_cache = LinkCache::default();
+        }
+    }
+
     /// Re-clusters everything seen so far and pushes the assignment changes.
     ///
     /// `horizon_ms`: every clustered input (pose, tracked object, event) still to come
     /// has an event time after this many ms, so windows that end before it are
     /// complete and their clustering is kept. `None` keeps nothing (the input's end).
-    pub fn recluster(&mut self, horizon_ms: Option<i64>, out: &mut Vec<AssignmentUpdate>) {
+    pub fn recluster(&mut self, horizon_ms: Option<i64>, out: &mut Emitted) {
         if let Some(mut job) = self.begin_recluster(horizon_ms) {
             let solved = job.solve();
             self.finish_recluster(job, solved, out);
@@ -394,7 +483,8 @@ impl Segmenter {
             Some(w) => {
                 let w = w as i64;
                 let from = self.frozen.last().map_or(0, |f| f.index + 1);
-                let t0 = ms_of(first_ns);
+                // The first tick ever (it may have been forgotten).
+                let t0 = self.origin_ms.unwrap_or(ms_of(first_ns));
                 (from..=window_of(last_ns, w, t0))
                     .map(|i| Window::of(i, w, t0))
                     .collect()
@@ -411,12 +501,7 @@ impl Segmenter {
 
     /// The last part of [`Segmenter::recluster`]: applies the clusterings, keeps the
     /// windows that are complete, and pushes the assignment changes.
-    pub fn finish_recluster(
-        &mut self,
-        job: Reclustering,
-        solved: Solved,
-        out: &mut Vec<AssignmentUpdate>,
-    ) {
+    pub fn finish_recluster(&mut self, job: Reclustering, solved: Solved, out: &mut Emitted) {
         let started = Instant::now();
         let horizon_ms = job.horizon_ms;
         // Classes of the ticks of windows not kept, per robot.
@@ -459,6 +544,9 @@ impl Segmenter {
         // Steps of the windows that can be settled, then of the ticks after them.
         let kept = self.frozen.len();
         self.settle_and_emit(&starts, |j| j < kept || horizon_ms.is_none(), &open, out);
+        if let Some(h) = horizon_ms {
+            self.forget(h);
+        }
         self.stats.reclusterings += 1;
         self.stats.recluster_wall_ns +=
             job.wall_ns + solved.wall_ns + started.elapsed().as_nanos() as u64;
@@ -552,8 +640,17 @@ mod tests {
     /// Feeds `inputs` re-clustering every `every_ms` of event time, as the operator
     /// does: a boundary's inputs first, then the re-clustering with that horizon.
     fn live(inputs: &[SegmentInput], params: SegmentParams, every_ms: i64) -> Segmenter {
+        live_emitting(inputs, params, every_ms).0
+    }
+
+    /// [`live`], and everything it emitted.
+    fn live_emitting(
+        inputs: &[SegmentInput],
+        params: SegmentParams,
+        every_ms: i64,
+    ) -> (Segmenter, Emitted) {
         let mut seg = Segmenter::new(params);
-        let mut out = Vec::new();
+        let mut out = Emitted::default();
         let mut boundary = None;
         for input in inputs {
             let ms = input_time(input).0.div_euclid(1_000_000);
@@ -565,12 +662,42 @@ mod tests {
             seg.push(input.clone(), &mut out);
         }
         seg.recluster(None, &mut out);
-        seg
+        (seg, out)
+    }
+
+    /// Each robot tick's step in what was emitted, as [`steps_of`] gives them.
+    fn emitted_steps(out: &Emitted) -> Vec<(RobotId, Vec<(i64, u32)>)> {
+        let mut sum: BTreeMap<(crate::segment::Tick, SegKey), isize> = BTreeMap::new();
+        for &(k, d) in &out.assignments {
+            *sum.entry(k).or_default() += d;
+        }
+        let mut ticks: BTreeMap<RobotId, BTreeMap<i64, (i64, u32)>> = BTreeMap::new();
+        for (((robot, t), (_, start, cluster)), n) in sum {
+            if n != 0 {
+                assert_eq!(n, 1, "a tick is in one step");
+                let before = ticks.entry(robot).or_default().insert(t, (start, cluster));
+                assert!(before.is_none(), "a tick is in one step");
+            }
+        }
+        let mut names: HashMap<u32, u32> = HashMap::new();
+        ticks
+            .into_iter()
+            .map(|(robot, steps)| {
+                let steps = steps
+                    .into_values()
+                    .map(|(start, c)| {
+                        let n = names.len() as u32;
+                        (start, *names.entry(c).or_insert(n))
+                    })
+                    .collect();
+                (robot, steps)
+            })
+            .collect()
     }
 
     fn batch(inputs: &[SegmentInput], params: SegmentParams) -> Segmenter {
         let mut seg = Segmenter::new(params);
-        let mut out = Vec::new();
+        let mut out = Emitted::default();
         for input in inputs {
             seg.push(input.clone(), &mut out);
         }
@@ -611,7 +738,7 @@ mod tests {
         assert_eq!(live.stats.last_relabelled, 2 * 2 * (600 - 14 * 40 + 30));
         // ... which the live run held to at every re-clustering.
         let mut seg = Segmenter::new(params(Some(40_000)));
-        let mut out = Vec::new();
+        let mut out = Emitted::default();
         let mut most = 0;
         for (k, input) in inputs.iter().enumerate() {
             seg.push(input.clone(), &mut out);
@@ -628,6 +755,114 @@ mod tests {
             most <= 2 * (2 * (30 + 2 * 40) + 1),
             "relabelled {most} ticks at once"
         );
+    }
+
+    #[test]
+    fn tallies_count_the_coherent_ticks_of_each_step() {
+        // Coherences before their pose, revisions (one flips a tick back), and
+        // re-clusterings that move ticks between steps: the tallies, summed, are the
+        // count of each step's coherent ticks in the final state.
+        let mut inputs = meetings(150);
+        let (a, t) = (RobotId(0), 1_000_000_000_000 + 20 * 500_000_000);
+        let judge = |t_ns, coherent, revised| {
+            SegmentInput::Coherence(Judgement {
+                robot: a,
+                t_ns,
+                hypothesis: Hypothesis::Dock,
+                coherent,
+                revised,
+            })
+        };
+        inputs.extend([judge(t, true, true), judge(t + 500_000_000, true, true)]);
+        inputs.extend([judge(t, false, true)]);
+        sort_inputs(&mut inputs);
+        let mut seg = Segmenter::new(params(Some(40_000)));
+        let mut out = Emitted::default();
+        let mut sums: HashMap<(SegKey, Hypothesis), isize> = HashMap::new();
+        for (k, input) in inputs.iter().enumerate() {
+            seg.push(input.clone(), &mut out);
+            if k % 97 == 96 {
+                let horizon = input_time(input).0.div_euclid(1_000_000) - 1;
+                seg.recluster(Some(horizon), &mut out);
+            }
+            for (key, diff) in out.tallies.drain(..) {
+                *sums.entry(key).or_default() += diff;
+            }
+        }
+        seg.recluster(None, &mut out);
+        for (key, diff) in out.tallies.drain(..) {
+            *sums.entry(key).or_default() += diff;
+        }
+        sums.retain(|_, n| *n != 0);
+        let mut expected: HashMap<(SegKey, Hypothesis), isize> = HashMap::new();
+        for (_, track) in seg.robots.iter() {
+            for (row, &(start, cluster)) in track.rows.iter().zip(&track.assigned) {
+                for h in Hypothesis::ALL.into_iter().filter(|h| row[h.index()]) {
+                    *expected.entry(((track.id, start, cluster), h)).or_default() += 1;
+                }
+            }
+        }
+        assert!(seg.stats.updates > 2 * 300, "ticks moved between steps");
+        let docks: isize = sums
+            .iter()
+            .filter(|((k, h), _)| k.0 == a && *h == Hypothesis::Dock)
+            .map(|(_, n)| n)
+            .sum();
+        assert_eq!(docks, 1, "one revision stands, one was taken back");
+        assert_eq!(sums, expected);
+    }
+
+    #[test]
+    fn forgetting_what_no_input_reaches_keeps_the_batch_result() {
+        // 15 windows of 40 s; inputs reach 10 s back at most, so all but the last
+        // three windows (and a margin) are forgotten as the run goes on.
+        let inputs = meetings(600);
+        let p = SegmentParams {
+            retain_ms: Some(10_000),
+            ..params(Some(40_000))
+        };
+        let (live, emitted) = live_emitting(&inputs, p.clone(), 5_000);
+        let (once, all) = live_emitting(&inputs, params(Some(40_000)), 5_000);
+        assert_eq!(
+            once.stats.ticks_forgotten, 0,
+            "nothing forgotten without a reach"
+        );
+        assert_eq!(emitted_steps(&emitted), emitted_steps(&all));
+        assert_eq!(emitted_steps(&all), {
+            let b = batch(&inputs, params(Some(40_000)));
+            steps_of(&b)
+                .into_iter()
+                .enumerate()
+                .map(|(i, (_, s))| (RobotId(i as u32), s))
+                .collect::<Vec<_>>()
+        });
+        // Ticks of 2 robots at 2 Hz: the settled windows are forgotten but for about
+        // the last three windows and the margin.
+        assert_eq!(live.stats.beyond_reach, 0);
+        let kept: usize = live.robots.values().map(|r| r.ticks.len()).sum();
+        assert_eq!(kept + live.stats.ticks_forgotten as usize, 2 * 1200);
+        assert!(kept <= 2 * 2 * (3 * 40 + 30 + 1), "kept {kept} ticks");
+        assert!(live
+            .events
+            .first()
+            .is_some_and(|e| e.t_ns > 1_000_000_000_000 + 400_000_000_000));
+
+        // An input that reaches further back is dropped and counted, never applied.
+        let mut seg = live;
+        let mut out = Emitted::default();
+        seg.push(
+            SegmentInput::Coherence(Judgement {
+                robot: RobotId(0),
+                t_ns: 1_000_000_000_000 + 20_000_000_000,
+                hypothesis: Hypothesis::Dock,
+                coherent: true,
+                revised: true,
+            }),
+            &mut out,
+        );
+        assert_eq!(seg.stats.beyond_reach, 1);
+        assert!(out.is_empty());
+        assert_eq!(seg.stats.windows_unsettled, 0);
     }
 
     #[test]
@@ -681,7 +916,7 @@ mod tests {
             subject: "b".into(),
             importance: 1.0,
         });
-        let mut out = Vec::new();
+        let mut out = Emitted::default();
         assert!(seg.settled >= 1);
         seg.push(late.clone(), &mut out);
         assert_eq!(seg.stats.windows_reopened, 1);

@@ -184,6 +184,7 @@ pub fn build<'scope>(
     let revisions = build_plan(
         assignment_updates
             .map(PlanInput::Assign)
+            .concat(segmented.sealed.map(PlanInput::Seal))
             .concat(motions)
             .concat(names),
         counts.inner,

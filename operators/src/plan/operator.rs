@@ -26,15 +26,19 @@ pub enum PlanInput {
     Motion(Motion),
     /// A robot's name, at its first tick.
     Name(RobotId, String),
+    /// No assignment of a tick before this time (ns) changes any more: what only
+    /// those ticks need is folded ([`PlanState::seal`]).
+    Seal(i64),
 }
 
-/// The updates of one time: names, assignments, motions and counts.
+/// The updates of one time: names, assignments, motions and counts, and a seal.
 #[derive(Default)]
 struct Batch {
     names: Vec<(RobotId, String)>,
     assigned: Vec<AssignmentTriple>,
     moved: Vec<Motion>,
     counts: Vec<CountTriple>,
+    sealed: Option<i64>,
 }
 
 /// Builds revisions from assignment, motion and confidence updates, in `state` (its
@@ -73,6 +77,10 @@ pub fn build_plan<'scope>(
                             PlanInput::Name(id, name) => {
                                 pending.entry_at(&c, *c.time()).names.push((id, name));
                             }
+                            PlanInput::Seal(t_ns) => {
+                                let sealed = &mut pending.entry_at(&c, *c.time()).sealed;
+                                *sealed = Some(sealed.map_or(t_ns, |s| s.max(t_ns)));
+                            }
                         }
                     }
                 });
@@ -102,6 +110,10 @@ pub fn build_plan<'scope>(
                         state.count(key, count, diff);
                     }
                     let (retracted, added) = state.revise();
+                    // After the time's revision: it may still read what is folded.
+                    if let Some(t_ns) = batch.sealed {
+                        state.seal(t_ns);
+                    }
                     if retracted.is_empty() && added.is_empty() {
                         continue;
                     }

@@ -38,6 +38,9 @@ pub struct PlanState {
     evidence: RefCell<EvidenceCache>,
     coupling: CouplingParams,
     max_gap_ns: i64,
+    /// No assignment of a tick before this time (ns) changes any more: see
+    /// [`PlanState::seal`].
+    sealed_ns: Option<i64>,
 }
 
 /// One robot's part of the plan's state.
@@ -77,6 +80,34 @@ struct SegState {
 impl SegState {
     fn is_empty(&self) -> bool {
         self.ticks.is_empty() && self.counts.iter().all(|&c| c == 0)
+    }
+
+    /// Drops the member ticks before `before` that no summary reads: of those, a
+    /// summary (see [`PlanState::seal`]) reads the first, the last, and the last before
+    /// and first after each of the robot's `gaps`; a gap that comes later begins at
+    /// the robot's last tick, the last here.
+    fn fold(&mut self, before: i64, gaps: &BTreeSet<(i64, i64)>) {
+        let sealed: Vec<i64> = self.ticks.range(..before).map(|(&t, _)| t).collect();
+        let (Some(&first), Some(&last)) = (sealed.first(), sealed.last()) else {
+            return;
+        };
+        if sealed.len() <= 2 {
+            return;
+        }
+        let mut keep: BTreeSet<i64> = BTreeSet::from([first, last]);
+        for &(a, b) in gaps.range((first, i64::MIN)..) {
+            if a > last {
+                break;
+            }
+            let i = sealed.partition_point(|&t| t <= a);
+            keep.extend(i.checked_sub(1).map(|i| sealed[i]));
+            keep.extend(sealed.get(sealed.partition_point(|&t| t < b)).copied());
+        }
+        for t in sealed {
+            if !keep.contains(&t) {
+                self.ticks.remove(&t);
+            }
+        }
     }
 }
 
@@ -128,6 +159,7 @@ impl PlanState {
             evidence: RefCell::new(EvidenceCache::default()),
             coupling,
             max_gap_ns: i64::try_from(max_gap_ms.saturating_mul(1_000_000)).unwrap_or(i64::MAX),
+            sealed_ns: None,
         }
     }
 
@@ -290,6 +322,44 @@ impl PlanState {
             .or_default()
             .counts[key.1.index()] += (count * diff) as i64;
         self.drop_if_empty(id, seg);
+    }
+
+    /// Folds what no later revision reads, once no assignment of a tick before `t_ns`
+    /// changes any more (the segmenter has settled and forgotten them).
+    ///
+    /// Only summaries with ticks at or after `t_ns` change from here on, so each
+    /// robot's steps are rebuilt at most from the step holding its last summary
+    /// before `t_ns`, and joint evidence is asked for spans within rebuilt steps: the
+    /// motion before the earliest such step over all robots is dropped, and of the
+    /// member ticks before `t_ns` only those the summaries read are kept. So memory
+    /// follows the steps still open to revision (a robot that left keeps its last
+    /// step's motion, and with it everyone's since), not the length of the run.
+    pub fn seal(&mut self, t_ns: i64) {
+        if self.sealed_ns.is_some_and(|s| s >= t_ns) {
+            return;
+        }
+        self.sealed_ns = Some(t_ns);
+        let keep_from = self
+            .robots
+            .iter()
+            .filter_map(|r| {
+                let rp = &r.plan;
+                let j = rp
+                    .segs
+                    .iter()
+                    .position(|s| s.last >= t_ns)
+                    .unwrap_or(rp.segs.len());
+                let s = rp.first_seg.partition_point(|&f| f < j).saturating_sub(1);
+                rp.steps.get(s).map(|step| step.start_ns)
+            })
+            .fold(t_ns, i64::min);
+        for robot in &mut self.robots {
+            for seg in robot.segments.values_mut() {
+                seg.fold(t_ns, &robot.gaps);
+            }
+            let d = robot.motion.partition_point(|m| m.t_ns < keep_from);
+            robot.motion.drain(..d);
+        }
     }
 
     /// The summaries of one segment of `robot`: one per run of its ticks between the
@@ -773,6 +843,91 @@ mod tests {
             assert_eq!(live.plan(), want, "after update {step}");
         }
         assert!(joint_seen, "the updates made joint steps");
+    }
+
+    #[test]
+    fn sealing_changes_no_revision() {
+        // Two plans take the same updates, 2 Hz ticks of three robots over 25 s
+        // segments whose cluster holds for 100 s (long steps, joint at a box), robot
+        // r2 away twice for about 20 s (gaps, one inside a segment), and
+        // re-clusterings that move recent ticks, some right after the seal; one is
+        // sealed as it goes (ticks before the seal never move again, as the segmenter
+        // promises). Their revisions are the same, and the sealed one keeps less.
+        let mut rng = jointplan_schemas::rng::SplitMix64::new(8);
+        let (mut sealed, mut whole) = (named(PlanState::default()), named(PlanState::default()));
+        let ms = 1_000_000i64;
+        let mut current: BTreeMap<(i64, usize), SegKey> = BTreeMap::new();
+        let mut seal = i64::MIN;
+        let mut joint = 0;
+        let away = |i: i64| (310..345).contains(&i) || (905..950).contains(&i);
+        for i in 0..1200i64 {
+            let t = i * 500 * ms;
+            for r in 0..3usize {
+                if r == 2 && away(i) {
+                    continue;
+                }
+                let robot = format!("r{r}");
+                let sg = seg(
+                    &robot,
+                    t - t % (25_000 * ms),
+                    (t / (100_000 * ms) % 3) as u32,
+                );
+                let near = (r < 2 && i % 200 < 120).then_some("box1");
+                let m = motion(&robot, t, r as f64 * 0.5, near);
+                let h = match (near, rng.next_f64() < 0.8) {
+                    (Some(_), _) => Hypothesis::Push,
+                    (None, true) => Hypothesis::Search,
+                    (None, false) => Hypothesis::Idle,
+                };
+                for s in [&mut sealed, &mut whole] {
+                    s.moved(m.clone());
+                    s.assign((rid(&robot), t), sg, 1);
+                    s.count((sg, h), 1, 1);
+                }
+                current.insert((t, r), sg);
+            }
+            if i % 10 == 9 {
+                // A re-clustering moves a tick after the seal to another cluster:
+                // a recent one, or one of the first ten after the seal.
+                let from = if rng.next_f64() < 0.5 {
+                    seal
+                } else {
+                    t - 60_000 * ms
+                };
+                let ticks: Vec<_> = current.range((from.max(seal), 0)..).take(30).collect();
+                let k = (rng.next_f64() * ticks.len() as f64) as usize;
+                if let Some((&(tt, r), &old)) = ticks.get(k) {
+                    let new = (old.0, old.1, (old.2 + 1) % 4);
+                    for s in [&mut sealed, &mut whole] {
+                        s.assign((old.0, tt), old, -1);
+                        s.assign((old.0, tt), new, 1);
+                    }
+                    current.insert((tt, r), new);
+                }
+            }
+            let (a, b) = (sealed.revise(), whole.revise());
+            assert_eq!(a, b, "at tick {i}");
+            joint += a.1.iter().filter(|s| !s.joint.is_empty()).count();
+            if i % 100 == 99 {
+                seal = t - 90_000 * ms;
+                sealed.seal(seal);
+            }
+        }
+        assert!(joint > 0, "the updates made joint steps");
+        assert_eq!(sealed.plan(), whole.plan());
+        let size = |s: &PlanState| -> (usize, usize) {
+            let ticks = s
+                .robots
+                .iter()
+                .flat_map(|r| r.segments.values())
+                .map(|g| g.ticks.len());
+            (ticks.sum(), s.robots.iter().map(|r| r.motion.len()).sum())
+        };
+        let ((st, sm), (wt, wm)) = (size(&sealed), size(&whole));
+        let all = 3 * 1200 - (345 - 310) - (950 - 905);
+        assert_eq!((wt, wm), (all as usize, all as usize));
+        assert!(st < wt / 3, "member ticks kept: {st} of {wt}");
+        assert!(sm < wm / 2, "motion ticks kept: {sm} of {wm}");
     }
 
     /// Ids follow arrival, names give the order: robots numbered in one order and

@@ -14,6 +14,22 @@
 //!   `B`, everything seen so far is re-clustered and the assignments that changed are
 //!   retracted and re-added at time `B`. The input's end is a boundary too.
 //!
+//! Beside them go the tallies of coherent ticks, `((SegKey, Hypothesis), ±1)`, which
+//! the confidence count sums (a tick's tally moves with its step; a revised
+//! coherence flips it), and seals (see below).
+//!
+//! # Forgetting
+//!
+//! With `SegmentParams::retain_ms` (the pipeline sets it from HAMMER's reach), after
+//! each re-clustering the segmenter drops what no input still to come can change: an
+//! input at `t` unsettles at most the window before its own, so everything before
+//! that window's relabel margin (settled ticks but the last of each robot, sightings,
+//! events) is read by no later re-clustering. It then seals that window's start: no
+//! assignment of an earlier tick changes again, which lets the plan fold its own
+//! per-tick state. An input that would reach further back is dropped and counted
+//! (`SegmentStats::beyond_reach`). A run keeps about `retain_ms` plus two windows
+//! and the margin, however long it is.
+//!
 //! # Windows
 //!
 //! Clustering runs per window of `window_ms` of event time (default 300 s), counted
@@ -135,12 +151,14 @@ pub struct Emitted {
     pub assignments: Vec<AssignmentUpdate>,
     /// Tally changes of coherent ticks per step and hypothesis.
     pub tallies: Vec<TallyUpdate>,
+    /// A new seal: no assignment of a tick before this time (ns) changes any more.
+    pub sealed: Option<i64>,
 }
 
 impl Emitted {
     /// Nothing emitted.
     pub fn is_empty(&self) -> bool {
-        self.assignments.is_empty() && self.tallies.is_empty()
+        self.assignments.is_empty() && self.tallies.is_empty() && self.sealed.is_none()
     }
 
     /// Tallies `diff` for each hypothesis coherent in `row`, for step `key`.

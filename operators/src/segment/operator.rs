@@ -25,6 +25,7 @@ use std::time::Instant;
 use timely::dataflow::channels::pact::Exchange;
 use timely::dataflow::operators::core::OkErr;
 use timely::dataflow::operators::generic::Operator;
+use timely::dataflow::operators::vec::Map;
 use timely::dataflow::operators::{Capability, ConnectLoop, Feedback};
 use timely::dataflow::StreamVec;
 
@@ -35,9 +36,16 @@ use super::{
 };
 use crate::stash::Stash;
 
-/// What the segment operator sends: assignment updates and tallies, and group jobs to
-/// solve.
-type Out = Result<Result<AssignmentTriple, TallyTriple>, GroupJob>;
+/// What the segment operator sends besides group jobs.
+#[derive(Clone, Debug)]
+enum Sent {
+    Assign(AssignmentTriple),
+    Tally(TallyTriple),
+    Sealed(i64),
+}
+
+/// What the segment operator sends: its updates, and group jobs to solve.
+type Out = Result<Sent, GroupJob>;
 
 /// The segment operator's outputs.
 pub struct Segmented<'scope> {
@@ -45,6 +53,9 @@ pub struct Segmented<'scope> {
     pub assignments: StreamVec<'scope, u64, AssignmentTriple>,
     /// Tallies of coherent ticks per step and hypothesis.
     pub tallies: StreamVec<'scope, u64, TallyTriple>,
+    /// Seals, at the boundary that makes them: no assignment of a tick before the
+    /// time (ns) changes any more.
+    pub sealed: StreamVec<'scope, u64, i64>,
 }
 
 /// Runs the [`Segmenter`] as an operator (see the module docs for its time semantics),
@@ -59,31 +70,34 @@ pub fn segment<'scope>(
     let (handle, solutions) = scope.feedback::<Vec<GroupSolved>>(1);
     let spectral = params.spectral;
     let threads = params.solve_threads.max(1);
-    let (emitted, jobs) = segmenter(input, solutions, params, stats).ok_err::<Vec<
-        Result<AssignmentTriple, TallyTriple>,
-    >, Result<
-        AssignmentTriple,
-        TallyTriple,
-    >, Vec<GroupJob>, GroupJob, _>(
-        |r| r
-    );
+    let (sent, jobs) = segmenter(input, solutions, params, stats)
+        .ok_err::<Vec<Sent>, Sent, Vec<GroupJob>, GroupJob, _>(|r| r);
     solve_groups(jobs, spectral, threads).connect_loop(handle);
-    let (assignments, tallies) = emitted
-        .ok_err::<Vec<AssignmentTriple>, AssignmentTriple, Vec<TallyTriple>, TallyTriple, _>(|r| r);
     Segmented {
-        assignments,
-        tallies,
+        assignments: sent.clone().flat_map(|s| match s {
+            Sent::Assign(a) => Some(a),
+            _ => None,
+        }),
+        tallies: sent.clone().flat_map(|s| match s {
+            Sent::Tally(t) => Some(t),
+            _ => None,
+        }),
+        sealed: sent.flat_map(|s| match s {
+            Sent::Sealed(t) => Some(t),
+            _ => None,
+        }),
     }
 }
 
 /// `out`'s updates at time `t`, as the operator sends them.
 fn drain_at(out: &mut Emitted, t: u64) -> impl Iterator<Item = Out> + '_ {
-    let assignments = out
-        .assignments
-        .drain(..)
-        .map(move |(d, r)| Ok(Ok((d, t, r))));
-    let tallies = out.tallies.drain(..).map(move |(d, r)| Ok(Err((d, t, r))));
-    assignments.chain(tallies)
+    let assignments = out.assignments.drain(..).map(move |(d, r)| (d, t, r));
+    let tallies = out.tallies.drain(..).map(move |(d, r)| (d, t, r));
+    let sent = assignments
+        .map(Sent::Assign)
+        .chain(tallies.map(Sent::Tally))
+        .chain(out.sealed.take().map(Sent::Sealed));
+    sent.map(Ok)
 }
 
 /// Where the re-clustering of a boundary is.

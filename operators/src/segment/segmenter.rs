@@ -389,14 +389,16 @@ impl Segmenter {
     /// still possible, is read by no later re-clustering: the settled ticks there (all
     /// but the last of each robot), the sightings and the events are dropped. Their
     /// steps and tallies were emitted and stay as they are. Nothing is forgotten
-    /// without windows, or before windows are settled.
-    fn forget(&mut self, horizon_ms: i64) {
+    /// without windows, or before windows are settled. Returns the new seal: no
+    /// assignment of a tick before it changes any more (window `s`'s start; what is
+    /// emitted is emitted from there on).
+    fn forget(&mut self, horizon_ms: i64) -> Option<i64> {
         let (Some(retain), Some(w), Some(t0)) = (
             self.params.retain_ms,
             self.params.window_ms.filter(|&w| w > 0),
             self.origin_ms,
         ) else {
-            return;
+            return None;
         };
         let (retain, w) = (
             i64::try_from(retain).unwrap_or(i64::MAX),
@@ -407,7 +409,7 @@ impl Segmenter {
         // settled (read whole by every relabel).
         let s = (window_of(reach_ns, w, t0) - 1).min(self.settled as i64);
         if s <= 0 {
-            return;
+            return None;
         }
         let keep_ns = Window::of(s, w, t0)
             .start_ns
@@ -415,7 +417,7 @@ impl Segmenter {
         // An input from the next window on unsettles window `s` at most.
         let reach_from = Window::of(s + 1, w, t0).start_ns;
         if self.forgotten_ns.is_some_and(|f| f >= reach_from) {
-            return;
+            return None;
         }
         self.forgotten_ns = Some(reach_from);
         for track in self.robots.values_mut() {
@@ -446,6 +448,7 @@ impl Segmenter {
             self.events.drain(..d);
             self.link_cache = LinkCache::default();
         }
+        Some(Window::of(s, w, t0).start_ns)
     }
 
     /// Re-clusters everything seen so far and pushes the assignment changes.
@@ -545,7 +548,7 @@ impl Segmenter {
         let kept = self.frozen.len();
         self.settle_and_emit(&starts, |j| j < kept || horizon_ms.is_none(), &open, out);
         if let Some(h) = horizon_ms {
-            self.forget(h);
+            out.sealed = self.forget(h).or(out.sealed);
         }
         self.stats.reclusterings += 1;
         self.stats.recluster_wall_ns +=

@@ -38,7 +38,7 @@ use jointplan_operators::validate::{Rejected, Validate};
 use jointplan_schemas::{Event, Observation, Percept, PoseRecord, Revision, RobotId, RobotNames};
 use timely::dataflow::channels::pact::Pipeline;
 use timely::dataflow::operators::core::{Concat, OkErr};
-use timely::dataflow::operators::vec::{Broadcast, Filter, Map};
+use timely::dataflow::operators::vec::{Broadcast, Map};
 use timely::dataflow::StreamVec;
 
 use crate::config::Config;
@@ -77,10 +77,10 @@ pub struct Outputs<'scope> {
     pub accepted: StreamVec<'scope, u64, (RobotId, Observation)>,
     /// Rejected observations with their reasons.
     pub rejected: StreamVec<'scope, u64, Rejected>,
-    /// Poses.
-    pub poses: StreamVec<'scope, u64, PoseRecord>,
-    /// Remembered objects.
-    pub percepts: StreamVec<'scope, u64, Percept>,
+    /// Poses, when exporting (nothing else reads them).
+    pub poses: Option<StreamVec<'scope, u64, PoseRecord>>,
+    /// Remembered objects, when exporting.
+    pub percepts: Option<StreamVec<'scope, u64, Percept>>,
     /// Events.
     pub events: StreamVec<'scope, u64, Event>,
     /// Coherences (robots by id: [`Judgement::named`] gives the records).
@@ -89,11 +89,13 @@ pub struct Outputs<'scope> {
     pub assignments: VecCollection<'scope, u64, (Tick, SegKey), isize>,
 }
 
-/// Wires the plan pipeline onto a stream of observations, each with its robot's id.
+/// Wires the plan pipeline onto a stream of observations, each with its robot's id;
+/// with `exports`, also the streams only exports read.
 pub fn build<'scope>(
     observations: StreamVec<'scope, u64, (RobotId, Observation)>,
     config: &Config,
     handles: &Handles,
+    exports: bool,
 ) -> Outputs<'scope> {
     let (accepted, rejected) = observations
         .validate()
@@ -152,19 +154,25 @@ pub fn build<'scope>(
             Pipeline,
             Hammer::new(config.hammer.clone(), config.task.clone()),
         );
-    let poses = perceived.clone().map(|p| p.pose.clone());
-    let percepts = perceived.clone().flat_map(|p| p.percepts.clone());
+    // Built only to be exported: each would copy every tick's pose and remembered
+    // objects, and step an operator per change of the frontier.
+    let poses = exports.then(|| perceived.clone().map(|p| p.pose.clone()));
+    let percepts = exports.then(|| perceived.clone().flat_map(|p| p.percepts.clone()));
 
     let object_kinds = config.segment.object_entities.clone();
     let segment_input = perceived
         .clone()
-        .map(|p| SegmentInput::Pose(p.id, p.pose.clone()))
-        .concat(
-            percepts
-                .clone()
-                .filter(move |p| p.in_view && object_kinds.contains(&p.kind))
-                .map(SegmentInput::Object),
-        )
+        .flat_map(move |p| {
+            // The tick's pose, and the tracked objects in view.
+            let objects = p
+                .percepts
+                .iter()
+                .filter(|q| q.in_view && object_kinds.contains(&q.kind))
+                .map(|q| SegmentInput::Object(q.clone()));
+            std::iter::once(SegmentInput::Pose(p.id, p.pose.clone()))
+                .chain(objects)
+                .collect::<Vec<_>>()
+        })
         .concat(events.clone().map(SegmentInput::Event))
         .concat(coherences.clone().map(SegmentInput::Coherence));
     // The segmenter holds each tick's step and coherences (a revision flips one: see

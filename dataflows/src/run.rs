@@ -279,7 +279,7 @@ where
         let probe = ProbeHandle::new();
         let export = options.export;
         worker.dataflow::<u64, _, _>(|scope| {
-            let out = build(input.to_stream(scope), &options.config, &handles);
+            let out = build(input.to_stream(scope), &options.config, &handles, export);
             let r = Rc::clone(&result);
             let sink = options.live.clone();
             let watch = options.watch.clone();
@@ -313,14 +313,14 @@ where
                 .inspect(move |rej| r.borrow_mut().counts.reject(&rej.reason))
                 .probe_with(&probe);
             // Exports are probed too: the run ends only once worker 0 has them all.
-            if export {
+            if let (true, Some(poses), Some(percepts)) = (export, out.poses, out.percepts) {
                 let r = Rc::clone(&result);
-                out.poses
+                poses
                     .exchange(|_| 0)
                     .inspect(move |x| r.borrow_mut().exports.poses.push(x.clone()))
                     .probe_with(&probe);
                 let r = Rc::clone(&result);
-                out.percepts
+                percepts
                     .exchange(|_| 0)
                     .inspect(move |x| r.borrow_mut().exports.percepts.push(x.clone()))
                     .probe_with(&probe);

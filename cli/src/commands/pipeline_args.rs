@@ -242,6 +242,7 @@ mod tests {
             ("[hammer]\nsearch_cone_rad = 0.0", "hammer.search_cone_rad"),
             ("[hammer]\nsearch_horizon_m = -2.0", "hammer.search_horizon_m"),
             ("[hammer]\nmin_baseline_s = 1e9", "hammer.min_baseline_s"),
+            ("[hammer]\nreach_s = 0.1", "hammer.reach_s"),
             ("[hammer]\nnoise_sigmas = -1.0", "hammer.noise_sigmas"),
             ("[hammer]\ndrift_margin_per_m = 2.0", "hammer.drift_margin_per_m"),
             ("[hammer]\napproach_memory_s = nan", "hammer.approach_memory_s"),

@@ -2,7 +2,7 @@
 //!
 //! ```text
 //!  observations ──Validate (exchange by robot)──┬── rejected ─────────────────────────▶ counts
-//!                                               └── ok ─Odometry─Memory─┬─Hammer─ coherences ─┐
+//!                                               └── ok ─Odometry+Memory─┬─Hammer─ coherences ┐
 //!                                                                       ├─Events─ events ─────┤
 //!                                                                       └── poses, objects ───┤
 //!                                                            Segment (exchange to 0) ◀────────┘
@@ -28,8 +28,8 @@ use differential_dataflow::{AsCollection, VecCollection};
 use jointplan_operators::confidence::confidence;
 use jointplan_operators::hammer::{Hammer, HammerInput, Judgement};
 use jointplan_operators::memory::{Memory, Perceived};
-use jointplan_operators::odometry::{Odometry, Posed};
-use jointplan_operators::ordered::InOrder;
+use jointplan_operators::odometry::Odometry;
+use jointplan_operators::ordered::{InOrder, Then};
 use jointplan_operators::plan::coupling::Motion;
 use jointplan_operators::plan::{build_plan, PlanInput, PlanState};
 use jointplan_operators::segment::{segment, SegKey, SegmentInput, SegmentStats, Tick};
@@ -103,13 +103,17 @@ pub fn build<'scope>(
             |r| r,
         );
 
-    let posed: StreamVec<'scope, u64, Posed> =
-        accepted
-            .clone()
-            .in_order("Odometry", Pipeline, Odometry::new(config.odometry.clone()));
-    // Seven operators read each tick: they share it rather than each copying it.
-    let perceived: StreamVec<'scope, u64, Shared<Perceived>> = posed
-        .in_order("Memory", Pipeline, Memory::new(config.memory.clone()))
+    // Odometry and short memory are one time-ordered operator: both are per robot and
+    // see a time's ticks by time and robot, so Memory takes each pose as it is made
+    // and the tick waits for the frontier once. Seven operators read each tick: they
+    // share it rather than each copying it.
+    let stages = Then::new(
+        Odometry::new(config.odometry.clone()),
+        Memory::new(config.memory.clone()),
+    );
+    let perceived: StreamVec<'scope, u64, Shared<Perceived>> = accepted
+        .clone()
+        .in_order("Odometry+Memory", Pipeline, stages)
         .map(Shared::new);
     let table = config.events.clone();
     let events = perceived.clone().flat_map(move |p| {

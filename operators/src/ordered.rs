@@ -28,6 +28,46 @@ pub trait Step: 'static {
     fn sort(_records: &mut [Self::In]) {}
 }
 
+/// Two state machines in a row, run as one: whatever the first emits for a record goes
+/// straight to the second, at the same time. The stream then waits for its frontier
+/// once instead of twice. The second machine's [`Step::sort`] is not applied: it sees
+/// a time's records in the order the first emits them, so `Then` suits machines for
+/// which that order is one the second would sort into anyway (per-robot machines
+/// that sort by time and robot, such as odometry and short memory).
+#[derive(Debug)]
+pub struct Then<A: Step, B: Step<In = A::Out>> {
+    first: A,
+    second: B,
+    between: Vec<A::Out>,
+}
+
+impl<A: Step, B: Step<In = A::Out>> Then<A, B> {
+    /// `first`, then `second`.
+    pub fn new(first: A, second: B) -> Self {
+        Self {
+            first,
+            second,
+            between: Vec::new(),
+        }
+    }
+}
+
+impl<A: Step, B: Step<In = A::Out>> Step for Then<A, B> {
+    type In = A::In;
+    type Out = B::Out;
+
+    fn step(&mut self, time: u64, record: A::In, out: &mut Vec<B::Out>) {
+        self.first.step(time, record, &mut self.between);
+        for r in self.between.drain(..) {
+            self.second.step(time, r, out);
+        }
+    }
+
+    fn sort(records: &mut [A::In]) {
+        A::sort(records);
+    }
+}
+
 /// Extension trait: run a [`Step`] over a stream in time order.
 pub trait InOrder<'scope> {
     /// The record type.
@@ -119,5 +159,42 @@ mod tests {
         let mut got: Vec<(u64, Vec<i64>)> = recv.extract();
         got.sort();
         assert_eq!(got, vec![(0, vec![1, 6]), (2, vec![106])]);
+    }
+
+    /// Doubles each record: with [`RunningSum`] after it, a second machine.
+    struct Double;
+    impl Step for Double {
+        type In = i64;
+        type Out = i64;
+        fn step(&mut self, _time: u64, record: i64, out: &mut Vec<i64>) {
+            out.push(2 * record);
+        }
+        fn sort(records: &mut [i64]) {
+            records.sort();
+        }
+    }
+
+    #[test]
+    fn two_machines_in_a_row_give_what_they_give_apart() {
+        let run = |fused: bool| {
+            timely::example(move |scope| {
+                use timely::dataflow::operators::ToStream;
+                let input = vec![5i64, 1, 100, 7].to_stream(scope);
+                let out = if fused {
+                    input.in_order("Both", Pipeline, Then::new(Double, RunningSum(0)))
+                } else {
+                    input.in_order("Double", Pipeline, Double).in_order(
+                        "Sum",
+                        Pipeline,
+                        RunningSum(0),
+                    )
+                };
+                out.capture()
+            })
+            .extract()
+        };
+        let (fused, apart) = (run(true), run(false));
+        assert_eq!(fused, vec![(0, vec![2, 12, 26, 226])]);
+        assert_eq!(fused, apart);
     }
 }

@@ -20,6 +20,7 @@ import argparse
 import base64
 import json
 import os
+import signal
 import struct
 import subprocess
 import sys
@@ -108,7 +109,9 @@ def launch(chrome, profile):
     proc = subprocess.Popen(
         [chrome, "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
          "--remote-debugging-port=0", f"--user-data-dir={profile}", "about:blank"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        # Its own process group: its helpers are stopped with it (see `stop`).
+        start_new_session=True)
     port_file = os.path.join(profile, "DevToolsActivePort")
 
     def ready():
@@ -139,14 +142,34 @@ PAGE_STATE = """(() => {
 def check_page(args):
     plan = plan_url(args.url)
     wait_for("the server's /plan.json", lambda: _try(lambda: fetch_json(plan)), 60)
-    with tempfile.TemporaryDirectory() as profile:
+    # Chromium's helpers may still write into the profile as it is removed: a scratch
+    # directory whose removal need not be complete.
+    with tempfile.TemporaryDirectory(ignore_cleanup_errors=True) as profile:
         proc, ws_url = launch(args.chrome, profile)
         try:
             with connect(ws_url, max_size=None, open_timeout=30) as ws:
                 check_pages(args, plan, Cdp(ws))
         finally:
-            proc.terminate()
+            stop(proc)
+
+
+def stop(proc):
+    """Stops chromium and every helper process it started (its process group)."""
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:
+            break
+        try:
             proc.wait(timeout=30)
+            break
+        except subprocess.TimeoutExpired:
+            continue
+    # The group's other members, should any outlive the browser.
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
 
 
 def check_pages(args, plan, cdp):

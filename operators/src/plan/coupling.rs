@@ -168,7 +168,8 @@ impl Motion {
     }
 }
 
-/// One tick of a robot's motion track (the robot is the track's).
+/// One tick of a robot's motion track (the robot is the track's); the object it is at
+/// by its number in the plan's [`ObjectNames`].
 #[derive(Clone, Debug, PartialEq)]
 pub(crate) struct Tick {
     pub t_ns: i64,
@@ -176,19 +177,46 @@ pub(crate) struct Tick {
     pub y: f64,
     pub theta: f64,
     pub v: f64,
-    pub near: Option<String>,
+    pub near: Option<u32>,
 }
 
-impl From<Motion> for Tick {
-    fn from(m: Motion) -> Self {
+impl Tick {
+    /// The track tick of `m`, its object numbered in `objects`.
+    pub(crate) fn of(m: Motion, objects: &mut ObjectNames) -> Self {
         Self {
             t_ns: m.t_ns,
             x: m.x,
             y: m.y,
             theta: m.theta,
             v: m.v,
-            near: m.near,
+            near: m.near.map(|name| objects.id(&name)),
         }
+    }
+}
+
+/// Objects' names numbered as they are first seen: a track's ticks hold the number,
+/// not the name, and evidence names the object only when it reports it.
+#[derive(Debug, Default)]
+pub(crate) struct ObjectNames {
+    ids: std::collections::HashMap<String, u32>,
+    names: Vec<String>,
+}
+
+impl ObjectNames {
+    /// The number of `name`, numbered now if it is new.
+    pub(crate) fn id(&mut self, name: &str) -> u32 {
+        if let Some(&id) = self.ids.get(name) {
+            return id;
+        }
+        let id = u32::try_from(self.names.len()).unwrap_or(u32::MAX);
+        self.ids.insert(name.to_owned(), id);
+        self.names.push(name.to_owned());
+        id
+    }
+
+    /// The name of object `id`.
+    pub(crate) fn name(&self, id: u32) -> &str {
+        self.names.get(id as usize).map_or("", String::as_str)
     }
 }
 
@@ -261,14 +289,15 @@ impl EvidenceCache {
         span: (i64, i64),
         other: &str,
         params: &CouplingParams,
+        objects: &ObjectNames,
     ) -> Option<JointEvidence> {
         let key = (ia.min(ib), ia.max(ib), span.0, span.1);
         self.latest_end = self.latest_end.max(span.1);
         let generation = self.generation;
-        let (found, used) = self
-            .entries
-            .entry(key)
-            .or_insert_with(|| (evidence((a, ta), (b, tb), span, other, params), generation));
+        let (found, used) = self.entries.entry(key).or_insert_with(|| {
+            let found = evidence((a, ta), (b, tb), span, other, params, objects);
+            (found, generation)
+        });
         *used = generation;
         let mut found = found.clone()?;
         if found.robot != other {
@@ -293,6 +322,7 @@ pub(crate) fn evidence(
     (start, end): (i64, i64),
     other: &str,
     params: &CouplingParams,
+    objects: &ObjectNames,
 ) -> Option<JointEvidence> {
     if end <= start {
         return None;
@@ -325,9 +355,9 @@ pub(crate) fn evidence(
         paired += 1;
         let d = (p.x - q.x).hypot(p.y - q.y);
         distance_sum += d;
-        if let (Some(o), Some(o2)) = (&p.near, &q.near) {
+        if let (Some(o), Some(o2)) = (p.near, q.near) {
             if o == o2 {
-                at_object.push(o);
+                at_object.push(objects.name(o));
             }
         }
         if d <= params.coupling_distance_m
@@ -346,7 +376,7 @@ pub(crate) fn evidence(
     let object = enough(at_object.len())
         .then(|| {
             at_object.sort_unstable();
-            // The object at most often; ties to the lower id.
+            // The object at most often; ties to the name that sorts first.
             let mut best: Option<(&str, usize)> = None;
             for run in at_object.chunk_by(|x, y| x == y) {
                 if best.is_none_or(|(_, n)| run.len() > n) {
@@ -380,6 +410,14 @@ mod tests {
 
     const S: i64 = 1_000_000_000;
 
+    /// The tests' objects: `box1` is 0, `box2` is 1.
+    fn names() -> ObjectNames {
+        let mut names = ObjectNames::default();
+        names.id("box1");
+        names.id("box2");
+        names
+    }
+
     fn track(n: i64, f: impl Fn(i64) -> (f64, f64, f64, f64, Option<&'static str>)) -> Vec<Tick> {
         (0..n)
             .map(|k| {
@@ -390,7 +428,7 @@ mod tests {
                     y,
                     theta,
                     v,
-                    near: near.map(str::to_string),
+                    near: near.map(|o| names().id(o)),
                 }
             })
             .collect()
@@ -401,7 +439,7 @@ mod tests {
         let p = CouplingParams::default();
         let a = track(20, |k| (k as f64 * 0.1, 0.0, 0.0, 0.2, Some("box1")));
         let b = track(20, |k| (k as f64 * 0.1, 0.7, 0.0, 0.2, Some("box1")));
-        let e = evidence(("a", &a), ("b", &b), (0, 10 * S), "b", &p).expect("coupled");
+        let e = evidence(("a", &a), ("b", &b), (0, 10 * S), "b", &p, &names()).expect("coupled");
         assert_eq!(e.object.as_deref(), Some("box1"));
         assert_eq!(e.mean_distance_mm, 700);
         assert_eq!(e.overlap_ns, 10 * S);
@@ -413,7 +451,10 @@ mod tests {
         // Same speed and heading, 4 m apart: in sync, but not coupled.
         let a = track(20, |k| (k as f64 * 0.1, 0.0, 0.0, 0.3, None));
         let b = track(20, |k| (k as f64 * 0.1, 4.0, 0.0, 0.3, None));
-        assert_eq!(evidence(("a", &a), ("b", &b), (0, 10 * S), "b", &p), None);
+        assert_eq!(
+            evidence(("a", &a), ("b", &b), (0, 10 * S), "b", &p, &names()),
+            None
+        );
     }
 
     #[test]
@@ -421,7 +462,10 @@ mod tests {
         let p = CouplingParams::default();
         let a = track(20, |_| (0.0, 0.0, 0.0, 0.0, Some("box1")));
         let b = track(20, |_| (0.0, 1.0, 0.0, 0.0, Some("box2")));
-        assert_eq!(evidence(("a", &a), ("b", &b), (0, 10 * S), "b", &p), None);
+        assert_eq!(
+            evidence(("a", &a), ("b", &b), (0, 10 * S), "b", &p, &names()),
+            None
+        );
     }
 
     #[test]
@@ -429,12 +473,15 @@ mod tests {
         let p = CouplingParams::default();
         let a = track(20, |k| (k as f64 * 0.15, 0.0, 0.05, 0.3, None));
         let b = track(20, |k| (k as f64 * 0.15, 1.0, -0.05, 0.32, None));
-        let e = evidence(("a", &a), ("b", &b), (0, 10 * S), "a", &p).expect("coupled");
+        let e = evidence(("a", &a), ("b", &b), (0, 10 * S), "a", &p, &names()).expect("coupled");
         assert_eq!((e.robot.as_str(), e.object), ("a", None));
         // Standing still side by side is not moving together.
         let a = track(20, |_| (0.0, 0.0, 0.0, 0.0, None));
         let b = track(20, |_| (0.0, 1.0, 0.0, 0.0, None));
-        assert_eq!(evidence(("a", &a), ("b", &b), (0, 10 * S), "b", &p), None);
+        assert_eq!(
+            evidence(("a", &a), ("b", &b), (0, 10 * S), "b", &p, &names()),
+            None
+        );
     }
 
     #[test]
@@ -465,8 +512,8 @@ mod tests {
             t
         })
         .collect();
-        let ab = evidence(("a", &a), ("b", &b), (S, 12 * S), "b", &p);
-        let ba = evidence(("b", &b), ("a", &a), (S, 12 * S), "b", &p);
+        let ab = evidence(("a", &a), ("b", &b), (S, 12 * S), "b", &p, &names());
+        let ba = evidence(("b", &b), ("a", &a), (S, 12 * S), "b", &p, &names());
         assert_eq!(ab, ba);
     }
 
@@ -475,7 +522,10 @@ mod tests {
         let p = CouplingParams::default();
         let a = track(2, |_| (0.0, 0.0, 0.0, 0.0, Some("box1")));
         let b = track(2, |_| (0.0, 0.5, 0.0, 0.0, Some("box1")));
-        assert_eq!(evidence(("a", &a), ("b", &b), (0, S), "b", &p), None);
+        assert_eq!(
+            evidence(("a", &a), ("b", &b), (0, S), "b", &p, &names()),
+            None
+        );
     }
 
     #[test]
@@ -485,15 +535,18 @@ mod tests {
         let b = track(20, |k| (k as f64 * 0.1, 0.7, 0.0, 0.2, Some("box1")));
         let mut cache = EvidenceCache::default();
         let span = (0, 10 * S);
-        let direct = evidence(("a", &a), ("b", &b), span, "b", &p);
+        let direct = evidence(("a", &a), ("b", &b), span, "b", &p, &names());
         assert!(direct.is_some());
         let asked = |cache: &mut EvidenceCache, a: &[Tick], b: &[Tick], other| {
-            cache.evidence(("a", 0, a), ("b", 1, b), span, other, &p)
+            cache.evidence(("a", 0, a), ("b", 1, b), span, other, &p, &names())
         };
         assert_eq!(asked(&mut cache, &a, &b, "b"), direct);
         // Asked the other way round, it names the other robot.
-        let from_b = cache.evidence(("b", 1, &b), ("a", 0, &a), span, "a", &p);
-        assert_eq!(from_b, evidence(("b", &b), ("a", &a), span, "a", &p));
+        let from_b = cache.evidence(("b", 1, &b), ("a", 0, &a), span, "a", &p, &names());
+        assert_eq!(
+            from_b,
+            evidence(("b", &b), ("a", &a), span, "a", &p, &names())
+        );
         assert_eq!(from_b.map(|e| e.robot), Some("a".to_string()));
         // b turns out to have been elsewhere: a tick after the span changes nothing,
         // one inside it makes the cache work the span out again.
@@ -517,7 +570,7 @@ mod tests {
             cache.next_generation();
             for k in 0..5000 {
                 let (_, _, start, end) = key(g, k);
-                cache.evidence(("a", 0, &a), ("b", 1, &b), (start, end), "b", &p);
+                cache.evidence(("a", 0, &a), ("b", 1, &b), (start, end), "b", &p, &names());
             }
             assert!(
                 cache.entries.len() <= 5 * 5000 + 2,

@@ -5,7 +5,7 @@ use std::collections::{BTreeMap, BTreeSet, HashMap};
 
 use jointplan_schemas::{Hypothesis, JointEvidence, Plan, PlanStep, RobotId};
 
-use super::coupling::{self, CouplingParams, EvidenceCache, Motion, Tick};
+use super::coupling::{self, CouplingParams, EvidenceCache, Motion, ObjectNames, Tick};
 use super::steps::{build_steps, diff_by_start, first_difference, overlapping};
 use crate::segment::SegKey;
 
@@ -36,6 +36,8 @@ pub struct PlanState {
     dirty: HashMap<u32, Dirty>,
     /// Coupling evidence already worked out, by robot pair and span.
     evidence: RefCell<EvidenceCache>,
+    /// The objects robots' motion ticks are at, numbered.
+    objects: ObjectNames,
     coupling: CouplingParams,
     max_gap_ns: i64,
     /// No assignment of a tick before this time (ns) changes any more: see
@@ -157,6 +159,7 @@ impl PlanState {
             members: HashMap::new(),
             dirty: HashMap::new(),
             evidence: RefCell::new(EvidenceCache::default()),
+            objects: ObjectNames::default(),
             coupling,
             max_gap_ns: i64::try_from(max_gap_ms.saturating_mul(1_000_000)).unwrap_or(i64::MAX),
             sealed_ns: None,
@@ -224,7 +227,7 @@ impl PlanState {
         let t = m.t_ns;
         let robot = &mut self.robots[id as usize];
         let track = &mut robot.motion;
-        coupling::insert(track, Tick::from(m));
+        coupling::insert(track, Tick::of(m, &mut self.objects));
         self.evidence.get_mut().tick_at(t);
         // The gap the tick fell into, if any, is now two (or none).
         let i = track.partition_point(|k| k.t_ns < t);
@@ -269,6 +272,7 @@ impl PlanState {
                     span,
                     &theirs.name,
                     &self.coupling,
+                    &self.objects,
                 )
             })
             .max_by(|a, b| a.overlap_ns.cmp(&b.overlap_ns).then(b.cmp(a)))

@@ -97,7 +97,7 @@
 //! `operator.rs` holds the timely operator [`segment`] and its loop through
 //! `solve.rs`, the operator that solves interaction groups on every worker;
 //! `segmenter.rs` the [`Segmenter`] state, its `push` and the three parts of a
-//! re-clustering; `tracks.rs` the robots' tracks, by id and in the names' order;
+//! re-clustering; `forget.rs` what is forgotten and sealed after one; `tracks.rs` the robots' tracks, by id and in the names' order;
 //! `window.rs` the windows of event time and each window's clustering problem;
 //! `labels.rs` what turns a window's labels into classes (windows stitched together,
 //! [`merge_short_runs`], behaviour labels); `phases.rs` one cluster per phase of one
@@ -110,6 +110,7 @@ use serde::{Deserialize, Serialize};
 use crate::hammer::Judgement;
 use crate::spectral::SpectralParams;
 
+mod forget;
 mod groups;
 mod labels;
 mod operator;

@@ -3,7 +3,7 @@
 //! groups solved on every worker.
 //!
 //! ```text
-//!  inputs ──(exchange to 0)── Segment ──ok── assignments, tallies
+//!  inputs ──(exchange to 0)── Segment ──ok── assignments, tallies, seals
 //!                               ▲   └──err── group jobs ──(exchange by number)── SolveGroups
 //!                               └──── solutions (exchange to 0, time + 1) ◀──────────┘
 //! ```
@@ -25,7 +25,6 @@ use std::time::Instant;
 use timely::dataflow::channels::pact::Exchange;
 use timely::dataflow::operators::core::OkErr;
 use timely::dataflow::operators::generic::Operator;
-use timely::dataflow::operators::vec::Map;
 use timely::dataflow::operators::{Capability, ConnectLoop, Feedback};
 use timely::dataflow::StreamVec;
 
@@ -36,13 +35,9 @@ use super::{
 };
 use crate::stash::Stash;
 
-/// What the segment operator sends besides group jobs.
-#[derive(Clone, Debug)]
-enum Sent {
-    Assign(AssignmentTriple),
-    Tally(TallyTriple),
-    Sealed(i64),
-}
+/// What the segment operator sends besides group jobs: assignments, or else tallies,
+/// or else seals (nested so that two `ok_err`s split them, copying nothing).
+type Sent = Result<AssignmentTriple, Result<TallyTriple, i64>>;
 
 /// What the segment operator sends: its updates, and group jobs to solve.
 type Out = Result<Sent, GroupJob>;
@@ -73,19 +68,18 @@ pub fn segment<'scope>(
     let (sent, jobs) = segmenter(input, solutions, params, stats)
         .ok_err::<Vec<Sent>, Sent, Vec<GroupJob>, GroupJob, _>(|r| r);
     solve_groups(jobs, spectral, threads).connect_loop(handle);
+    let (assignments, rest) = sent.ok_err::<
+        Vec<AssignmentTriple>,
+        AssignmentTriple,
+        Vec<Result<TallyTriple, i64>>,
+        Result<TallyTriple, i64>,
+        _,
+    >(|s| s);
+    let (tallies, sealed) = rest.ok_err::<Vec<TallyTriple>, TallyTriple, Vec<i64>, i64, _>(|r| r);
     Segmented {
-        assignments: sent.clone().flat_map(|s| match s {
-            Sent::Assign(a) => Some(a),
-            _ => None,
-        }),
-        tallies: sent.clone().flat_map(|s| match s {
-            Sent::Tally(t) => Some(t),
-            _ => None,
-        }),
-        sealed: sent.flat_map(|s| match s {
-            Sent::Sealed(t) => Some(t),
-            _ => None,
-        }),
+        assignments,
+        tallies,
+        sealed,
     }
 }
 
@@ -94,9 +88,9 @@ fn drain_at(out: &mut Emitted, t: u64) -> impl Iterator<Item = Out> + '_ {
     let assignments = out.assignments.drain(..).map(move |(d, r)| (d, t, r));
     let tallies = out.tallies.drain(..).map(move |(d, r)| (d, t, r));
     let sent = assignments
-        .map(Sent::Assign)
-        .chain(tallies.map(Sent::Tally))
-        .chain(out.sealed.take().map(Sent::Sealed));
+        .map(Ok)
+        .chain(tallies.map(|t| Err(Ok(t))))
+        .chain(out.sealed.take().map(|t| Err(Err(t))));
     sent.map(Ok)
 }
 

@@ -63,6 +63,27 @@ pub(super) fn within_cone(
     wrap_angle(dy.atan2(dx) - theta).abs() <= cone
 }
 
+/// How close (relative) a distance may come to a bound before [`distance`] works it
+/// out with `hypot`.
+const DISTANCE_MARGIN: f64 = 1e-9;
+
+/// The length of `(dx, dy)`, given its square `d2`, as exact as every comparison with
+/// `bounds` needs: `sqrt(d2)` (within an ulp or two of `hypot`, and far cheaper) unless
+/// it lies within a hair of one of the bounds, where `hypot` decides. So every test
+/// `d <= bound` or `d < bound` gives `hypot`'s answer, and [`within_cone`], whose own
+/// margin is wider than the two differ, gives the same answer with either.
+pub(super) fn distance(dx: f64, dy: f64, d2: f64, bounds: &[f64]) -> f64 {
+    let d = d2.sqrt();
+    if bounds
+        .iter()
+        .any(|&b| (d - b).abs() <= DISTANCE_MARGIN * b.abs())
+    {
+        dx.hypot(dy)
+    } else {
+        d
+    }
+}
+
 /// Cells a robot has had in view.
 #[derive(Clone, Debug, Default)]
 pub struct ExploredGrid {
@@ -109,12 +130,19 @@ impl ExploredGrid {
         let here = self.cell_of(pose.x, pose.y);
         self.cells.insert(here);
         let heading = (pose.theta.cos(), pose.theta.sin());
+        // Cells beyond this (squared, a little wider than the range) are beyond the
+        // range by `hypot` too.
+        let far2 = (range_m * (1.0 + DISTANCE_MARGIN)).powi(2);
         for dx in -r..=r {
             for dy in -r..=r {
                 let c = (here.0 + dx, here.1 + dy);
                 let (cx, cy) = self.centre(c);
                 let (ex, ey) = (cx - pose.x, cy - pose.y);
-                let d = ex.hypot(ey);
+                let d2 = ex * ex + ey * ey;
+                if d2 > far2 {
+                    continue;
+                }
+                let d = distance(ex, ey, d2, &[range_m, self.cell_m]);
                 if d > range_m {
                     continue;
                 }
@@ -303,6 +331,43 @@ mod tests {
                 "{dx} {dy} {theta} {cone}"
             );
         }
+    }
+
+    #[test]
+    fn distance_compares_with_its_bounds_as_hypot_does() {
+        let mut rng = jointplan_schemas::rng::SplitMix64::new(3);
+        let (mut near_edge, mut cheap) = (0, 0);
+        for checked in 0..200_000 {
+            let bounds = [0.5 + rng.next_f64() * 10.0, 0.05 + rng.next_f64()];
+            // Lengths on a bound (within a few ulps) as well as anywhere.
+            let r = if checked % 2 == 0 {
+                bounds[checked % 4 / 2] * (1.0 + (rng.next_f64() - 0.5) * 1e-14)
+            } else {
+                rng.next_f64() * 12.0
+            };
+            let phi = rng.next_f64() * std::f64::consts::TAU;
+            let (dx, dy) = (r * phi.cos(), r * phi.sin());
+            let exact = dx.hypot(dy);
+            let d = distance(dx, dy, dx * dx + dy * dy, &bounds);
+            if d == exact {
+                near_edge += usize::from((exact - bounds[0]).abs() < 1e-9);
+            } else {
+                cheap += 1;
+            }
+            for b in bounds {
+                assert_eq!(d <= b, exact <= b, "{dx} {dy} against {b}");
+                assert_eq!(d < b, exact < b, "{dx} {dy} against {b}");
+            }
+            let heading = (0.3f64.cos(), 0.3f64.sin());
+            assert!((d - exact).abs() <= 1e-12 * exact.max(1e-300));
+            assert_eq!(
+                within_cone(dx, dy, d, 0.3, heading, 1.05),
+                within_cone(dx, dy, exact, 0.3, heading, 1.05)
+            );
+        }
+        // Both ways are taken: `hypot` at the bounds, the square root elsewhere
+        // (where it may differ from `hypot` in the last bits).
+        assert!(near_edge > 1_000 && cheap > 1_000, "{near_edge} {cheap}");
     }
 
     #[test]

@@ -58,7 +58,7 @@ use jointplan_schemas::{Command, Hypothesis, ObjectKind, Percept, Pose2, TaskMap
 use serde::{Deserialize, Serialize};
 
 pub use super::grid::ExploredGrid;
-use super::grid::{within_cone, CONE_MARGIN};
+use super::grid::{distance, within_cone, CONE_MARGIN};
 use super::spline::{follow, Steering};
 use crate::odometry::{integrate, wrap_angle};
 
@@ -399,15 +399,16 @@ impl HammerParams {
                 // A cell behind the robot is outside a cone narrower than a half
                 // plane: `within_cone` finds its cosine below the cone's.
                 let behind = narrow_cone && ex * heading.0 + ey * heading.1 <= 0.0;
-                // The geometry first: it is cheaper than the look-up of the explored
-                // set, and most cells fail it.
-                if d2 > far2 || d2 < near2 || behind || g.contains_cell((i, j)) {
+                // The geometry first, the look-up of the explored set last: most
+                // cells fail the geometry, which is cheaper.
+                if d2 > far2 || d2 < near2 || behind {
                     continue;
                 }
-                let d = ex.hypot(ey);
+                let d = distance(ex, ey, d2, &[horizon, cell]);
                 if d <= horizon
                     && d > cell
                     && within_cone(ex, ey, d, pose.theta, heading, self.search_cone_rad)
+                    && !g.contains_cell((i, j))
                 {
                     sx += cx;
                     sy += cy;

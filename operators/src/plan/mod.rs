@@ -40,6 +40,7 @@
 //! ```
 
 pub mod coupling;
+mod evidence;
 mod operator;
 mod state;
 mod steps;

@@ -5,7 +5,8 @@ use std::collections::{BTreeMap, BTreeSet, HashMap};
 
 use jointplan_schemas::{Hypothesis, JointEvidence, Plan, PlanStep, RobotId};
 
-use super::coupling::{self, CouplingParams, EvidenceCache, Motion, ObjectNames, Tick};
+use super::coupling::{self, CouplingParams, Motion, ObjectNames, Tick};
+use super::evidence::EvidenceCache;
 use super::steps::{build_steps, diff_by_start, first_difference, overlapping};
 use crate::segment::SegKey;
 

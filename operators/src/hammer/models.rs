@@ -349,14 +349,13 @@ impl HammerParams {
             ),
         };
         let (c0, c1) = (g.cell_of(x0, y0), g.cell_of(x1, y1));
-        let horizon = self.search_horizon_m;
-        // Every cell of the ring lies in the horizon's square around the robot: scan
-        // the search area's part of it, so the cost does not grow with the area.
-        // One cell wider on each side, so rounding at the square's edge loses nothing.
-        let (h0, h1) = (
-            g.cell_of(pose.x - horizon, pose.y - horizon),
-            g.cell_of(pose.x + horizon, pose.y + horizon),
-        );
+        // Every cell the scan counts lies in the cone ahead within the horizon: scan
+        // the search area's part of the cone's bounding box, so the cost does not grow
+        // with the area. One cell wider on each side, so rounding at the box's edge
+        // loses nothing.
+        let (bx0, by0, bx1, by1) =
+            self.search_bounds(pose.x, pose.y, pose.theta, self.search_horizon_m);
+        let (h0, h1) = (g.cell_of(bx0, by0), g.cell_of(bx1, by1));
         let (h0, h1) = ((h0.0 - 1, h0.1 - 1), (h1.0 + 1, h1.1 + 1));
         let near = (
             (c0.0.max(h0.0), c0.1.max(h0.1)),
@@ -371,6 +370,34 @@ impl HammerParams {
         } else {
             None
         }
+    }
+
+    /// The bounding box `(x0, y0, x1, y1)` of the points within `r` of `(x, y)` and
+    /// within the search cone of heading `theta`: the square of side `2 r` when the
+    /// cone is a half plane or wider, else the box of the sector's corners and of the
+    /// points of its arc that lie furthest along an axis.
+    fn search_bounds(&self, x: f64, y: f64, theta: f64, r: f64) -> (f64, f64, f64, f64) {
+        let cone = self.search_cone_rad;
+        if !(0.0..std::f64::consts::PI).contains(&cone) {
+            return (x - r, y - r, x + r, y + r);
+        }
+        let mut b = (x, y, x, y);
+        let mut take = |phi: f64| {
+            let (s, c) = phi.sin_cos();
+            let (px, py) = (x + r * c, y + r * s);
+            b = (b.0.min(px), b.1.min(py), b.2.max(px), b.3.max(py));
+        };
+        take(theta - cone);
+        take(theta + cone);
+        for k in 0..4 {
+            let axis = f64::from(k) * std::f64::consts::FRAC_PI_2;
+            // A hair wider than the cone: taking an axis point too many only widens
+            // the box.
+            if wrap_angle(axis - theta).abs() <= cone + 1e-9 {
+                take(axis);
+            }
+        }
+        b
     }
 
     /// The search cells from `c0` to `c1` (inclusive): the sum and number of the
@@ -690,6 +717,67 @@ pub(super) mod tests {
         assert!(p.inverse(Hypothesis::Search, &s).is_none());
         let cmd = p.inverse(Hypothesis::Dock, &s).unwrap();
         assert!(p.coherent(back, cmd, step(back, 0.4, -0.1), 0.5, Noise::default()));
+    }
+
+    #[test]
+    fn the_search_scan_of_the_cone_box_counts_what_the_whole_square_counts() {
+        let mut rng = jointplan_schemas::rng::SplitMix64::new(4);
+        let t = task();
+        for checked in 0..3_000 {
+            let p = HammerParams {
+                search_cone_rad: match checked % 4 {
+                    0 => 1.05,
+                    1 => rng.next_f64() * 3.5,
+                    2 => std::f64::consts::FRAC_PI_2,
+                    _ => rng.next_f64() * 0.3,
+                },
+                search_horizon_m: 1.0 + rng.next_f64() * 8.0,
+                ..HammerParams::default()
+            };
+            let mut grid = ExploredGrid::new(p.grid_cell_m);
+            let now = Pose2::new(
+                rng.next_f64() * 24.0 - 2.0,
+                rng.next_f64() * 14.0 - 2.0,
+                // Headings on the axes (the box's corner cases) as well as anywhere.
+                if checked % 3 == 0 {
+                    f64::from((checked / 3 % 4) as u8) * std::f64::consts::FRAC_PI_2
+                } else {
+                    rng.next_f64() * 14.0 - 7.0
+                },
+            );
+            for _ in 0..(checked % 5) {
+                let seen = Pose2::new(
+                    now.x + rng.next_f64() * 6.0 - 3.0,
+                    now.y + rng.next_f64() * 6.0 - 3.0,
+                    rng.next_f64() * 7.0,
+                );
+                grid.observe(seen, 1.0, 3.0);
+            }
+            let s = State {
+                pose: now,
+                percepts: &[],
+                known: &[],
+                told: &[],
+                task: Some(&t),
+                explored: &grid,
+                home: Pose2::new(1.0, 1.0, 0.0),
+                delivered: false,
+                returned: false,
+                searching_again: false,
+                has_been_told: false,
+                drift_margin_m: 0.0,
+            };
+            let h = p.search_horizon_m;
+            let (c0, c1) = (
+                grid.cell_of(now.x - h - 1.0, now.y - h - 1.0),
+                grid.cell_of(now.x + h + 1.0, now.y + h + 1.0),
+            );
+            let whole = p.scan_cells(&s, c0, c1);
+            let (x0, y0, x1, y1) = p.search_bounds(now.x, now.y, now.theta, h);
+            let (b0, b1) = (grid.cell_of(x0, y0), grid.cell_of(x1, y1));
+            let boxed = p.scan_cells(&s, (b0.0 - 1, b0.1 - 1), (b1.0 + 1, b1.1 + 1));
+            assert_eq!(boxed, whole, "{now:?}, cone {}", p.search_cone_rad);
+        }
     }
 
     /// Failure mode: with boxes delivered one after another, the second search read as

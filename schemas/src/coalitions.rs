@@ -10,6 +10,11 @@ use crate::records::{Coalition, Hypothesis, PlanStep};
 /// `joint_with` and overlap in time. Only steps with a `joint_with` can be in one, so
 /// `steps` may be those alone (as [`joint_steps`] gives them).
 pub(crate) fn coalitions(steps: &[&PlanStep]) -> Vec<Coalition> {
+    components(steps).into_iter().map(|(c, _)| c).collect()
+}
+
+/// [`coalitions`], each with the earliest start and the latest end of its steps.
+pub(crate) fn components(steps: &[&PlanStep]) -> Vec<(Coalition, (i64, i64))> {
     // Each robot's steps are one run of `steps`.
     let mut runs: BTreeMap<&str, (usize, usize)> = BTreeMap::new();
     for (i, s) in steps.iter().enumerate() {
@@ -75,9 +80,12 @@ pub(crate) fn coalitions(steps: &[&PlanStep]) -> Vec<Coalition> {
             acc.steps.insert(k);
         }
     }
-    let mut out: Vec<Coalition> = comps
+    let mut out: Vec<(Coalition, (i64, i64))> = comps
         .into_values()
         .map(|acc| {
+            let extent = acc.steps.iter().fold((i64::MAX, i64::MIN), |(a, b), &k| {
+                (a.min(steps[k].start_ns), b.max(steps[k].end_ns))
+            });
             // The action covering most of the steps' time within the coalition's span,
             // and the object named most often (ties: the earlier action, the lower id).
             let mut time = [0i64; 5];
@@ -101,17 +109,23 @@ pub(crate) fn coalitions(steps: &[&PlanStep]) -> Vec<Coalition> {
                 .iter()
                 .max_by(|a, b| a.1.cmp(b.1).then(b.0.cmp(a.0)))
                 .map(|(o, _)| (*o).to_string());
-            Coalition {
+            let coalition = Coalition {
                 robots: acc.robots.into_iter().map(str::to_string).collect(),
                 start_ns: acc.start,
                 end_ns: acc.end,
                 action: Hypothesis::ALL[best],
                 object,
-            }
+            };
+            (coalition, extent)
         })
         .collect();
-    out.sort_by(|a, b| (a.start_ns, &a.robots).cmp(&(b.start_ns, &b.robots)));
+    out.sort_by(|(a, _), (b, _)| order(a, b));
     out
+}
+
+/// The order of a plan's coalitions: by start, then robots.
+pub(crate) fn order(a: &Coalition, b: &Coalition) -> std::cmp::Ordering {
+    (a.start_ns, &a.robots).cmp(&(b.start_ns, &b.robots))
 }
 
 /// The steps of `steps` that name another robot in `joint_with`, in their order.

@@ -5,8 +5,10 @@
 //! [`LivePlan`] is for a plan that takes a revision every tick for hours (the
 //! served snapshot, the viewers, a supervisor): it keeps per-robot, per-cluster and
 //! start/end counts beside the plan, so a revision costs about its own size plus
-//! the step edits, and the coalitions are recomputed only when a revision touches a
-//! joint step, from the joint steps alone. The two give equal plans; a test holds
+//! the step edits, and when a revision touches a joint step only the coalitions it
+//! can reach are worked out again, from the joint steps that end after the change's
+//! reach (`JointIndex`), so a plan of hours costs no more per revision than one of
+//! minutes. The two give equal plans; a test holds
 //! them equal over random revisions.
 
 use std::collections::{BTreeMap, BTreeSet};
@@ -14,8 +16,8 @@ use std::ops::Deref;
 
 use serde::{Serialize, Serializer};
 
-use crate::coalitions::{coalitions, joint_steps};
-use crate::records::{Plan, PlanStep, Revision};
+use crate::coalitions::{coalitions, components, joint_steps, order};
+use crate::records::{Coalition, Plan, PlanStep, Revision};
 
 /// A step's place in a plan: robot, then start.
 fn key(s: &PlanStep) -> (&str, i64) {
@@ -184,6 +186,126 @@ impl Counts {
     }
 }
 
+/// A plan's joint steps by end, and the earliest start and latest end of each
+/// coalition's steps: what lets [`LivePlan`] work out again only the coalitions a
+/// revision can reach.
+///
+/// Edges of the coalition graph join steps that overlap in time. So a coalition whose
+/// steps all end before every changed joint step starts is neither joined nor split
+/// by the change. Going back from the earliest changed start `T` to the earliest start
+/// of any coalition with a step ending after it (and again, until nothing moves), the
+/// joint steps ending after that time hold every coalition the change can reach,
+/// whole; the coalitions before it stay as they were. That reading needs each robot's
+/// joint steps disjoint in time, as a plan's steps are; a plan whose are not is
+/// worked out whole, every time.
+#[derive(Clone, Debug, Default)]
+struct JointIndex {
+    /// The joint steps by `(end, robot, start)`.
+    by_end: BTreeMap<(i64, String, i64), Vec<PlanStep>>,
+    /// Per robot, its joint steps' spans by start (and how many share one).
+    spans: BTreeMap<String, BTreeMap<i64, (i64, usize)>>,
+    /// Whether every robot's joint steps have been disjoint in time.
+    disjoint: bool,
+    /// Per coalition of the plan (in its order), its steps' earliest start and
+    /// latest end.
+    extents: Vec<(i64, i64)>,
+}
+
+impl JointIndex {
+    fn new(plan: &Plan) -> Self {
+        let mut index = Self {
+            disjoint: true,
+            ..Self::default()
+        };
+        for s in plan.steps.iter().filter(|s| !s.joint_with.is_empty()) {
+            index.add(s);
+        }
+        index.extents = components(&joint_steps(&plan.steps))
+            .into_iter()
+            .map(|(_, e)| e)
+            .collect();
+        index
+    }
+
+    fn add(&mut self, s: &PlanStep) {
+        let spans = self.spans.entry(s.robot.clone()).or_default();
+        let before = spans.range(..=s.start_ns).next_back();
+        let after = spans.range(s.start_ns..).next();
+        if before.is_some_and(|(_, &(end, _))| end > s.start_ns)
+            || after.is_some_and(|(&start, _)| start < s.end_ns)
+        {
+            self.disjoint = false;
+        }
+        let e = spans.entry(s.start_ns).or_insert((s.end_ns, 0));
+        e.0 = e.0.max(s.end_ns);
+        e.1 += 1;
+        self.by_end
+            .entry((s.end_ns, s.robot.clone(), s.start_ns))
+            .or_default()
+            .push(s.clone());
+    }
+
+    fn remove(&mut self, s: &PlanStep) {
+        let key = (s.end_ns, s.robot.clone(), s.start_ns);
+        let Some(steps) = self.by_end.get_mut(&key) else {
+            return;
+        };
+        let Some(i) = steps.iter().position(|x| x == s) else {
+            return;
+        };
+        steps.swap_remove(i);
+        if steps.is_empty() {
+            self.by_end.remove(&key);
+        }
+        if let Some(spans) = self.spans.get_mut(&s.robot) {
+            if let Some(e) = spans.get_mut(&s.start_ns) {
+                e.1 -= 1;
+                if e.1 == 0 {
+                    spans.remove(&s.start_ns);
+                }
+            }
+        }
+    }
+
+    /// The plan's coalitions after a revision whose changed joint steps start at
+    /// `from` or later, given those before it (`old`).
+    fn coalitions(&mut self, old: Vec<Coalition>, from: i64, steps: &[PlanStep]) -> Vec<Coalition> {
+        if !self.disjoint {
+            let found = components(&joint_steps(steps));
+            self.extents = found.iter().map(|(_, e)| *e).collect();
+            return found.into_iter().map(|(c, _)| c).collect();
+        }
+        let mut cut = from;
+        loop {
+            let back = self
+                .extents
+                .iter()
+                .filter(|(_, end)| *end > cut)
+                .map(|(start, _)| start.saturating_sub(1))
+                .min();
+            match back {
+                Some(b) if b < cut => cut = b,
+                _ => break,
+            }
+        }
+        let mut reach: Vec<&PlanStep> = self
+            .by_end
+            .range((cut.saturating_add(1), String::new(), i64::MIN)..)
+            .flat_map(|(_, s)| s)
+            .collect();
+        reach.sort_by(|a, b| key(a).cmp(&key(b)));
+        let mut out: Vec<(Coalition, (i64, i64))> = old
+            .into_iter()
+            .zip(std::mem::take(&mut self.extents))
+            .filter(|(_, (_, end))| *end <= cut)
+            .collect();
+        out.extend(components(&reach));
+        out.sort_by(|(a, _), (b, _)| order(a, b));
+        self.extents = out.iter().map(|(_, e)| *e).collect();
+        out.into_iter().map(|(c, _)| c).collect()
+    }
+}
+
 /// A plan kept up to date revision after revision, at the cost of each revision
 /// rather than of the whole plan (see the module docs). Reads go through
 /// [`Deref`] to the [`Plan`]; it serializes as the plan.
@@ -191,6 +313,7 @@ impl Counts {
 pub struct LivePlan {
     plan: Plan,
     counts: Counts,
+    joint: JointIndex,
 }
 
 impl Default for LivePlan {
@@ -209,7 +332,12 @@ impl LivePlan {
         for s in &plan.steps {
             counts.add(s);
         }
-        Self { plan, counts }
+        let joint = JointIndex::new(&plan);
+        Self {
+            plan,
+            counts,
+            joint,
+        }
     }
 
     /// Applies `revision`: the steps as [`Plan::apply`] edits them, the summary from
@@ -219,9 +347,15 @@ impl LivePlan {
         let found = edit_steps(&mut self.plan.steps, revision);
         for (s, _) in revision.retracted.iter().zip(found).filter(|(_, f)| *f) {
             self.counts.remove(s);
+            if !s.joint_with.is_empty() {
+                self.joint.remove(s);
+            }
         }
         for s in &revision.added {
             self.counts.add(s);
+            if !s.joint_with.is_empty() {
+                self.joint.add(s);
+            }
         }
         let (plan, counts) = (&mut self.plan, &self.counts);
         if !plan.robots.iter().eq(counts.robots.0.keys()) {
@@ -231,15 +365,18 @@ impl LivePlan {
         plan.start_ns = counts.starts.0.keys().next().copied().unwrap_or(0);
         plan.end_ns = counts.ends.0.keys().next_back().copied().unwrap_or(0);
         plan.total_time_s = (plan.end_ns - plan.start_ns) as f64 * 1e-9;
-        let joint = revision
+        let from = revision
             .retracted
             .iter()
             .chain(&revision.added)
-            .any(|s| !s.joint_with.is_empty());
-        if joint {
-            plan.coalitions = coalitions(&joint_steps(&plan.steps));
+            .filter(|s| !s.joint_with.is_empty())
+            .map(|s| s.start_ns)
+            .min();
+        if let Some(from) = from {
+            let old = std::mem::take(&mut plan.coalitions);
+            plan.coalitions = self.joint.coalitions(old, from, &plan.steps);
         }
-        joint
+        from.is_some()
     }
 
     /// The plan.
@@ -361,6 +498,86 @@ mod tests {
         }
         assert!(largest > 40, "the plan grew: {largest} steps at most");
         assert!(!whole.coalitions.is_empty(), "some steps formed coalitions");
+    }
+
+    /// A plan as a pipeline grows one: each robot's steps disjoint and in time order,
+    /// the last one extended or a new one begun every revision, now and then an
+    /// older step's partners revised, so coalitions form, grow, merge, split and
+    /// settle. The coalitions the live plan works out from the joint steps a revision
+    /// can reach equal those of the whole plan, every time.
+    #[test]
+    fn a_live_plan_works_out_only_the_coalitions_a_revision_reaches_and_equals_the_whole() {
+        let mut rng = SplitMix64::new(21);
+        let robots = ["a", "b", "c", "d", "e"];
+        let mut whole = Plan::empty();
+        let mut live = LivePlan::default();
+        // Each robot's steps, as the plan has them.
+        let mut mine: Vec<Vec<PlanStep>> = vec![Vec::new(); robots.len()];
+        let partners = |rng: &mut SplitMix64, me: usize| -> Vec<&str> {
+            let n = if rng.next_below(3) == 0 {
+                0
+            } else {
+                1 + rng.next_below(2)
+            };
+            let mut with: Vec<&str> = (0..n)
+                .map(|_| robots[(me + 1 + rng.next_below(robots.len() - 1)) % robots.len()])
+                .collect();
+            with.sort_unstable();
+            with.dedup();
+            with
+        };
+        let mut settled = 0;
+        for round in 1..=600i64 {
+            let now = round * 10;
+            let (mut retracted, mut added) = (Vec::new(), Vec::new());
+            for (r, steps) in mine.iter_mut().enumerate() {
+                match (steps.last().cloned(), rng.next_below(10)) {
+                    (Some(last), 0..=6) => {
+                        let mut grown = last.clone();
+                        grown.end_ns = now;
+                        retracted.push(last);
+                        added.push(grown.clone());
+                        *steps.last_mut().unwrap() = grown;
+                    }
+                    (last, _) => {
+                        let start = last.map_or(now - 10, |l| l.end_ns);
+                        let with = partners(&mut rng, r);
+                        let new = step(robots[r], start, now, rng.next_below(3) as u32, &with);
+                        added.push(new.clone());
+                        steps.push(new);
+                    }
+                }
+                if steps.len() > 2 && rng.next_below(20) == 0 {
+                    // An older step's partners change.
+                    let k = steps.len() - 2 - rng.next_below(steps.len().min(6) - 1);
+                    let old = steps[k].clone();
+                    let with = partners(&mut rng, r);
+                    let new = step(robots[r], old.start_ns, old.end_ns, old.cluster, &with);
+                    retracted.push(old);
+                    added.push(new.clone());
+                    steps[k] = new;
+                }
+            }
+            let revision = Revision {
+                t_ns: now,
+                wall_ns: 0,
+                retracted,
+                added,
+            };
+            whole.apply(&revision);
+            live.apply(&revision);
+            assert_eq!(live.plan(), &whole, "after revision {round}");
+            settled = settled.max(
+                whole
+                    .coalitions
+                    .iter()
+                    .filter(|c| c.end_ns < now - 200)
+                    .count(),
+            );
+        }
+        assert!(live.joint.disjoint, "the steps stayed disjoint");
+        assert_eq!(live.joint.extents.len(), whole.coalitions.len());
+        assert!(settled > 20, "coalitions settled: {settled}");
     }
 
     /// Large revisions on steps with repeated keys and repeated steps: applied in one

@@ -438,6 +438,25 @@ mod tests {
         }
     }
 
+    /// Applies the revision at `t_ns` to both plans and checks that they are equal.
+    fn apply_both(
+        whole: &mut Plan,
+        live: &mut LivePlan,
+        t_ns: i64,
+        retracted: Vec<PlanStep>,
+        added: Vec<PlanStep>,
+    ) {
+        let revision = Revision {
+            t_ns,
+            wall_ns: 0,
+            retracted,
+            added,
+        };
+        whole.apply(&revision);
+        live.apply(&revision);
+        assert_eq!(live.plan(), &*whole, "after the revision at {t_ns}");
+    }
+
     /// Random revisions, small and large, on three robots: each retracts some of the
     /// plan's steps and adds new ones, some joint, some at the edges of the span.
     #[test]
@@ -485,15 +504,7 @@ mod tests {
                     &joint,
                 ));
             }
-            let revision = Revision {
-                t_ns: round,
-                wall_ns: 0,
-                retracted,
-                added,
-            };
-            whole.apply(&revision);
-            live.apply(&revision);
-            assert_eq!(live.plan(), &whole, "after revision {round}");
+            apply_both(&mut whole, &mut live, round, retracted, added);
             largest = largest.max(whole.steps.len());
         }
         assert!(largest > 40, "the plan grew: {largest} steps at most");
@@ -558,15 +569,7 @@ mod tests {
                     steps[k] = new;
                 }
             }
-            let revision = Revision {
-                t_ns: now,
-                wall_ns: 0,
-                retracted,
-                added,
-            };
-            whole.apply(&revision);
-            live.apply(&revision);
-            assert_eq!(live.plan(), &whole, "after revision {round}");
+            apply_both(&mut whole, &mut live, now, retracted, added);
             settled = settled.max(
                 whole
                     .coalitions

@@ -666,6 +666,25 @@ pub(super) mod tests {
         }
     }
 
+    /// A robot at `pose` with nothing in memory, the task map `task` and the explored
+    /// cells `grid`, before any delivery.
+    fn searching<'a>(pose: Pose2, task: &'a TaskMap, grid: &'a ExploredGrid) -> State<'a> {
+        State {
+            pose,
+            percepts: &[],
+            known: &[],
+            told: &[],
+            task: Some(task),
+            explored: grid,
+            home: Pose2::new(1.0, 1.0, 0.0),
+            delivered: false,
+            returned: false,
+            searching_again: false,
+            has_been_told: false,
+            drift_margin_m: 0.0,
+        }
+    }
+
     fn step(pose: Pose2, v: f64, omega: f64) -> Pose2 {
         integrate(pose, Command { v, omega }, 0.5)
     }
@@ -688,18 +707,8 @@ pub(super) mod tests {
         // In the corridor, facing the search area.
         let now = Pose2::new(6.0, 5.0, 0.0);
         let s = State {
-            pose: now,
-            percepts: &[],
-            known: &[],
-            told: &[],
-            task: Some(&t),
-            explored: &grid,
             home,
-            delivered: false,
-            returned: false,
-            searching_again: false,
-            has_been_told: false,
-            drift_margin_m: 0.0,
+            ..searching(now, &t, &grid)
         };
         let cmd = p.inverse(Hypothesis::Search, &s).unwrap();
         assert!(p.coherent(now, cmd, step(now, 0.4, 0.0), 0.5, Noise::default()));
@@ -753,20 +762,7 @@ pub(super) mod tests {
                 );
                 grid.observe(seen, 1.0, 3.0);
             }
-            let s = State {
-                pose: now,
-                percepts: &[],
-                known: &[],
-                told: &[],
-                task: Some(&t),
-                explored: &grid,
-                home: Pose2::new(1.0, 1.0, 0.0),
-                delivered: false,
-                returned: false,
-                searching_again: false,
-                has_been_told: false,
-                drift_margin_m: 0.0,
-            };
+            let s = searching(now, &t, &grid);
             let h = p.search_horizon_m;
             let (c0, c1) = (
                 grid.cell_of(now.x - h - 1.0, now.y - h - 1.0),

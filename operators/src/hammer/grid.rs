@@ -63,6 +63,38 @@ pub(super) fn within_cone(
     wrap_angle(dy.atan2(dx) - theta).abs() <= cone
 }
 
+/// The bounding box `(x0, y0, x1, y1)` of the points within `r` of `(x, y)` whose
+/// direction lies within `cone` of the heading `theta`: the square of side `2 r` when
+/// the cone is a half turn or wider, else the box of the apex, the sector's two
+/// corners and the points of its arc that lie furthest along an axis.
+pub(super) fn sector_bounds(
+    (x, y): (f64, f64),
+    theta: f64,
+    cone: f64,
+    r: f64,
+) -> (f64, f64, f64, f64) {
+    if !(0.0..std::f64::consts::PI).contains(&cone) {
+        return (x - r, y - r, x + r, y + r);
+    }
+    let mut b = (x, y, x, y);
+    let mut take = |phi: f64| {
+        let (s, c) = phi.sin_cos();
+        let (px, py) = (x + r * c, y + r * s);
+        b = (b.0.min(px), b.1.min(py), b.2.max(px), b.3.max(py));
+    };
+    take(theta - cone);
+    take(theta + cone);
+    for k in 0..4 {
+        let axis = f64::from(k) * std::f64::consts::FRAC_PI_2;
+        // A hair wider than the cone: taking an axis point too many only widens the
+        // box.
+        if wrap_angle(axis - theta).abs() <= cone + 1e-9 {
+            take(axis);
+        }
+    }
+    b
+}
+
 /// How close (relative) a distance may come to a bound before [`distance`] works it
 /// out with `hypot`.
 const DISTANCE_MARGIN: f64 = 1e-9;

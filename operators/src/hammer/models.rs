@@ -58,7 +58,7 @@ use jointplan_schemas::{Command, Hypothesis, ObjectKind, Percept, Pose2, TaskMap
 use serde::{Deserialize, Serialize};
 
 pub use super::grid::ExploredGrid;
-use super::grid::{distance, within_cone, CONE_MARGIN};
+use super::grid::{distance, sector_bounds, within_cone, CONE_MARGIN};
 use super::spline::{follow, Steering};
 use crate::odometry::{integrate, wrap_angle};
 
@@ -353,8 +353,12 @@ impl HammerParams {
         // the search area's part of the cone's bounding box, so the cost does not grow
         // with the area. One cell wider on each side, so rounding at the box's edge
         // loses nothing.
-        let (bx0, by0, bx1, by1) =
-            self.search_bounds(pose.x, pose.y, pose.theta, self.search_horizon_m);
+        let (bx0, by0, bx1, by1) = sector_bounds(
+            (pose.x, pose.y),
+            pose.theta,
+            self.search_cone_rad,
+            self.search_horizon_m,
+        );
         let (h0, h1) = (g.cell_of(bx0, by0), g.cell_of(bx1, by1));
         let (h0, h1) = ((h0.0 - 1, h0.1 - 1), (h1.0 + 1, h1.1 + 1));
         let near = (
@@ -370,34 +374,6 @@ impl HammerParams {
         } else {
             None
         }
-    }
-
-    /// The bounding box `(x0, y0, x1, y1)` of the points within `r` of `(x, y)` and
-    /// within the search cone of heading `theta`: the square of side `2 r` when the
-    /// cone is a half plane or wider, else the box of the sector's corners and of the
-    /// points of its arc that lie furthest along an axis.
-    fn search_bounds(&self, x: f64, y: f64, theta: f64, r: f64) -> (f64, f64, f64, f64) {
-        let cone = self.search_cone_rad;
-        if !(0.0..std::f64::consts::PI).contains(&cone) {
-            return (x - r, y - r, x + r, y + r);
-        }
-        let mut b = (x, y, x, y);
-        let mut take = |phi: f64| {
-            let (s, c) = phi.sin_cos();
-            let (px, py) = (x + r * c, y + r * s);
-            b = (b.0.min(px), b.1.min(py), b.2.max(px), b.3.max(py));
-        };
-        take(theta - cone);
-        take(theta + cone);
-        for k in 0..4 {
-            let axis = f64::from(k) * std::f64::consts::FRAC_PI_2;
-            // A hair wider than the cone: taking an axis point too many only widens
-            // the box.
-            if wrap_angle(axis - theta).abs() <= cone + 1e-9 {
-                take(axis);
-            }
-        }
-        b
     }
 
     /// The search cells from `c0` to `c1` (inclusive): the sum and number of the
@@ -769,7 +745,7 @@ pub(super) mod tests {
                 grid.cell_of(now.x + h + 1.0, now.y + h + 1.0),
             );
             let whole = p.scan_cells(&s, c0, c1);
-            let (x0, y0, x1, y1) = p.search_bounds(now.x, now.y, now.theta, h);
+            let (x0, y0, x1, y1) = sector_bounds((now.x, now.y), now.theta, p.search_cone_rad, h);
             let (b0, b1) = (grid.cell_of(x0, y0), grid.cell_of(x1, y1));
             let boxed = p.scan_cells(&s, (b0.0 - 1, b0.1 - 1), (b1.0 + 1, b1.1 + 1));
             assert_eq!(boxed, whole, "{now:?}, cone {}", p.search_cone_rad);

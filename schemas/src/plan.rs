@@ -200,8 +200,9 @@ impl Counts {
 /// worked out whole, every time.
 #[derive(Clone, Debug, Default)]
 struct JointIndex {
-    /// The joint steps by `(end, robot, start)`.
-    by_end: BTreeMap<(i64, String, i64), Vec<PlanStep>>,
+    /// The joint steps' `(end, robot, start)`, and how many steps have each: the
+    /// steps themselves are the plan's.
+    by_end: BTreeMap<(i64, String, i64), usize>,
     /// Per robot, its joint steps' spans by start (and how many share one).
     spans: BTreeMap<String, BTreeMap<i64, (i64, usize)>>,
     /// Whether every robot's joint steps have been disjoint in time.
@@ -239,22 +240,19 @@ impl JointIndex {
         let e = spans.entry(s.start_ns).or_insert((s.end_ns, 0));
         e.0 = e.0.max(s.end_ns);
         e.1 += 1;
-        self.by_end
+        *self
+            .by_end
             .entry((s.end_ns, s.robot.clone(), s.start_ns))
-            .or_default()
-            .push(s.clone());
+            .or_default() += 1;
     }
 
     fn remove(&mut self, s: &PlanStep) {
         let key = (s.end_ns, s.robot.clone(), s.start_ns);
-        let Some(steps) = self.by_end.get_mut(&key) else {
+        let Some(n) = self.by_end.get_mut(&key) else {
             return;
         };
-        let Some(i) = steps.iter().position(|x| x == s) else {
-            return;
-        };
-        steps.swap_remove(i);
-        if steps.is_empty() {
+        *n -= 1;
+        if *n == 0 {
             self.by_end.remove(&key);
         }
         if let Some(spans) = self.spans.get_mut(&s.robot) {
@@ -288,10 +286,18 @@ impl JointIndex {
                 _ => break,
             }
         }
+        // Each robot's joint steps are disjoint, so a key names one joint step.
         let mut reach: Vec<&PlanStep> = self
             .by_end
             .range((cut.saturating_add(1), String::new(), i64::MIN)..)
-            .flat_map(|(_, s)| s)
+            .filter_map(|((end, robot, start), _)| {
+                let at = (robot.as_str(), *start);
+                let from = steps.partition_point(|s| key(s) < at);
+                steps[from..]
+                    .iter()
+                    .take_while(|s| key(s) == at)
+                    .find(|s| s.end_ns == *end && !s.joint_with.is_empty())
+            })
             .collect();
         reach.sort_by(|a, b| key(a).cmp(&key(b)));
         let mut out: Vec<(Coalition, (i64, i64))> = old

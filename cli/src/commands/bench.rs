@@ -82,14 +82,15 @@ pub struct Args {
     /// demonstration in a minute, to see the server's memory over long runs).
     #[arg(long, value_name = "X", default_value_t = 1.0)]
     pub live_speed: f64,
-    /// Live: each robot's period between observations, ms of event time (333: 3 Hz).
-    #[arg(long, value_name = "MS", default_value_t = 500)]
+    /// Live: each robot's period between observations, ms of event time (300: about
+    /// 3.3 Hz telemetry; 500: the simulator's own rate).
+    #[arg(long, value_name = "MS", default_value_t = 300)]
     pub live_tick_ms: u64,
     /// Live: also stream each robot's motor command every this many ms between its
-    /// observations (100: 10 Hz commands beside the telemetry), as command-only
-    /// observations.
-    #[arg(long, value_name = "MS")]
-    pub live_command_ms: Option<u64>,
+    /// observations (100: 10 Hz commands beside the telemetry, as a teleoperated robot
+    /// sends them), as command-only observations. 0: telemetry only.
+    #[arg(long, value_name = "MS", default_value_t = 100)]
+    pub live_command_ms: u64,
     /// Live: the server's worker threads (timely `-w`).
     #[arg(long, value_name = "N", default_value_t = 1)]
     pub live_workers: usize,
@@ -130,8 +131,9 @@ fn bench_live(
     anyhow::ensure!(load.tick_ms > 0, "--live-tick-ms must be > 0");
     if let Some(c) = load.command_ms {
         anyhow::ensure!(
-            c > 0 && c < load.tick_ms,
-            "--live-command-ms must be > 0 and below --live-tick-ms ({} ms)",
+            c < load.tick_ms,
+            "--live-command-ms ({c} ms) must be below --live-tick-ms ({} ms); \
+             --live-command-ms 0 streams telemetry only",
             load.tick_ms
         );
     }
@@ -521,7 +523,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             LiveLoad {
                 speed: args.live_speed,
                 tick_ms: args.live_tick_ms,
-                command_ms: args.live_command_ms,
+                command_ms: (args.live_command_ms > 0).then_some(args.live_command_ms),
                 workers: args.live_workers.max(1),
                 batched: args.live_batched,
             },

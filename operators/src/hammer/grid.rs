@@ -156,18 +156,36 @@ impl ExploredGrid {
         self.cells.contains(&self.cell_of(x, y))
     }
 
-    /// Marks the cells in view from a pose as explored.
+    /// Marks the cells in view from a pose as explored: the robot's own cell, the
+    /// cells within a cell of it, and those within `range_m` and `fov_rad` of its
+    /// heading.
+    ///
+    /// Looks only at the cells of the view cone's bounding box (with the square of a
+    /// cell round the pose), one cell wider on each side, not the range's whole square.
     pub fn observe(&mut self, pose: Pose2, fov_rad: f64, range_m: f64) {
         let r = (range_m / self.cell_m).ceil() as i32 + 1;
         let here = self.cell_of(pose.x, pose.y);
-        self.cells.insert(here);
+        let (bx0, by0, bx1, by1) = sector_bounds((pose.x, pose.y), pose.theta, fov_rad, range_m);
+        let near = self.cell_m;
+        let (h0, h1) = (
+            self.cell_of(bx0.min(pose.x - near), by0.min(pose.y - near)),
+            self.cell_of(bx1.max(pose.x + near), by1.max(pose.y + near)),
+        );
+        let c0 = ((here.0 - r).max(h0.0 - 1), (here.1 - r).max(h0.1 - 1));
+        let c1 = ((here.0 + r).min(h1.0 + 1), (here.1 + r).min(h1.1 + 1));
+        self.mark(pose, fov_rad, range_m, c0, c1);
+    }
+
+    /// Marks the cells of `c0..=c1` (inclusive) that [`Self::observe`] marks.
+    fn mark(&mut self, pose: Pose2, fov_rad: f64, range_m: f64, c0: (i32, i32), c1: (i32, i32)) {
+        self.cells.insert(self.cell_of(pose.x, pose.y));
         let heading = (pose.theta.cos(), pose.theta.sin());
         // Cells beyond this (squared, a little wider than the range) are beyond the
         // range by `hypot` too.
         let far2 = (range_m * (1.0 + DISTANCE_MARGIN)).powi(2);
-        for dx in -r..=r {
-            for dy in -r..=r {
-                let c = (here.0 + dx, here.1 + dy);
+        for i in c0.0..=c1.0 {
+            for j in c0.1..=c1.1 {
+                let c = (i, j);
                 let (cx, cy) = self.centre(c);
                 let (ex, ey) = (cx - pose.x, cy - pose.y);
                 let d2 = ex * ex + ey * ey;
@@ -400,6 +418,39 @@ mod tests {
         // Both ways are taken: `hypot` at the bounds, the square root elsewhere
         // (where it may differ from `hypot` in the last bits).
         assert!(near_edge > 1_000 && cheap > 1_000, "{near_edge} {cheap}");
+    }
+
+    #[test]
+    fn observing_the_cone_box_marks_what_the_whole_square_marks() {
+        let mut rng = jointplan_schemas::rng::SplitMix64::new(13);
+        for trial in 0..3_000 {
+            let cell = [0.5, 0.37, 1.0][trial % 3];
+            let range = [0.0, 0.3, 2.0, 8.0][trial % 4] + rng.next_f64() * 3.0;
+            let fov = match trial % 6 {
+                0 => 0.0,
+                1 => std::f64::consts::FRAC_PI_2,
+                2 => std::f64::consts::PI,
+                3 => 4.0,
+                _ => rng.next_f64() * 2.0,
+            };
+            let theta = match trial % 5 {
+                0 => 0.0,
+                1 => std::f64::consts::FRAC_PI_2 * f64::from(rng.next_f64() < 0.5),
+                _ => (rng.next_f64() - 0.5) * 14.0,
+            };
+            let pose = Pose2::new(
+                (rng.next_f64() - 0.5) * 40.0,
+                (rng.next_f64() - 0.5) * 40.0,
+                theta,
+            );
+            let (mut boxed, mut whole) = (ExploredGrid::new(cell), ExploredGrid::new(cell));
+            boxed.observe(pose, fov, range);
+            let r = (range / whole.cell_m).ceil() as i32 + 1;
+            let here = whole.cell_of(pose.x, pose.y);
+            let (c0, c1) = ((here.0 - r, here.1 - r), (here.0 + r, here.1 + r));
+            whole.mark(pose, fov, range, c0, c1);
+            assert_eq!(boxed.cells, whole.cells, "{pose:?} fov {fov} range {range}");
+        }
     }
 
     #[test]

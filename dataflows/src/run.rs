@@ -46,8 +46,11 @@ pub enum SourceItem {
     /// (ns) or before will come; the records buffered up to it enter the dataflow, and
     /// the input moves past its millisecond.
     Frontier(i64),
-    /// Live input: nothing arrived for a moment; the dataflow takes a step, so that
-    /// work in flight (a re-clustering on its thread) reaches the output.
+    /// Live input: nothing is waiting now. The driver parks the worker (timely's
+    /// `step_or_park`) until an activation, such as a re-clustering's thread being
+    /// done, or at most [`LIVE_IDLE_PARK`], then steps the dataflow so that the work
+    /// in flight reaches the output. The source's `next` runs on the worker's thread:
+    /// a source that unparks that thread when input arrives is taken at once.
     Idle,
 }
 
@@ -202,6 +205,10 @@ type SharedSource = Arc<Mutex<Option<BoxedSource>>>;
 /// A live run steps the dataflow at most this many times after each input frontier
 /// for its output to catch up.
 const LIVE_CATCH_UP_STEPS: usize = 64;
+
+/// The longest a live run's worker sleeps when its source is idle
+/// ([`SourceItem::Idle`]) before asking the source again.
+pub const LIVE_IDLE_PARK: Duration = Duration::from_millis(5);
 
 /// Items per chunk that the reader thread hands to worker 0.
 const PREFETCH_CHUNK: usize = 256;
@@ -476,6 +483,7 @@ where
                         continue;
                     }
                     SourceItem::Idle => {
+                        worker.step_or_park(Some(LIVE_IDLE_PARK));
                         report_progress(worker, input.time().saturating_sub(1), &mut catch_up);
                         continue;
                     }

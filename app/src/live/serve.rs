@@ -10,8 +10,9 @@
 use std::collections::{HashMap, VecDeque};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender};
-use std::sync::{Arc, Mutex};
+use std::sync::mpsc::{Receiver, Sender, TryRecvError};
+use std::sync::{Arc, Mutex, OnceLock};
+use std::thread::Thread;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
@@ -235,10 +236,34 @@ impl LiveSink for Published {
     }
 }
 
-/// The live input as a pipeline source: blocks on the queue, at most a few
-/// milliseconds at a time, so that the dataflow steps while the fleet is quiet.
+/// The sending end of the live input's queue. The source's `next` runs on worker 0's
+/// thread, which sleeps in timely's `step_or_park` while nothing is queued (see
+/// [`SourceItem::Idle`]): a message queued wakes it, as a re-clustering's thread that
+/// is done does, so neither waits for the other's poll.
+#[derive(Clone)]
+struct Inlet {
+    tx: Sender<Inbound>,
+    /// The thread that takes the queue, once its source has first been asked.
+    worker: Arc<OnceLock<Thread>>,
+}
+
+impl Inlet {
+    fn send(&self, inbound: Inbound) {
+        if self.tx.send(inbound).is_ok() {
+            if let Some(worker) = self.worker.get() {
+                worker.unpark();
+            }
+        }
+    }
+}
+
+/// The live input as a pipeline source: takes what is queued, and when nothing is,
+/// says so ([`SourceItem::Idle`]), so that the driver lets the dataflow step and
+/// sleeps until the next message or activation.
 struct LiveSource {
     rx: Receiver<Inbound>,
+    /// Shared with the [`Inlet`]: the thread a queued message wakes.
+    worker: Arc<OnceLock<Thread>>,
     queues: Arc<Mutex<Queues>>,
     ingest: Arc<Mutex<Ingest>>,
     served: Arc<Mutex<ServedState>>,
@@ -270,9 +295,6 @@ const STATUS_EVERY: Duration = Duration::from_millis(250);
 
 /// How often the source looks for robots silent for the idle timeout.
 const IDLE_CHECK_EVERY: Duration = Duration::from_millis(50);
-
-/// How long the source waits for a message before it lets the dataflow step.
-const POLL: Duration = Duration::from_millis(5);
 
 impl LiveSource {
     fn take(&mut self, inbound: Inbound) {
@@ -375,6 +397,7 @@ impl Iterator for LiveSource {
     type Item = SourceItem;
 
     fn next(&mut self) -> Option<SourceItem> {
+        self.worker.get_or_init(std::thread::current);
         loop {
             if let Some(item) = self.pending.pop_front() {
                 return Some(item);
@@ -382,7 +405,7 @@ impl Iterator for LiveSource {
             if self.stopping {
                 return None;
             }
-            match self.rx.recv_timeout(POLL) {
+            match self.rx.try_recv() {
                 Ok(inbound) => {
                     self.take(inbound);
                     // Take whatever else is waiting before the dataflow steps.
@@ -393,7 +416,7 @@ impl Iterator for LiveSource {
                         return self.finish();
                     }
                 }
-                Err(RecvTimeoutError::Timeout) => {
+                Err(TryRecvError::Empty) => {
                     if self.housekeeping() {
                         return self.finish();
                     }
@@ -401,7 +424,7 @@ impl Iterator for LiveSource {
                         return Some(SourceItem::Idle);
                     }
                 }
-                Err(RecvTimeoutError::Disconnected) => return self.finish(),
+                Err(TryRecvError::Disconnected) => return self.finish(),
             }
         }
     }
@@ -424,16 +447,16 @@ impl LiveSource {
     }
 }
 
-/// Declares the callbacks that feed `tx`: observations (bounded per robot) and
+/// Declares the callbacks that feed `inlet`: observations (bounded per robot) and
 /// tokens (with history: the robots already up come first).
 fn listen(
     session: &Session,
     keys: &FleetKeys,
-    tx: Sender<Inbound>,
+    inlet: Inlet,
     queues: Arc<Mutex<Queues>>,
     bound: usize,
 ) -> anyhow::Result<(zenoh::pubsub::Subscriber<()>, zenoh::pubsub::Subscriber<()>)> {
-    let obs_tx = tx.clone();
+    let obs_inlet = inlet.clone();
     let obs_keys = keys.clone();
     let observations = session
         .declare_subscriber(keys.observations())
@@ -451,7 +474,7 @@ fn listen(
             // Decoding here keeps it off the dataflow's thread.
             let payload = sample.payload().to_bytes().into_owned();
             let decoded = Box::new(Ingest::decode(robot, &payload));
-            let _ = obs_tx.send(Inbound::Message {
+            obs_inlet.send(Inbound::Message {
                 robot: robot.map(str::to_string),
                 payload,
                 decoded,
@@ -469,7 +492,7 @@ fn listen(
                 return;
             };
             let robot = robot.to_string();
-            let _ = tx.send(match sample.kind() {
+            inlet.send(match sample.kind() {
                 SampleKind::Put => Inbound::Presence { robot, up: true },
                 SampleKind::Delete => Inbound::Presence { robot, up: false },
             });
@@ -530,6 +553,11 @@ pub fn serve(options: ServeOptions, stop: Arc<AtomicBool>) -> anyhow::Result<Ser
 
     let ingest = Arc::new(Mutex::new(Ingest::new(options.idle_timeout)));
     let (tx, rx) = std::sync::mpsc::channel();
+    let worker = Arc::new(OnceLock::new());
+    let inlet = Inlet {
+        tx,
+        worker: Arc::clone(&worker),
+    };
     // A resumed server first takes the log's complete prefix, judging each entry as
     // the first server did, and writes it again into the new log.
     let mut log = match &options.log {
@@ -561,7 +589,7 @@ pub fn serve(options: ServeOptions, stop: Arc<AtomicBool>) -> anyhow::Result<Ser
     let (_observations, _tokens) = listen(
         &session,
         &keys,
-        tx,
+        inlet,
         Arc::clone(&queues),
         options.queue_per_robot.max(1),
     )?;
@@ -591,6 +619,7 @@ pub fn serve(options: ServeOptions, stop: Arc<AtomicBool>) -> anyhow::Result<Ser
 
     let source = LiveSource {
         rx,
+        worker,
         queues,
         ingest: Arc::clone(&ingest),
         served: Arc::clone(&state),

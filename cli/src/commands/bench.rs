@@ -659,12 +659,19 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             per_boundary.as_secs_f64() / incremental_s
         );
     }
-    let mrclam = args.mrclam.clone().or_else(|| {
-        let d = std::path::PathBuf::from("../shared/datasets/mrclam/MRCLAM_Dataset7");
-        d.is_dir().then_some(d)
-    });
-    if let (Some(dir), false) = (mrclam, args.no_mrclam) {
-        bench_mrclam(&dir, &args)?;
+    if !args.no_mrclam {
+        let default = std::path::Path::new("../shared/datasets/mrclam/MRCLAM_Dataset7");
+        match &args.mrclam {
+            Some(dir) => bench_mrclam(dir, &args)?,
+            None if default.is_dir() => bench_mrclam(default, &args)?,
+            // Said, not skipped silently: the default is relative to where bench runs.
+            None => println!(
+                "
+-- MRCLAM: skipped, {} is not a folder here (give --mrclam DIR, or \
+                 --no-mrclam)",
+                default.display()
+            ),
+        }
     }
     if let Some(d) = one_worker {
         println!("\ntrial replay, 1 worker: {:.1} ms", d.as_secs_f64() * 1e3);

@@ -666,8 +666,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             None if default.is_dir() => bench_mrclam(default, &args)?,
             // Said, not skipped silently: the default is relative to where bench runs.
             None => println!(
-                "
--- MRCLAM: skipped, {} is not a folder here (give --mrclam DIR, or \
+                "\n-- MRCLAM: skipped, {} is not a folder here (give --mrclam DIR, or \
                  --no-mrclam)",
                 default.display()
             ),

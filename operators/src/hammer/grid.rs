@@ -160,17 +160,14 @@ impl ExploredGrid {
     /// cells within a cell of it, and those within `range_m` and `fov_rad` of its
     /// heading.
     ///
-    /// Looks only at the cells of the view cone's bounding box (with the square of a
-    /// cell round the pose), one cell wider on each side, not the range's whole square.
+    /// Looks only at the cells of the view cone's bounding box, one cell wider on each
+    /// side, not the range's whole square. The box holds the pose, so the widened box
+    /// holds the cells next to the robot's, the only ones within a cell of it.
     pub fn observe(&mut self, pose: Pose2, fov_rad: f64, range_m: f64) {
         let r = (range_m / self.cell_m).ceil() as i32 + 1;
         let here = self.cell_of(pose.x, pose.y);
         let (bx0, by0, bx1, by1) = sector_bounds((pose.x, pose.y), pose.theta, fov_rad, range_m);
-        let near = self.cell_m;
-        let (h0, h1) = (
-            self.cell_of(bx0.min(pose.x - near), by0.min(pose.y - near)),
-            self.cell_of(bx1.max(pose.x + near), by1.max(pose.y + near)),
-        );
+        let (h0, h1) = (self.cell_of(bx0, by0), self.cell_of(bx1, by1));
         let c0 = ((here.0 - r).max(h0.0 - 1), (here.1 - r).max(h0.1 - 1));
         let c1 = ((here.0 + r).min(h1.0 + 1), (here.1 + r).min(h1.1 + 1));
         self.mark(pose, fov_rad, range_m, c0, c1);

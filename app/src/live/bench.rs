@@ -3,9 +3,12 @@
 //! detailed cadence costs. Reports; asserts nothing.
 //!
 //! - **Sparse latency** of a tick: from the moment its last observation is sent to
-//!   the moment a progress marker past it arrives at a subscriber (its revisions
-//!   were published before the marker), and the server's part of it: from the
-//!   input frontier passing the tick to the marker being published.
+//!   the moment the server puts a progress marker past it on the network (its
+//!   revisions were published before the marker): observation published → its
+//!   revision published. Beside it, the same to the moment that marker arrives at a
+//!   subscriber next to the publisher (what a supervisor on this machine sees), and
+//!   the server's part: from the input frontier passing the tick to the marker
+//!   being published.
 //! - **Detailed staleness**: how old the clustering a supervisor sees is, on
 //!   average: half the cadence (in event time, played at real time) plus the mean
 //!   wall time of one re-clustering.
@@ -31,7 +34,7 @@ use zenoh::Wait;
 use super::keys::FleetKeys;
 use super::messages::ProgressMessage;
 use super::publish::{publish, PublishOptions};
-use super::serve::{serve, ServeOptions};
+use super::serve::{serve, ProgressTap, ServeOptions};
 use super::session::Endpoints;
 use crate::viewers::{ViewerOptions, Viewers};
 use std::io::{Read, Write};
@@ -50,10 +53,16 @@ pub struct LiveBenchRow {
     pub observations: u64,
     /// Ticks whose latency was measured.
     pub ticks: usize,
-    /// Sparse latency, ms: median and 99th percentile.
+    /// Sparse latency, ms: from a tick's last observation sent to the server
+    /// publishing a progress marker past it; median and 99th percentile.
     pub sparse_p50_ms: f64,
     /// See `sparse_p50_ms`.
     pub sparse_p99_ms: f64,
+    /// The same, to the marker's arrival at a subscriber beside the publisher, ms:
+    /// median and 99th percentile.
+    pub received_p50_ms: f64,
+    /// See `received_p50_ms`.
+    pub received_p99_ms: f64,
     /// The server's part of it, ms: from the input frontier passing a tick to the
     /// plan's progress past it being published (`RunOutput::catch_up`), median and
     /// 99th percentile. The rest is the network's: the observation's way in (for the
@@ -315,6 +324,15 @@ pub fn bench_live(
         Some(v) => stall(v, stalled.unwrap_or(0))?,
         None => Vec::new(),
     };
+    // When the server puts each progress marker on the network.
+    let published: Arc<Mutex<Vec<(Instant, i64)>>> = Arc::default();
+    let tap = Arc::clone(&published);
+    options.on_progress = Some(ProgressTap(Arc::new(move |frontier_ns| {
+        let now = Instant::now();
+        if let Ok(mut p) = tap.lock() {
+            p.push((now, frontier_ns));
+        }
+    })));
     let server = std::thread::spawn(move || serve(options, Arc::new(AtomicBool::new(false))));
 
     // A subscriber beside the publisher: when each progress marker arrives, and the
@@ -398,16 +416,12 @@ pub fn bench_live(
         .lock()
         .map_err(|_| anyhow::anyhow!("progress poisoned"))?
         .clone();
-    let mut latencies: Vec<f64> = Vec::new();
-    let mut i = 0usize;
-    for (&t_ns, &sent) in &report.sent_at {
-        while i < progress.len() && progress[i].1 <= t_ns {
-            i += 1;
-        }
-        if let Some(&(arrived, _)) = progress.get(i) {
-            latencies.push(arrived.saturating_duration_since(sent).as_secs_f64() * 1e3);
-        }
-    }
+    let published = published
+        .lock()
+        .map_err(|_| anyhow::anyhow!("progress poisoned"))?
+        .clone();
+    let mut latencies = latencies_of(&report.sent_at, &published);
+    let mut received = latencies_of(&report.sent_at, &progress);
     let third = latencies.len() / 3;
     let median_of = |part: &[f64]| {
         let mut part = part.to_vec();
@@ -417,6 +431,7 @@ pub fn bench_live(
     let early_p50_ms = median_of(&latencies[..third]);
     let late_p50_ms = median_of(&latencies[latencies.len() - third..]);
     latencies.sort_by(f64::total_cmp);
+    received.sort_by(f64::total_cmp);
     let reclusterings = out.run.stats.reclusterings;
     let recluster_mean_ms = if reclusterings > 0 {
         out.run.stats.recluster_wall_ns as f64 * 1e-6 / reclusterings as f64
@@ -434,6 +449,8 @@ pub fn bench_live(
         ticks: latencies.len(),
         sparse_p50_ms: percentile(&latencies, 0.5),
         sparse_p99_ms: percentile(&latencies, 0.99),
+        received_p50_ms: percentile(&received, 0.5),
+        received_p99_ms: percentile(&received, 0.99),
         server_p50_ms: out.run.catch_up.quantile_ms(0.5).unwrap_or(f64::NAN),
         server_p99_ms: out.run.catch_up.quantile_ms(0.99).unwrap_or(f64::NAN),
         reclusterings,
@@ -450,10 +467,42 @@ pub fn bench_live(
     })
 }
 
+/// Per tick, in time order: from its last observation sent to the first marker of
+/// `markers` (in the order they were put or arrived) past it, ms. A tick no marker
+/// passed is left out.
+fn latencies_of(
+    sent_at: &std::collections::BTreeMap<i64, Instant>,
+    markers: &[(Instant, i64)],
+) -> Vec<f64> {
+    let mut latencies = Vec::new();
+    let mut i = 0usize;
+    for (&t_ns, &sent) in sent_at {
+        while i < markers.len() && markers[i].1 <= t_ns {
+            i += 1;
+        }
+        if let Some(&(at, _)) = markers.get(i) {
+            latencies.push(at.saturating_duration_since(sent).as_secs_f64() * 1e3);
+        }
+    }
+    latencies
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use jointplan_schemas::Command;
+
+    #[test]
+    fn a_ticks_latency_ends_at_the_first_marker_past_it() {
+        let t0 = Instant::now();
+        let at = |ms: u64| t0 + Duration::from_millis(ms);
+        // Ticks at 100, 200 and 300 ns sent at 0, 10 and 20 ms; markers at frontiers
+        // 100 (not past the first tick), 250 (past the first two) and none past 300.
+        let sent: std::collections::BTreeMap<i64, Instant> =
+            [(100, at(0)), (200, at(10)), (300, at(20))].into();
+        let markers = [(at(3), 100), (at(15), 250)];
+        assert_eq!(latencies_of(&sent, &markers), vec![15.0, 5.0]);
+    }
 
     #[test]
     fn commands_fill_the_time_between_a_robots_observations() {

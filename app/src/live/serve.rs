@@ -63,6 +63,20 @@ pub struct ServeOptions {
     pub revisions_file: Option<PathBuf>,
     /// Viewers to keep up to date (the plan page, Foxglove).
     pub viewers: Option<Arc<Viewers>>,
+    /// Told the frontier of each progress marker as soon as it is put on the network
+    /// (`bench --live` times the server's publication with it).
+    pub on_progress: Option<ProgressTap>,
+}
+
+/// A function told each progress marker's `frontier_ns` right after the marker is
+/// put, on the thread that put it (worker 0's): keep it short.
+#[derive(Clone)]
+pub struct ProgressTap(pub Arc<dyn Fn(i64) + Send + Sync>);
+
+impl std::fmt::Debug for ProgressTap {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("ProgressTap")
+    }
 }
 
 impl ServeOptions {
@@ -81,6 +95,7 @@ impl ServeOptions {
             resume: None,
             viewers: None,
             revisions_file: None,
+            on_progress: None,
         }
     }
 }
@@ -142,6 +157,7 @@ pub struct Published {
     progress: Publisher<'static>,
     viewers: Option<Arc<Viewers>>,
     record: Option<Mutex<Record>>,
+    on_progress: Option<ProgressTap>,
 }
 
 /// `revisions.ndjson` as the revisions are published: handed to the file at least
@@ -232,6 +248,9 @@ impl LiveSink for Published {
         };
         if let Ok(body) = serde_json::to_vec(&msg) {
             self.publish(&self.progress, body);
+            if let Some(tap) = &self.on_progress {
+                (tap.0)(msg.frontier_ns);
+            }
         }
     }
 }
@@ -549,6 +568,7 @@ pub fn serve(options: ServeOptions, stop: Arc<AtomicBool>) -> anyhow::Result<Ser
         progress: declare(keys.progress(), true)?,
         viewers: options.viewers.clone(),
         record,
+        on_progress: options.on_progress.clone(),
     });
 
     let ingest = Arc::new(Mutex::new(Ingest::new(options.idle_timeout)));

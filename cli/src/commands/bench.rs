@@ -147,12 +147,18 @@ fn bench_live(
         load.speed, load.tick_ms, load.workers
     );
     println!(
-        "{:>6} {:>8} {:>7} {:>9} {:>9} {:>9} {:>9} {:>7} {:>10} {:>11} {:>10} {:>10} {:>5} {:>10} {:>8}",
+        "   p50/p99: a tick's last observation sent -> the server publishes progress past it; \
+         sub: -> that marker reaches a subscriber beside the publisher; srv: the server's part"
+    );
+    println!(
+        "{:>6} {:>8} {:>7} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>7} {:>10} {:>11} {:>10} {:>10} {:>5} {:>10} {:>8}",
         "robots",
         "cadence",
         "ticks",
         "p50 ms",
         "p99 ms",
+        "sub p50",
+        "sub p99",
         "srv p50",
         "srv p99",
         "reclus",
@@ -190,12 +196,14 @@ fn bench_live(
                     load,
                 )?;
                 println!(
-                "{:>6} {:>7}s {:>7} {:>9.2} {:>9.2} {:>9.2} {:>9.2} {:>7} {:>10.1} {:>11.0} {:>10.0} {:>10.0} {:>5.2} {:>10} {:>8}",
+                "{:>6} {:>7}s {:>7} {:>9.2} {:>9.2} {:>9.2} {:>9.2} {:>9.2} {:>9.2} {:>7} {:>10.1} {:>11.0} {:>10.0} {:>10.0} {:>5.2} {:>10} {:>8}",
                 row.robots,
                 row.cadence_s,
                 row.ticks,
                 row.sparse_p50_ms,
                 row.sparse_p99_ms,
+                row.received_p50_ms,
+                row.received_p99_ms,
                 row.server_p50_ms,
                 row.server_p99_ms,
                 row.reclusterings,

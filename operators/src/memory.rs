@@ -23,7 +23,8 @@
 //! assert_eq!(p.percepts[0].x, 3.0);
 //! ```
 
-use std::collections::{BTreeMap, HashMap};
+use foldhash::{HashMap, HashMapExt};
+use std::collections::BTreeMap;
 
 use jointplan_schemas::{ObjectKind, Percept, PoseRecord, RobotId};
 use serde::{Deserialize, Serialize};

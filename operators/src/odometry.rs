@@ -21,7 +21,8 @@
 //! let _ = OdometryParams::default();
 //! ```
 
-use std::collections::{BTreeMap, HashMap};
+use foldhash::{HashMap, HashMapExt};
+use std::collections::BTreeMap;
 
 use jointplan_schemas::{Command, Detection, Observation, Pose2, PoseRecord, RobotId};
 use serde::{Deserialize, Serialize};

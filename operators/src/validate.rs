@@ -19,7 +19,7 @@
 //! assert_eq!(dup.reason, RejectReason::DuplicateTimestamp);
 //! ```
 
-use std::collections::HashMap;
+use foldhash::HashMap;
 
 use jointplan_schemas::decode::check;
 use jointplan_schemas::{Observation, RejectReason, RobotId};

@@ -18,7 +18,7 @@
 //! assert_eq!(names.get("r3"), None);
 //! ```
 
-use std::collections::HashMap;
+use foldhash::HashMap;
 use std::fmt;
 
 use serde::{Deserialize, Serialize};

@@ -483,12 +483,17 @@ fn listen(
             let robot = obs_keys.robot_of(sample.key_expr().as_str());
             if let Some(robot) = robot {
                 let Ok(mut q) = queues.lock() else { return };
-                let waiting = q.waiting.entry(robot.to_string()).or_default();
-                if *waiting >= bound {
+                if q.waiting.get(robot).is_some_and(|&n| n >= bound) {
                     *q.dropped.entry(robot.to_string()).or_default() += 1;
                     return;
                 }
-                *waiting += 1;
+                // A robot's name is copied only the first time it is seen.
+                match q.waiting.get_mut(robot) {
+                    Some(n) => *n += 1,
+                    None => {
+                        q.waiting.insert(robot.to_string(), 1);
+                    }
+                }
             }
             // Decoding here keeps it off the dataflow's thread.
             let payload = sample.payload().to_bytes().into_owned();

@@ -53,8 +53,9 @@ mod team;
 
 pub use judgement::Judgement;
 
+use foldhash::{HashMap, HashMapExt};
 use std::collections::hash_map::Entry;
-use std::collections::{HashMap, VecDeque};
+use std::collections::VecDeque;
 
 use jointplan_schemas::{Command, Hypothesis, Percept, Pose2, PoseRecord, RobotId, TaskMap};
 

@@ -3,7 +3,8 @@
 //! lie within `team_radius_m` set out together and are a team: what one saw of a box,
 //! the others may be told.
 
-use std::collections::{BTreeMap, BTreeSet, HashMap};
+use foldhash::{HashMap, HashMapExt};
+use std::collections::{BTreeMap, BTreeSet};
 
 use jointplan_schemas::{Percept, Pose2, RobotId};
 

@@ -198,7 +198,7 @@ impl Tick {
 /// not the name, and evidence names the object only when it reports it.
 #[derive(Debug, Default)]
 pub(crate) struct ObjectNames {
-    ids: std::collections::HashMap<String, u32>,
+    ids: foldhash::HashMap<String, u32>,
     names: Vec<String>,
 }
 

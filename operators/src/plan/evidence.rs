@@ -12,7 +12,8 @@
 //! ticks after the partner's last one are paired again on each revision. The answers
 //! are those of `evidence` bit for bit: the sums are taken in the same order.
 
-use std::collections::{BTreeMap, HashMap};
+use foldhash::HashMap;
+use std::collections::BTreeMap;
 
 use jointplan_schemas::JointEvidence;
 

@@ -1,7 +1,8 @@
 //! [`PlanState`]: the plan's segments, counts and steps, and the revision of one time.
 
+use foldhash::{HashMap, HashMapExt};
 use std::cell::RefCell;
-use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::collections::{BTreeMap, BTreeSet};
 
 use jointplan_schemas::{Hypothesis, JointEvidence, Plan, PlanStep, RobotId};
 

@@ -13,7 +13,7 @@
 //! a sample meets only the samples of the 27 neighbouring bins and cells, so it costs
 //! O(samples) for fleets spread over an arena.
 
-use std::collections::HashMap;
+use foldhash::{HashMap, HashMapExt};
 
 use crate::spectral::{EventLink, Sample};
 

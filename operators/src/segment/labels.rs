@@ -49,7 +49,7 @@ impl Segmenter {
         let mut moves: Vec<((u32, u32), u64)> = moves.into_iter().collect();
         moves.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
         let mut class_of: BTreeMap<u32, u32> = BTreeMap::new();
-        let mut continued: std::collections::HashSet<u32> = Default::default();
+        let mut continued: foldhash::HashSet<u32> = Default::default();
         for ((class, label), _) in moves {
             if !class_of.contains_key(&label) && continued.insert(class) {
                 class_of.insert(label, class);

@@ -22,7 +22,8 @@
 //! when its class was first emitted. An input for a settled window (or the one after
 //! it) unsettles it and every later one ([`Segmenter::unsettle`]).
 
-use std::collections::{BTreeMap, HashMap, HashSet};
+use foldhash::{HashMap, HashMapExt, HashSet};
+use std::collections::BTreeMap;
 
 use super::labels::{behaviour_labels, merge_short_runs};
 use super::phases::{merge_phases, Labelled};

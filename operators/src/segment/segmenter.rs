@@ -1,6 +1,7 @@
 //! The segmentation state, its per-tick update and its re-clusterings.
 
-use std::collections::{BTreeMap, HashMap};
+use foldhash::{HashMap, HashMapExt};
+use std::collections::BTreeMap;
 use std::time::Instant;
 
 use jointplan_schemas::{Event, RobotId};

@@ -2,7 +2,8 @@
 //! names' order for what a re-clustering goes through (windows, relabelling): a tick
 //! touches no string, and no result depends on the order robots arrived in (the ids').
 
-use std::collections::{BTreeMap, HashMap};
+use foldhash::HashMap;
+use std::collections::BTreeMap;
 
 use jointplan_schemas::RobotId;
 

@@ -1,6 +1,6 @@
 //! Windows of event time, and the clustering problem of one window.
 
-use std::collections::HashMap;
+use foldhash::{HashMap, HashMapExt};
 
 use super::groups;
 use super::labels::nearest_index;

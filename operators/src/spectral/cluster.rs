@@ -48,7 +48,7 @@ pub(crate) fn canonical_labels(samples: &[Sample], raw: &[usize]) -> (Vec<u32>, 
     let n = raw.len().min(samples.len());
     let mut order: Vec<usize> = (0..n).collect();
     order.sort_unstable_by(|&a, &b| samples[a].t.total_cmp(&samples[b].t).then(a.cmp(&b)));
-    let mut map: std::collections::HashMap<usize, u32> = std::collections::HashMap::new();
+    let mut map: foldhash::HashMap<usize, u32> = foldhash::HashMap::default();
     let mut labels = vec![0u32; n];
     for &i in &order {
         let next = map.len() as u32;

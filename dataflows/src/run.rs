@@ -253,6 +253,14 @@ fn prefetched(source: BoxedSource) -> Box<dyn Iterator<Item = SourceItem>> {
     }
 }
 
+/// The threads each worker solves a re-clustering's group problems on: the
+/// configured number, but no more than the cores each of the process's `workers`
+/// has to itself (at least 1). More would only contend with the other workers for
+/// the same cores; the solve's result does not depend on the number of threads.
+pub fn solve_threads(configured: usize, cores: usize, workers: usize) -> usize {
+    configured.min(cores / workers.max(1)).max(1)
+}
+
 /// Runs the pipeline over `source`.
 pub fn run<I>(source: I, options: RunOptions) -> Result<RunOutput, Error>
 where
@@ -275,6 +283,10 @@ where
     });
     let first_worker = cluster.as_ref().map_or(0, |c| c.process * threads);
     let export_requested = options.export;
+    let mut options = options;
+    let cores = std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get);
+    options.config.segment.solve_threads =
+        solve_threads(options.config.segment.solve_threads, cores, threads);
     let options = Arc::new(options);
     let guards = timely::execute(timely_config, move |worker| {
         let handles = Handles {
@@ -659,4 +671,22 @@ where
     }
     out.wall = started.elapsed();
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::solve_threads;
+
+    #[test]
+    fn each_worker_solves_on_the_cores_it_has_to_itself() {
+        // One worker on 2 cores keeps the configured 2; two share them, one each.
+        assert_eq!(solve_threads(2, 2, 1), 2);
+        assert_eq!(solve_threads(2, 2, 2), 1);
+        // More workers than cores still solve, on one thread each.
+        assert_eq!(solve_threads(2, 2, 4), 1);
+        // Never more than configured, however many cores.
+        assert_eq!(solve_threads(2, 16, 2), 2);
+        assert_eq!(solve_threads(8, 16, 2), 8);
+        assert_eq!(solve_threads(1, 1, 0), 1);
+    }
 }

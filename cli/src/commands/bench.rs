@@ -19,6 +19,7 @@ use jointplan_app::live::bench::{cpu_seconds, status_mib, LiveBenchRow, LiveLoad
 use jointplan_dataflows::run::{run as run_pipeline, RunOptions, SourceItem};
 use jointplan_dataflows::Config;
 use jointplan_datasets::sim::{simulate, SimConfig};
+use jointplan_operators::segment::SegmentParams;
 use jointplan_schemas::Observation;
 
 /// Measure jointplan.
@@ -62,6 +63,11 @@ pub struct Args {
     /// `-n N` cluster: the data crosses real sockets and timely's serializer). 1: none.
     #[arg(long, value_name = "N", default_value_t = 1)]
     pub processes: usize,
+    /// Fleets: the threads each worker solves a re-clustering's group problems on
+    /// (`segment.solve_threads`, default 2). 1 leaves the parallelism to the workers,
+    /// to see how the dataflow alone scales with `--workers`.
+    #[arg(long, value_name = "N")]
+    pub solve_threads: Option<usize>,
     /// Live: fleet sizes to play at real time through `serve` and a publisher over
     /// loopback Zenoh, each with every `--cadences` value: sparse latency p50/p99,
     /// detailed staleness, bytes per second per channel, CPU.
@@ -264,9 +270,18 @@ fn bench_fleets(
     processes: usize,
     repeat: usize,
     seed: u64,
+    solve_threads: Option<usize>,
 ) -> anyhow::Result<()> {
     let repeat = repeat.max(1);
-    println!("\n-- fleets (boxes = robots / 2; median of {repeat}, worker counts taking turns)");
+    anyhow::ensure!(
+        solve_threads != Some(0),
+        "--solve-threads must be at least 1"
+    );
+    let solve = solve_threads.unwrap_or(SegmentParams::default().solve_threads);
+    println!(
+        "\n-- fleets (boxes = robots / 2; median of {repeat}, worker counts taking turns; \
+         at most {solve} solve thread(s) per worker, and no more than its share of the cores)"
+    );
     let mut walls: Vec<(usize, usize, f64)> = Vec::new();
     for &n in sizes {
         let started = Instant::now();
@@ -280,10 +295,11 @@ fn bench_fleets(
             (Some(a), Some(b)) => (b - a) as f64 * 1e-9,
             _ => 0.0,
         };
-        let config = Config {
+        let mut config = Config {
             task: Some(sim.task.clone()),
             ..Config::default()
         };
+        config.segment.solve_threads = solve;
         // Per worker count: wall times, CPU times and the last run's output.
         let mut runs: Vec<(
             Vec<Duration>,
@@ -561,6 +577,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             args.processes,
             args.repeat,
             args.seed,
+            args.solve_threads,
         );
     }
     let mut one_worker = None;

@@ -220,7 +220,9 @@ pub struct SegmentParams {
     /// clustered alone; `None` clusters each window as one group. Reconstructed: 3 m,
     /// beyond the ~2 m at which robots recognise objects and each other.
     pub interaction_radius_m: Option<f64>,
-    /// Threads that solve one re-clustering's group problems (at least 1).
+    /// Threads that solve one re-clustering's group problems (at least 1); a run
+    /// gives each worker no more than the cores per worker of its process
+    /// (`jointplan_dataflows::run::solve_threads`).
     pub solve_threads: usize,
     /// How far before a re-clustering's horizon an input still to come may reach, ms
     /// (a judgement reaches [`HammerParams::reach_s`](crate::hammer::HammerParams::reach_s)

@@ -298,6 +298,57 @@ struct LiveSource {
     status_sent: Option<Instant>,
     /// When robots were last checked for silence.
     idle_checked: Option<Instant>,
+    /// Each robot's observation key, declared once the robot is accepted.
+    routes: RobotRoutes,
+}
+
+/// The observation key of every robot the server has accepted, declared to Zenoh.
+///
+/// A robot's samples arrive under its own key, which the server's wildcard
+/// subscription does not name: until the key is declared, Zenoh's router has no
+/// resource for it and works out each sample's route again by matching the key against
+/// every declaration (`perf`: most of its receiving thread's time at 100 robots). Once
+/// declared, the route is kept with the key. Keys are declared only for robots with an
+/// accepted observation, so a flood of made-up robot keys declares nothing, and on a
+/// thread of their own: never from a Zenoh callback (which runs under the router's
+/// lock), and not on worker 0, which a fleet's first tick would hold up by a
+/// declaration per robot.
+struct RobotRoutes {
+    asked: foldhash::HashSet<String>,
+    tx: Sender<String>,
+}
+
+impl RobotRoutes {
+    /// Starts the thread that declares the keys; it keeps them declared until `self`
+    /// is dropped.
+    fn start(session: &Session, keys: &FleetKeys) -> anyhow::Result<Self> {
+        let (tx, rx) = std::sync::mpsc::channel::<String>();
+        let (session, keys) = (session.clone(), keys.clone());
+        std::thread::Builder::new()
+            .name("jointplan:routes".into())
+            .spawn(move || {
+                let mut declared = Vec::new();
+                for robot in rx {
+                    // A key that cannot be declared is routed as before: the cost is
+                    // speed only.
+                    if let Ok(key) = session.declare_keyexpr(keys.observation(&robot)).wait() {
+                        declared.push(key);
+                    }
+                }
+            })
+            .context("cannot start the thread that declares the robots' keys")?;
+        Ok(Self {
+            asked: foldhash::HashSet::default(),
+            tx,
+        })
+    }
+
+    fn accepted(&mut self, robot: &str) {
+        if !self.asked.contains(robot) {
+            self.asked.insert(robot.to_string());
+            let _ = self.tx.send(robot.to_string());
+        }
+    }
 }
 
 /// The input counts over every robot and the keys naming none.
@@ -341,6 +392,9 @@ impl LiveSource {
                     now,
                     &mut self.scratch,
                 );
+                if let (Some(r), Some(_)) = (&robot, accepted) {
+                    self.routes.accepted(r);
+                }
                 let entry = LogEntry::Message { robot, payload };
                 if let Some(log) = &mut self.log {
                     log.append(&entry, accepted);
@@ -657,6 +711,7 @@ pub fn serve(options: ServeOptions, stop: Arc<AtomicBool>) -> anyhow::Result<Ser
         viewers: options.viewers.clone(),
         status_sent: None,
         idle_checked: None,
+        routes: RobotRoutes::start(&session, &keys)?,
     };
     let out = run(
         source,

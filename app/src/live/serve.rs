@@ -302,18 +302,22 @@ struct LiveSource {
     routes: RobotRoutes,
 }
 
-/// The observation key of every robot the server has accepted, declared to Zenoh.
+/// The observation key of every robot that joined or sent an accepted observation,
+/// declared to Zenoh.
 ///
 /// A robot's samples arrive under its own key, which the server's wildcard
 /// subscription does not name: until the key is declared, Zenoh's router has no
 /// resource for it and works out each sample's route again by matching the key against
 /// every declaration (`perf`: most of its receiving thread's time at 100 robots). Once
-/// declared, the route is kept with the key. Keys are declared only for robots with an
-/// accepted observation, so a flood of made-up robot keys declares nothing, and on a
-/// thread of their own: never from a Zenoh callback (which runs under the router's
-/// lock), and not on worker 0, which a fleet's first tick would hold up by a
-/// declaration per robot.
+/// declared, the route is kept with the key. A key is declared when its robot's token
+/// appears, so usually before its first sample, and failing that at its first accepted
+/// observation; at most [`MAX_DECLARED`] keys, so a flood of made-up robots cannot
+/// grow it without bound (the others are routed as before, more slowly). Declarations
+/// run on a thread of their own: never from a Zenoh callback (which runs under the
+/// router's lock), and not on worker 0, which a fleet joining at once would hold up by
+/// a declaration per robot.
 struct RobotRoutes {
+    /// The robots whose keys were handed to the thread.
     asked: foldhash::HashSet<String>,
     tx: Sender<String>,
 }
@@ -334,6 +338,10 @@ impl RobotRoutes {
                     if let Ok(key) = session.declare_keyexpr(keys.observation(&robot)).wait() {
                         declared.push(key);
                     }
+                    // Each declaration holds the router's tables while samples wait to
+                    // be routed: a fleet that joins at once has its keys declared one
+                    // by one, with the samples in between.
+                    std::thread::sleep(DECLARE_PAUSE);
                 }
             })
             .context("cannot start the thread that declares the robots' keys")?;
@@ -343,13 +351,29 @@ impl RobotRoutes {
         })
     }
 
+    /// A robot's token appeared.
+    fn joined(&mut self, robot: &str) {
+        self.declare(robot);
+    }
+
+    /// A robot's observation was accepted.
     fn accepted(&mut self, robot: &str) {
-        if !self.asked.contains(robot) {
+        self.declare(robot);
+    }
+
+    fn declare(&mut self, robot: &str) {
+        if self.asked.len() < MAX_DECLARED && !self.asked.contains(robot) {
             self.asked.insert(robot.to_string());
             let _ = self.tx.send(robot.to_string());
         }
     }
 }
+
+/// The most robot keys [`RobotRoutes`] declares.
+const MAX_DECLARED: usize = 65_536;
+
+/// The pause after each declaration of a robot's key.
+const DECLARE_PAUSE: Duration = Duration::from_millis(5);
 
 /// The input counts over every robot and the keys naming none.
 fn totals(ingest: &Ingest) -> Counts {
@@ -401,6 +425,9 @@ impl LiveSource {
                 }
             }
             Inbound::Presence { robot, up } => {
+                if up {
+                    self.routes.joined(&robot);
+                }
                 let entry = LogEntry::Presence { robot, up };
                 feed(&entry, &mut ingest, now, &mut self.scratch);
                 if let Some(log) = &mut self.log {

@@ -298,7 +298,7 @@ struct LiveSource {
     status_sent: Option<Instant>,
     /// When robots were last checked for silence.
     idle_checked: Option<Instant>,
-    /// Each robot's observation key, declared once the robot is accepted.
+    /// Each robot's observation key, declared once the robot joins or is accepted.
     routes: RobotRoutes,
 }
 

@@ -23,6 +23,7 @@
 pub mod bench;
 pub mod log;
 pub mod publish;
+mod routes;
 pub mod serve;
 pub mod session;
 pub mod watch;

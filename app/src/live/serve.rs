@@ -28,6 +28,7 @@ use super::ingest::Ingest;
 use super::keys::FleetKeys;
 use super::log::{feed, feed_decoded, read_log, InputLog, LogEntry};
 use super::messages::{PresenceEvent, ProgressMessage, RevisionMessage, SnapshotMessage};
+use super::routes::RobotRoutes;
 use super::session::Endpoints;
 use crate::output::RevisionFile;
 use crate::viewers::hub::Counts;
@@ -301,79 +302,6 @@ struct LiveSource {
     /// Each robot's observation key, declared once the robot joins or is accepted.
     routes: RobotRoutes,
 }
-
-/// The observation key of every robot that joined or sent an accepted observation,
-/// declared to Zenoh.
-///
-/// A robot's samples arrive under its own key, which the server's wildcard
-/// subscription does not name: until the key is declared, Zenoh's router has no
-/// resource for it and works out each sample's route again by matching the key against
-/// every declaration (`perf`: most of its receiving thread's time at 100 robots). Once
-/// declared, the route is kept with the key. A key is declared when its robot's token
-/// appears, so usually before its first sample, and failing that at its first accepted
-/// observation; at most [`MAX_DECLARED`] keys, so a flood of made-up robots cannot
-/// grow it without bound (the others are routed as before, more slowly). Declarations
-/// run on a thread of their own: never from a Zenoh callback (which runs under the
-/// router's lock), and not on worker 0, which a fleet joining at once would hold up by
-/// a declaration per robot.
-struct RobotRoutes {
-    /// The robots whose keys were handed to the thread.
-    asked: foldhash::HashSet<String>,
-    tx: Sender<String>,
-}
-
-impl RobotRoutes {
-    /// Starts the thread that declares the keys; it keeps them declared until `self`
-    /// is dropped.
-    fn start(session: &Session, keys: &FleetKeys) -> anyhow::Result<Self> {
-        let (tx, rx) = std::sync::mpsc::channel::<String>();
-        let (session, keys) = (session.clone(), keys.clone());
-        std::thread::Builder::new()
-            .name("jointplan:routes".into())
-            .spawn(move || {
-                let mut declared = Vec::new();
-                for robot in rx {
-                    // A key that cannot be declared is routed as before: the cost is
-                    // speed only.
-                    if let Ok(key) = session.declare_keyexpr(keys.observation(&robot)).wait() {
-                        declared.push(key);
-                    }
-                    // Each declaration holds the router's tables while samples wait to
-                    // be routed: a fleet that joins at once has its keys declared one
-                    // by one, with the samples in between.
-                    std::thread::sleep(DECLARE_PAUSE);
-                }
-            })
-            .context("cannot start the thread that declares the robots' keys")?;
-        Ok(Self {
-            asked: foldhash::HashSet::default(),
-            tx,
-        })
-    }
-
-    /// A robot's token appeared.
-    fn joined(&mut self, robot: &str) {
-        self.declare(robot);
-    }
-
-    /// A robot's observation was accepted.
-    fn accepted(&mut self, robot: &str) {
-        self.declare(robot);
-    }
-
-    fn declare(&mut self, robot: &str) {
-        if self.asked.len() < MAX_DECLARED && !self.asked.contains(robot) {
-            self.asked.insert(robot.to_string());
-            let _ = self.tx.send(robot.to_string());
-        }
-    }
-}
-
-/// The most robot keys [`RobotRoutes`] declares.
-const MAX_DECLARED: usize = 65_536;
-
-/// The pause after each declaration of a robot's key.
-const DECLARE_PAUSE: Duration = Duration::from_millis(5);
 
 /// The input counts over every robot and the keys naming none.
 fn totals(ingest: &Ingest) -> Counts {

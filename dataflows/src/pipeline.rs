@@ -26,8 +26,9 @@ use std::time::Instant;
 
 use differential_dataflow::{AsCollection, VecCollection};
 use jointplan_operators::confidence::confidence;
+use jointplan_operators::events::Tag;
 use jointplan_operators::hammer::{Hammer, HammerInput, Judgement};
-use jointplan_operators::memory::{Memory, Perceived};
+use jointplan_operators::memory::{Memory, Perceived, Seen};
 use jointplan_operators::odometry::Odometry;
 use jointplan_operators::ordered::{InOrder, Then};
 use jointplan_operators::plan::coupling::Motion;
@@ -35,7 +36,7 @@ use jointplan_operators::plan::{build_plan, PlanInput, PlanState};
 use jointplan_operators::segment::{segment, SegKey, SegmentInput, SegmentStats, Tick};
 use jointplan_operators::shared::Shared;
 use jointplan_operators::validate::{Rejected, Validate};
-use jointplan_schemas::{Event, Observation, Percept, PoseRecord, Revision, RobotId, RobotNames};
+use jointplan_schemas::{EntityNames, Observation, PoseRecord, Revision, RobotId, RobotNames};
 use timely::dataflow::channels::pact::Pipeline;
 use timely::dataflow::operators::core::{Concat, OkErr};
 use timely::dataflow::operators::vec::{Broadcast, Map};
@@ -54,6 +55,9 @@ pub struct Handles {
     /// The robots' names by id: the source's driver gives the ids (on the worker that
     /// reads the input, worker 0, where the plan and the exports are gathered too).
     pub robots: Rc<RefCell<RobotNames>>,
+    /// Every name the driver let in (robots' and detected objects'), by
+    /// [`EntityId`](jointplan_schemas::EntityId): what names the exports' objects.
+    pub entities: Rc<RefCell<EntityNames>>,
     /// When the run started.
     pub started: Instant,
 }
@@ -64,6 +68,7 @@ impl Default for Handles {
             plan: Rc::new(RefCell::new(PlanState::default())),
             stats: Rc::new(RefCell::new(SegmentStats::default())),
             robots: Rc::new(RefCell::new(RobotNames::default())),
+            entities: Rc::new(RefCell::new(EntityNames::default())),
             started: Instant::now(),
         }
     }
@@ -79,10 +84,12 @@ pub struct Outputs<'scope> {
     pub rejected: StreamVec<'scope, u64, Rejected>,
     /// Poses, when exporting (nothing else reads them).
     pub poses: Option<StreamVec<'scope, u64, PoseRecord>>,
-    /// Remembered objects, when exporting.
-    pub percepts: Option<StreamVec<'scope, u64, Percept>>,
-    /// Events.
-    pub events: StreamVec<'scope, u64, Event>,
+    /// Remembered objects (robot, tick time, object), when exporting;
+    /// [`Seen::percept`] names them.
+    pub percepts: Option<StreamVec<'scope, u64, (RobotId, i64, Seen)>>,
+    /// Events (by ids: [`EventTable::event`](jointplan_operators::events::EventTable::event)
+    /// names them).
+    pub events: StreamVec<'scope, u64, Tag>,
     /// Coherences (robots by id: [`Judgement::named`] gives the records).
     pub coherences: StreamVec<'scope, u64, Judgement>,
     /// Assignments of ticks to plan steps.
@@ -127,10 +134,10 @@ pub fn build<'scope>(
     let sightings = perceived
         .clone()
         .flat_map(move |p| {
-            p.percepts
+            p.objects
                 .iter()
                 .filter(|q| q.in_view && hammer_params.is_task_object(q.kind))
-                .map(|q| HammerInput::Sighting(p.id, q.clone()))
+                .map(|q| HammerInput::Sighting(p.id, p.entity, *q))
                 .collect::<Vec<_>>()
         })
         .broadcast();
@@ -161,18 +168,28 @@ pub fn build<'scope>(
     // Built only to be exported: each would copy every tick's pose and remembered
     // objects, and step an operator per change of the frontier.
     let poses = exports.then(|| perceived.clone().map(|p| p.pose.clone()));
-    let percepts = exports.then(|| perceived.clone().flat_map(|p| p.percepts.clone()));
+    let percepts = exports.then(|| {
+        perceived.clone().flat_map(|p| {
+            let (id, t_ns) = (p.id, p.pose.t_ns);
+            p.objects.iter().map(|s| (id, t_ns, *s)).collect::<Vec<_>>()
+        })
+    });
 
     let object_kinds = config.segment.object_entities.clone();
     let segment_input = perceived
         .clone()
         .flat_map(move |p| {
             // The tick's pose, and the tracked objects in view.
+            let (t_ns, observer) = (p.pose.t_ns, p.entity);
             let objects = p
-                .percepts
+                .objects
                 .iter()
                 .filter(|q| q.in_view && object_kinds.contains(&q.kind))
-                .map(|q| SegmentInput::Object(q.clone()));
+                .map(move |q| SegmentInput::Object {
+                    t_ns,
+                    observer,
+                    seen: *q,
+                });
             std::iter::once(SegmentInput::Pose(p.id, p.pose.clone()))
                 .chain(objects)
                 .collect::<Vec<_>>()
@@ -190,7 +207,17 @@ pub fn build<'scope>(
     let assignments = assignment_updates.clone().as_collection();
     let counts = confidence(segmented.tallies.as_collection());
     let coupling = config.coupling.clone();
-    let motions = perceived.map(move |p| PlanInput::Motion(Motion::of(&p, &coupling)));
+    // An object's name goes to the plan once from each worker that remembers it, for
+    // the evidence that names it.
+    let motions = perceived.flat_map(move |p| {
+        p.named
+            .iter()
+            .map(|(id, name)| PlanInput::ObjectName(*id, name.clone()))
+            .chain(std::iter::once(PlanInput::Motion(Motion::of(
+                &p, &coupling,
+            ))))
+            .collect::<Vec<_>>()
+    });
     *handles.plan.borrow_mut() =
         PlanState::with_max_gap(config.coupling.clone(), config.max_step_gap_ms);
     let revisions = build_plan(

@@ -22,8 +22,8 @@ use std::time::{Duration, Instant};
 
 use jointplan_operators::segment::SegmentStats;
 use jointplan_schemas::{
-    Assignment, Coherence, Event, Observation, Percept, Plan, PoseRecord, RejectCounts,
-    RejectReason, Revision, RobotId,
+    Assignment, Coherence, EntityNames, Event, Observation, Percept, Plan, PoseRecord,
+    RejectCounts, RejectReason, Revision, RobotId,
 };
 use timely::dataflow::operators::core::{Exchange, Inspect, Probe};
 use timely::dataflow::operators::vec::Map;
@@ -253,6 +253,15 @@ fn prefetched(source: BoxedSource) -> Box<dyn Iterator<Item = SourceItem>> {
     }
 }
 
+/// Lets the names of an observation (its robot's, and every detected object's) into
+/// `names`; `Err` with the first name whose [`EntityId`](jointplan_schemas::EntityId)
+/// another name holds.
+fn admit_names(names: &mut EntityNames, obs: &Observation) -> Result<(), String> {
+    std::iter::once(obs.robot.as_str())
+        .chain(obs.detections.iter().map(|d| d.object_id.as_str()))
+        .try_for_each(|name| names.admit(name).map(|_| ()).map_err(|_| name.to_owned()))
+}
+
 /// The threads each worker solves a re-clustering's group problems on: the
 /// configured number, but no more than the cores each of the process's `workers`
 /// has to itself (at least 1). More would only contend with the other workers for
@@ -338,15 +347,28 @@ where
                     .exchange(|_| 0)
                     .inspect(move |x| r.borrow_mut().exports.poses.push(x.clone()))
                     .probe_with(&probe);
+                // Objects are named on worker 0, from the names the driver let in.
                 let r = Rc::clone(&result);
+                let (robots, entities) = (Rc::clone(&handles.robots), Rc::clone(&handles.entities));
                 percepts
                     .exchange(|_| 0)
-                    .inspect(move |x| r.borrow_mut().exports.percepts.push(x.clone()))
+                    .inspect(move |(robot, t_ns, seen)| {
+                        let (robots, entities) = (robots.borrow(), entities.borrow());
+                        let robot = robots.name(*robot).unwrap_or_default();
+                        let object = entities.name(seen.object).unwrap_or_default();
+                        let percept = seen.percept(robot, *t_ns, object);
+                        r.borrow_mut().exports.percepts.push(percept);
+                    })
                     .probe_with(&probe);
                 let r = Rc::clone(&result);
+                let entities = Rc::clone(&handles.entities);
+                let table = options.config.events.clone();
                 out.events
                     .exchange(|_| 0)
-                    .inspect(move |x| r.borrow_mut().exports.events.push(x.clone()))
+                    .inspect(move |tag| {
+                        let event = table.event(tag, &entities.borrow());
+                        r.borrow_mut().exports.events.push(event);
+                    })
                     .probe_with(&probe);
                 let r = Rc::clone(&result);
                 let names = Rc::clone(&handles.robots);
@@ -509,6 +531,12 @@ where
                         continue;
                     }
                 };
+                // Records name objects by the hash of their names: a name whose hash
+                // another name holds would be that other object, so it is refused.
+                if let Err(name) = admit_names(&mut handles.entities.borrow_mut(), &obs) {
+                    reader_counts.reject(&RejectReason::NameCollision { name });
+                    continue;
+                }
                 // A robot's own stream must move forward; skew between robots is what
                 // the lateness allows for.
                 let id = handles.robots.borrow_mut().intern(&obs.robot);
@@ -675,7 +703,40 @@ where
 
 #[cfg(test)]
 mod tests {
-    use super::solve_threads;
+    use super::{admit_names, solve_threads};
+    use jointplan_schemas::{
+        Detection, EntityId, EntityNames, Measurement, ObjectKind, Observation,
+    };
+
+    #[test]
+    fn a_name_whose_id_another_name_holds_is_refused() {
+        let seeing = |robot: &str, object: &str| {
+            let mut obs = Observation::new(robot, 1);
+            obs.detections.push(Detection {
+                object_id: object.into(),
+                kind: ObjectKind::Box,
+                measurement: Measurement::RangeBearing {
+                    range_m: 1.0,
+                    bearing_rad: 0.0,
+                },
+            });
+            obs
+        };
+        let mut names = EntityNames::default();
+        assert_eq!(admit_names(&mut names, &seeing("r1", "box1")), Ok(()));
+        assert_eq!(names.name(EntityId::of("r1")), Some("r1"));
+        assert_eq!(names.name(EntityId::of("box1")), Some("box1"));
+        // Names seen before pass again.
+        assert_eq!(admit_names(&mut names, &seeing("r1", "box1")), Ok(()));
+        // A 64-bit collision cannot be written down here: one is made by holding
+        // `box2`'s id under another name.
+        names.insert(EntityId::of("box2"), "crate7");
+        assert_eq!(
+            admit_names(&mut names, &seeing("r1", "box2")),
+            Err("box2".to_string())
+        );
+        assert_eq!(names.name(EntityId::of("box2")), Some("crate7"));
+    }
 
     #[test]
     fn each_worker_solves_on_the_cores_it_has_to_itself() {

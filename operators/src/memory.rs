@@ -2,7 +2,10 @@
 //! each object for a while after it was last seen.
 //!
 //! Inputs are `(Posed, time)` exchanged by robot; outputs one [`Perceived`] per input:
-//! the robot's pose and every object it remembers at that time. An object seen at
+//! the robot's pose and every object it remembers at that time, each a [`Seen`] that
+//! names the object by its [`EntityId`] (the hash of its name: no string per tick).
+//! The name goes along once, in the first output of this worker's memory that holds
+//! the object ([`Perceived::named`]), for whatever names objects on output. An object seen at
 //! `t_seen` is remembered while `t - t_seen <= memory_ns` (default 3 s, as in the
 //! original demonstrations); it is `in_view` only in the observation that saw it.
 //! Several detections of one object in one observation are averaged. Records are
@@ -13,20 +16,21 @@
 //! ```
 //! use jointplan_operators::memory::{Memory, MemoryParams};
 //! use jointplan_operators::odometry::Posed;
-//! use jointplan_schemas::{Detection, Measurement, ObjectKind, PoseRecord, RobotId};
+//! use jointplan_schemas::{Detection, EntityId, Measurement, ObjectKind, PoseRecord, RobotId};
 //!
 //! let mut memory = Memory::new(MemoryParams::default());
 //! let pose = PoseRecord { robot: "r1".into(), t_ns: 0, x: 1.0, y: 0.0, theta: 0.0, v: 0.0, omega: 0.0 };
 //! let seen = Detection { object_id: "box1".into(), kind: ObjectKind::Box,
 //!     measurement: Measurement::RangeBearing { range_m: 2.0, bearing_rad: 0.0 } };
 //! let p = memory.perceive(Posed { id: RobotId(0), pose, detections: vec![seen] });
-//! assert_eq!(p.percepts[0].x, 3.0);
+//! assert_eq!(p.objects[0].x, 3.0);
+//! assert_eq!(p.named, vec![(EntityId::of("box1"), "box1".to_string())]);
 //! ```
 
-use foldhash::{HashMap, HashMapExt};
+use foldhash::{HashMap, HashMapExt, HashSet};
 use std::collections::BTreeMap;
 
-use jointplan_schemas::{ObjectKind, Percept, PoseRecord, RobotId};
+use jointplan_schemas::{EntityId, ObjectKind, Percept, PoseRecord, RobotId};
 use serde::{Deserialize, Serialize};
 
 use crate::odometry::Posed;
@@ -48,15 +52,54 @@ impl Default for MemoryParams {
     }
 }
 
+/// One object a robot remembers, at one of its ticks (the tick is the record's that
+/// holds it). `Copy`: no name, the object is its id.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Seen {
+    /// The object.
+    pub object: EntityId,
+    /// Its kind.
+    pub kind: ObjectKind,
+    /// World-frame x, m.
+    pub x: f64,
+    /// World-frame y, m.
+    pub y: f64,
+    /// When it was last seen, ns.
+    pub last_seen_ns: i64,
+    /// Whether it is in view at the tick (false: remembered only).
+    pub in_view: bool,
+}
+
+impl Seen {
+    /// The exported record of this memory at `t_ns`, named.
+    pub fn percept(&self, robot: &str, t_ns: i64, object: &str) -> Percept {
+        Percept {
+            robot: robot.to_owned(),
+            t_ns,
+            object_id: object.to_owned(),
+            kind: self.kind,
+            x: self.x,
+            y: self.y,
+            last_seen_ns: self.last_seen_ns,
+            in_view: self.in_view,
+        }
+    }
+}
+
 /// A robot's pose and what it remembers, at one observation.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Perceived {
     /// The robot's id in this run.
     pub id: RobotId,
+    /// The robot as an entity others see: the id of its name.
+    pub entity: EntityId,
     /// Pose and speeds.
     pub pose: PoseRecord,
-    /// Remembered objects, sorted by object id.
-    pub percepts: Vec<Percept>,
+    /// Remembered objects, sorted by id.
+    pub objects: Vec<Seen>,
+    /// The names of the objects among `objects` this worker's memory holds for the
+    /// first time (usually none).
+    pub named: Vec<(EntityId, String)>,
 }
 
 #[derive(Clone, Debug)]
@@ -67,11 +110,20 @@ struct Remembered {
     last_seen_ns: i64,
 }
 
+/// One robot's memory.
+#[derive(Debug)]
+struct RobotMemory {
+    entity: EntityId,
+    objects: BTreeMap<EntityId, Remembered>,
+}
+
 /// The short-memory state machine, one memory per robot.
 #[derive(Debug, Default)]
 pub struct Memory {
     params: MemoryParams,
-    robots: HashMap<RobotId, BTreeMap<String, Remembered>>,
+    robots: HashMap<RobotId, RobotMemory>,
+    /// The objects whose names have gone out.
+    named: HashSet<EntityId>,
 }
 
 impl Memory {
@@ -80,6 +132,7 @@ impl Memory {
         Self {
             params,
             robots: HashMap::new(),
+            named: HashSet::default(),
         }
     }
 
@@ -87,37 +140,42 @@ impl Memory {
     pub fn perceive(&mut self, posed: Posed) -> Perceived {
         let t = posed.pose.t_ns;
         let pose = posed.pose.pose();
-        let memory = self.robots.entry(posed.id).or_default();
-        let mut seen: BTreeMap<&str, (ObjectKind, f64, f64, u32)> = BTreeMap::new();
+        let memory = self.robots.entry(posed.id).or_insert_with(|| RobotMemory {
+            entity: EntityId::of(&posed.pose.robot),
+            objects: BTreeMap::new(),
+        });
+        let mut named = Vec::new();
+        let mut seen: BTreeMap<EntityId, (ObjectKind, f64, f64, u32)> = BTreeMap::new();
         for d in &posed.detections {
             let (lx, ly) = d.measurement.robot_frame_xy();
             let (wx, wy) = pose.transform_point(lx, ly);
-            let e = seen
-                .entry(d.object_id.as_str())
-                .or_insert((d.kind, 0.0, 0.0, 0));
+            let id = EntityId::of(&d.object_id);
+            if self.named.insert(id) {
+                named.push((id, d.object_id.clone()));
+            }
+            let e = seen.entry(id).or_insert((d.kind, 0.0, 0.0, 0));
             e.1 += wx;
             e.2 += wy;
             e.3 += 1;
         }
-        for (id, (kind, sx, sy, n)) in &seen {
-            memory.insert(
-                (*id).to_string(),
+        for (id, (kind, sx, sy, n)) in seen {
+            memory.objects.insert(
+                id,
                 Remembered {
-                    kind: *kind,
-                    x: sx / f64::from(*n),
-                    y: sy / f64::from(*n),
+                    kind,
+                    x: sx / f64::from(n),
+                    y: sy / f64::from(n),
                     last_seen_ns: t,
                 },
             );
         }
         let horizon = self.params.memory_ns;
-        memory.retain(|_, r| t - r.last_seen_ns <= horizon);
-        let percepts = memory
+        memory.objects.retain(|_, r| t - r.last_seen_ns <= horizon);
+        let objects = memory
+            .objects
             .iter()
-            .map(|(id, r)| Percept {
-                robot: posed.pose.robot.clone(),
-                t_ns: t,
-                object_id: id.clone(),
+            .map(|(&id, r)| Seen {
+                object: id,
                 kind: r.kind,
                 x: r.x,
                 y: r.y,
@@ -127,8 +185,10 @@ impl Memory {
             .collect();
         Perceived {
             id: posed.id,
+            entity: memory.entity,
             pose: posed.pose,
-            percepts,
+            objects,
+            named,
         }
     }
 }
@@ -182,12 +242,14 @@ mod tests {
         };
         // Facing +y, an object 1 m ahead is at (0, 1) in the world.
         let p = m.perceive(posed(0, std::f64::consts::FRAC_PI_2, vec![d]));
-        assert!((p.percepts[0].x).abs() < 1e-12 && (p.percepts[0].y - 1.0).abs() < 1e-12);
-        assert!(p.percepts[0].in_view);
+        assert!((p.objects[0].x).abs() < 1e-12 && (p.objects[0].y - 1.0).abs() < 1e-12);
+        assert!(p.objects[0].in_view);
+        assert_eq!(p.named.len(), 1);
         let p = m.perceive(posed(3_000_000_000, 0.0, vec![]));
-        assert_eq!(p.percepts.len(), 1);
-        assert!(!p.percepts[0].in_view);
+        assert_eq!(p.objects.len(), 1);
+        assert!(!p.objects[0].in_view);
+        assert!(p.named.is_empty(), "a name goes out once");
         let p = m.perceive(posed(3_000_000_001, 0.0, vec![]));
-        assert!(p.percepts.is_empty());
+        assert!(p.objects.is_empty());
     }
 }

@@ -24,6 +24,7 @@ mod arrow_layout;
 mod coalitions;
 pub mod compact;
 pub mod decode;
+mod entity;
 pub mod live;
 pub mod plan;
 pub mod records;
@@ -32,6 +33,7 @@ pub mod rng;
 mod robot;
 
 pub use crate::arrow::{ArrowRecord, RECORD_KEY, SCHEMA_VERSION, SCHEMA_VERSION_KEY};
+pub use crate::entity::{EntityId, EntityNames};
 pub use crate::plan::LivePlan;
 pub use crate::records::{
     Area, Assignment, Coalition, Coherence, Command, Confidence, Detection, Event, Hypothesis,

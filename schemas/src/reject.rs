@@ -52,6 +52,12 @@ pub enum RejectReason {
     RobotKeyMismatch,
     /// A live robot sent faster than it could be taken in: its bounded queue was full.
     QueueFull,
+    /// A detection names an object whose [`EntityId`](crate::EntityId) another name
+    /// already holds (a hash collision: the two would be one object).
+    NameCollision {
+        /// The name refused.
+        name: String,
+    },
 }
 
 impl fmt::Display for RejectReason {
@@ -69,6 +75,9 @@ impl fmt::Display for RejectReason {
             RejectReason::Cdr { what } => write!(f, "CDR {what}"),
             RejectReason::RobotKeyMismatch => f.write_str("robot key does not match the payload"),
             RejectReason::QueueFull => f.write_str("input queue full (robot sent too fast)"),
+            RejectReason::NameCollision { name } => {
+                write!(f, "object name `{name}` has the id of another name")
+            }
         }
     }
 }

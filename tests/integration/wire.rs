@@ -13,8 +13,9 @@
 use std::fmt::Debug;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 
+use jointplan_operators::events::Tag;
 use jointplan_operators::hammer::{HammerInput, Judgement};
-use jointplan_operators::memory::Perceived;
+use jointplan_operators::memory::{Perceived, Seen};
 use jointplan_operators::plan::coupling::Motion;
 use jointplan_operators::plan::{CountTriple, PlanInput};
 use jointplan_operators::segment::{
@@ -23,9 +24,9 @@ use jointplan_operators::segment::{
 use jointplan_operators::spectral::{Clustering, EventLink, Sample};
 use jointplan_operators::validate::Rejected;
 use jointplan_schemas::{
-    Assignment, Coherence, Command, Confidence, Detection, Event, Hypothesis, JointEvidence,
-    Joystick, Measurement, ObjectKind, Observation, Percept, Plan, PlanStep, Pose2, PoseRecord,
-    RejectReason, Revision, RobotId,
+    Assignment, Coherence, Command, Confidence, Detection, EntityId, Event, Hypothesis,
+    JointEvidence, Joystick, Measurement, ObjectKind, Observation, Percept, Plan, PlanStep, Pose2,
+    PoseRecord, RejectReason, Revision, RobotId,
 };
 use timely::bytes::arc::BytesMut;
 use timely::communication::Bytesable;
@@ -137,6 +138,27 @@ fn percept() -> Percept {
     }
 }
 
+fn seen() -> Seen {
+    Seen {
+        object: EntityId::of("box1"),
+        kind: ObjectKind::Box,
+        x: 4.0,
+        y: -1.0,
+        last_seen_ns: 3,
+        in_view: true,
+    }
+}
+
+fn tag() -> Tag {
+    Tag {
+        t_ns: 5,
+        rule: 0,
+        observer: EntityId::of("r1"),
+        subject: EntityId::of("box1"),
+        importance: 1.0,
+    }
+}
+
 fn event() -> Event {
     Event {
         t_ns: 5,
@@ -184,7 +206,7 @@ fn motion(near: Option<&str>) -> Motion {
         y: 2.0,
         theta: 0.5,
         v: 0.3,
-        near: near.map(str::to_string),
+        near: near.map(EntityId::of),
     }
 }
 
@@ -214,12 +236,14 @@ fn every_exchanged_type_round_trips() {
             HammerInput::Tick(
                 Perceived {
                     id: r1,
+                    entity: EntityId::of("r1"),
                     pose: pose(),
-                    percepts: vec![percept()],
+                    objects: vec![seen()],
+                    named: vec![(EntityId::of("box1"), "box1".into())],
                 }
                 .into(),
             ),
-            HammerInput::Sighting(r1, percept()),
+            HammerInput::Sighting(r1, EntityId::of("r1"), seen()),
             HammerInput::Start(RobotId(4), Pose2::new(1.0, 2.0, 0.5)),
         ],
     );
@@ -228,8 +252,12 @@ fn every_exchanged_type_round_trips() {
         &mut failed,
         vec![
             SegmentInput::Pose(r1, pose()),
-            SegmentInput::Object(percept()),
-            SegmentInput::Event(event()),
+            SegmentInput::Object {
+                t_ns: 5,
+                observer: EntityId::of("r1"),
+                seen: seen(),
+            },
+            SegmentInput::Event(tag()),
             SegmentInput::Coherence(judgement),
         ],
     );
@@ -279,6 +307,7 @@ fn every_exchanged_type_round_trips() {
             PlanInput::Motion(motion(None)),
             PlanInput::Motion(motion(Some("box1"))),
             PlanInput::Name(r1, "r1".into()),
+            PlanInput::ObjectName(EntityId::of("box1"), "box1".into()),
         ],
     );
     check::<CountTriple>(&mut failed, vec![(((seg, Hypothesis::Idle), 3), 7, -1)]);
@@ -302,6 +331,8 @@ fn every_exchanged_type_round_trips() {
         ],
     );
     check(&mut failed, vec![pose()]);
+    check(&mut failed, vec![(r1, 5i64, seen())]);
+    check(&mut failed, vec![tag()]);
     check(&mut failed, vec![percept()]);
     check(&mut failed, vec![event()]);
     check(&mut failed, vec![judgement]);

@@ -149,7 +149,8 @@ fn mrclam_report(dir: &std::path::Path) -> anyhow::Result<serde_json::Value> {
         tagged.clear();
         table.tag(&perceived, &mut tagged);
         for e in tagged.drain(..) {
-            *events.entry(e.kind).or_default() += 1;
+            let kind = &table.rules[usize::from(e.rule)].kind;
+            *events.entry(kind.clone()).or_default() += 1;
         }
         if let Some(track) = by_robot.get(obs.robot.as_str()) {
             let i = track

@@ -33,14 +33,15 @@
 //! ```
 //! use jointplan_operators::hammer::{Hammer, HammerParams};
 //! use jointplan_operators::memory::Perceived;
-//! use jointplan_schemas::{Hypothesis, PoseRecord, RobotId};
+//! use jointplan_schemas::{EntityId, Hypothesis, PoseRecord, RobotId};
 //!
 //! let mut hammer = Hammer::new(HammerParams::default(), None);
 //! let pose = |t_ns| PoseRecord { robot: "r1".into(), t_ns, x: 0.0, y: 0.0, theta: 0.0, v: 0.0, omega: 0.0 };
 //! let mut out = Vec::new();
-//! let id = RobotId(0);
-//! hammer.observe(&Perceived { id, pose: pose(0), percepts: vec![] }, &mut out);
-//! hammer.observe(&Perceived { id, pose: pose(500_000_000), percepts: vec![] }, &mut out);
+//! let (id, entity) = (RobotId(0), EntityId::of("r1"));
+//! let tick = |t_ns| Perceived { id, entity, pose: pose(t_ns), objects: vec![], named: vec![] };
+//! hammer.observe(&tick(0), &mut out);
+//! hammer.observe(&tick(500_000_000), &mut out);
 //! // A robot that stays put is coherent with Idle.
 //! assert!(out.iter().any(|c| c.hypothesis == Hypothesis::Idle && c.coherent));
 //! ```
@@ -57,13 +58,13 @@ use foldhash::{HashMap, HashMapExt};
 use std::collections::hash_map::Entry;
 use std::collections::VecDeque;
 
-use jointplan_schemas::{Command, Hypothesis, Percept, Pose2, PoseRecord, RobotId, TaskMap};
+use jointplan_schemas::{Command, EntityId, Hypothesis, Pose2, PoseRecord, RobotId, TaskMap};
 
 pub use models::{ExploredGrid, HammerParams, Noise, State};
 
 use serde::{Deserialize, Serialize};
 
-use crate::memory::Perceived;
+use crate::memory::{Perceived, Seen};
 use crate::odometry::wrap_angle;
 use crate::ordered::Step;
 use crate::shared::Shared;
@@ -76,9 +77,9 @@ use team::Team;
 pub enum HammerInput {
     /// One tick of one robot (shared with the other operators that read it).
     Tick(Shared<Perceived>),
-    /// An object of an approach kind in some robot's view: the observer's id, and
-    /// what it saw.
-    Sighting(RobotId, Percept),
+    /// An object of an approach kind in some robot's view: the observer's id and
+    /// entity (the id of its name), and what it saw (`last_seen_ns` is the tick's time).
+    Sighting(RobotId, EntityId, Seen),
     /// A robot's first pose: robots that set out together are a team.
     Start(RobotId, Pose2),
 }
@@ -143,7 +144,7 @@ struct Pending {
     pose: Pose2,
     commands: [Option<Command>; 5],
     /// The object Push would push, when it is in view: its id and position.
-    pushed: Option<(String, f64, f64)>,
+    pushed: Option<(EntityId, f64, f64)>,
     /// Distance to the base, m.
     base_m: f64,
     /// Approach's target, if it has one.
@@ -170,9 +171,9 @@ struct RobotHammer {
     travelled_m: f64,
     anchor: Pose2,
     /// The last sighting of each object of an approach kind.
-    sightings: Vec<Percept>,
+    sightings: Vec<Seen>,
     /// Those seen within `approach_memory_s`, not delivered.
-    known: Vec<Percept>,
+    known: Vec<Seen>,
     /// The least distance to the base since the robot last saw a delivered object
     /// (`None` before it has seen one), m.
     closest_since_delivery_m: Option<f64>,
@@ -182,7 +183,7 @@ struct RobotHammer {
     /// When it last saw a delivered object before setting out again.
     delivered_at_ns: i64,
     /// The objects it has seen delivered.
-    delivered_ids: Vec<String>,
+    delivered_ids: Vec<EntityId>,
     /// The last `home_window_s` of ticks: time, distance to the base and path length.
     home_track: VecDeque<(i64, f64, f64)>,
     /// The judged ticks of the drive home since the delivery, while it is open: time,
@@ -201,7 +202,7 @@ pub struct Hammer {
     /// Every robot's first pose, and the team's sightings of task objects.
     team: Team,
     /// This tick's team sightings within `approach_memory_s` (a scratch list).
-    told: Vec<Percept>,
+    told: Vec<Seen>,
 }
 
 fn commanded_still(p: &PoseRecord) -> bool {
@@ -228,7 +229,7 @@ impl Hammer {
 
     /// Records a sighting by any robot of the team: what a teammate saw, a robot may be
     /// told. A box seen inside the destination is delivered and no longer a target.
-    pub fn sighting(&mut self, observer: RobotId, p: Percept) {
+    pub fn sighting(&mut self, observer: RobotId, p: Seen) {
         if !self.params.is_task_object(p.kind) {
             return;
         }
@@ -317,12 +318,12 @@ impl Hammer {
         // searching, restarts this, and with it the exploration: a new search is for
         // a new object.
         let mut restart = false;
-        for p in now.percepts.iter() {
+        for p in now.objects.iter() {
             if !params.sees_delivery(std::slice::from_ref(p), task, margin_m) {
                 continue;
             }
-            if !robot.delivered_ids.contains(&p.object_id) {
-                robot.delivered_ids.push(p.object_id.clone());
+            if !robot.delivered_ids.contains(&p.object) {
+                robot.delivered_ids.push(p.object);
                 restart = true;
             } else if !robot.searching_again {
                 restart = true;
@@ -366,30 +367,26 @@ impl Hammer {
             }
         }
         robot.searched |= task.is_some_and(|t| t.search.contains(pose.x, pose.y));
-        for p in now.percepts.iter().filter(|p| p.in_view) {
+        for p in now.objects.iter().filter(|p| p.in_view) {
             if !params.is_task_object(p.kind) {
                 continue;
             }
             // A delivered object is no longer one to find.
             if params.sees_delivery(std::slice::from_ref(p), task, margin_m) {
-                robot.sightings.retain(|s| s.object_id != p.object_id);
+                robot.sightings.retain(|s| s.object != p.object);
                 continue;
             }
-            match robot
-                .sightings
-                .iter_mut()
-                .find(|s| s.object_id == p.object_id)
-            {
-                Some(s) => *s = p.clone(),
-                None => robot.sightings.push(p.clone()),
+            match robot.sightings.iter_mut().find(|s| s.object == p.object) {
+                Some(s) => *s = *p,
+                None => robot.sightings.push(*p),
             }
         }
         let memory_ns = (params.approach_memory_s * 1e9) as i64;
-        let recent = |s: &&Percept| t_ns - s.last_seen_ns <= memory_ns;
+        let recent = |s: &&Seen| t_ns - s.last_seen_ns <= memory_ns;
         robot.known.clear();
         robot
             .known
-            .extend(robot.sightings.iter().filter(recent).cloned());
+            .extend(robot.sightings.iter().filter(recent).copied());
         let tell_ns = (params.tell_delay_s * 1e9) as i64;
         let has_been_told = self.team.told(me, t_ns, memory_ns, tell_ns, &mut self.told);
 
@@ -407,7 +404,7 @@ impl Hammer {
                 continue;
             }
             let dt_s = (t_ns - p.t_ns) as f64 * 1e-9;
-            let followed = params.box_followed(p.pose, p.pushed.as_ref(), pose, &now.percepts);
+            let followed = params.box_followed(p.pose, p.pushed.as_ref(), pose, &now.objects);
             let moved_m = pose.distance(&p.pose);
             let barely = moved_m < params.still_m(dt_s, noise);
             let homeward = barely || params.made_progress_home(p.base_m, base_m, moved_m);
@@ -459,7 +456,7 @@ impl Hammer {
 
         let state = State {
             pose,
-            percepts: &now.percepts,
+            percepts: &now.objects,
             known: &robot.known,
             told: &self.told,
             task,
@@ -494,7 +491,7 @@ impl Hammer {
         let pushed = params
             .object_to_push(&state)
             .filter(|p| p.in_view)
-            .map(|p| (p.object_id.clone(), p.x, p.y));
+            .map(|p| (p.object, p.x, p.y));
         robot.pending.push_back(Pending {
             t_ns,
             pose,
@@ -515,24 +512,28 @@ impl Step for Hammer {
     fn step(&mut self, _time: u64, record: HammerInput, out: &mut Vec<Judgement>) {
         match record {
             HammerInput::Tick(p) => self.observe(&p, out),
-            HammerInput::Sighting(observer, p) => self.sighting(observer, p),
+            HammerInput::Sighting(observer, _, p) => self.sighting(observer, p),
             HammerInput::Start(robot, pose) => self.start(robot, pose),
         }
     }
 
     /// Starts, then sightings, so a robot's tick knows who set out with it and what they
     /// saw up to its time; then by time and robot. Sightings of one time go in the
-    /// observers' names' order (the latest of an object wins, and ids follow arrival);
+    /// order of the observers' entities (the ids of their names: the latest of an
+    /// object wins, and robot ids follow arrival), then of the objects';
     /// starts and ticks do not depend on each other's order.
     fn sort(records: &mut [HammerInput]) {
-        fn key(r: &HammerInput) -> (u8, i64, RobotId, &str, &str) {
+        fn key(r: &HammerInput) -> (u8, i64, RobotId, EntityId, EntityId) {
+            let none = EntityId(0);
             match r {
-                HammerInput::Start(robot, _) => (0, 0, *robot, "", ""),
-                HammerInput::Sighting(_, p) => (1, p.t_ns, RobotId(0), &p.robot, &p.object_id),
-                HammerInput::Tick(p) => (2, p.pose.t_ns, p.id, "", ""),
+                HammerInput::Start(robot, _) => (0, 0, *robot, none, none),
+                HammerInput::Sighting(_, observer, p) => {
+                    (1, p.last_seen_ns, RobotId(0), *observer, p.object)
+                }
+                HammerInput::Tick(p) => (2, p.pose.t_ns, p.id, none, none),
             }
         }
-        records.sort_by(|a, b| key(a).cmp(&key(b)));
+        records.sort_by_key(key);
     }
 }
 
@@ -555,9 +556,10 @@ mod tests {
         }
     }
 
-    fn tick(t_ns: i64, pose: Pose2, v: f64, percepts: Vec<Percept>) -> Perceived {
+    fn tick(t_ns: i64, pose: Pose2, v: f64, percepts: Vec<Seen>) -> Perceived {
         Perceived {
             id: RobotId(0),
+            entity: EntityId::of("r1"),
             pose: PoseRecord {
                 robot: "r1".into(),
                 t_ns,
@@ -567,15 +569,14 @@ mod tests {
                 v,
                 omega: 0.0,
             },
-            percepts,
+            objects: percepts,
+            named: Vec::new(),
         }
     }
 
-    fn seen(t_ns: i64, x: f64, y: f64, in_view: bool) -> Percept {
-        Percept {
-            robot: "r1".into(),
-            t_ns,
-            object_id: "box1".into(),
+    fn seen(t_ns: i64, x: f64, y: f64, in_view: bool) -> Seen {
+        Seen {
+            object: EntityId::of("box1"),
             kind: ObjectKind::Box,
             x,
             y,
@@ -860,9 +861,9 @@ mod tests {
             let mut out = Vec::new();
             hammer.start(RobotId(0), Pose2::new(1.0, 5.0, 0.0));
             hammer.start(RobotId(1), observer_start);
-            let mut finder = seen(0, 10.0, 8.0, true);
-            finder.robot = "r2".into();
-            hammer.step(0, HammerInput::Sighting(RobotId(1), finder), &mut out);
+            let finder = seen(0, 10.0, 8.0, true);
+            let r2 = EntityId::of("r2");
+            hammer.step(0, HammerInput::Sighting(RobotId(1), r2, finder), &mut out);
             // r1 drives from (8, 3) straight for the push position west of the box.
             let heading = (8.0f64 - 3.0).atan2(9.3 - 8.0);
             for k in 0..10 {
@@ -883,7 +884,7 @@ mod tests {
 
     /// What a tick is told is found through the index of first poses, whatever cells
     /// the starts fall in: sightings by robots that set out up to `team_radius_m`
-    /// away (across cell edges too), in object id order; none from farther, none of a
+    /// away (across cell edges too), in the objects' ids' order; none from farther, none of a
     /// box since seen delivered.
     #[test]
     fn a_tick_is_told_what_robots_that_set_out_within_the_team_radius_saw() {
@@ -893,37 +894,30 @@ mod tests {
             hammer.start(RobotId(1), mate_start);
             for (id, y) in [("box2", 8.0), ("box1", 2.0)] {
                 let mut b = seen(0, 10.0, y, true);
-                b.robot = "r2".into();
-                b.object_id = id.into();
+                b.object = EntityId::of(id);
                 hammer.sighting(RobotId(1), b);
             }
             if delivered {
                 let mut b = seen(500_000_000, 18.0, 8.0, true);
-                b.robot = "r2".into();
-                b.object_id = "box2".into();
+                b.object = EntityId::of("box2");
                 hammer.sighting(RobotId(1), b);
             }
             let mut out = Vec::new();
             let now = tick(1_000_000_000, Pose2::new(8.0, 3.0, 0.0), 0.3, vec![]);
             hammer.observe(&now, &mut out);
-            let ids: Vec<String> = hammer.told.iter().map(|p| p.object_id.clone()).collect();
+            let ids: Vec<EntityId> = hammer.told.iter().map(|p| p.object).collect();
             ids
         };
-        let both = vec!["box1".to_string(), "box2".to_string()];
+        let mut both = vec![EntityId::of("box1"), EntityId::of("box2")];
+        both.sort();
         // 3 m east and 3 m north: the radius exactly, in the next cell.
         assert_eq!(told(Pose2::new(2.5, 5.0, 0.0), false), both);
         assert_eq!(told(Pose2::new(-0.5, 8.0, 0.0), false), both);
-        assert_eq!(
-            told(Pose2::new(2.52, 5.0, 0.0), false),
-            Vec::<String>::new()
-        );
-        assert_eq!(
-            told(Pose2::new(40.0, 5.0, 0.0), false),
-            Vec::<String>::new()
-        );
+        assert_eq!(told(Pose2::new(2.52, 5.0, 0.0), false), vec![]);
+        assert_eq!(told(Pose2::new(40.0, 5.0, 0.0), false), vec![]);
         assert_eq!(
             told(Pose2::new(2.5, 5.0, 0.0), true),
-            vec!["box1".to_string()]
+            vec![EntityId::of("box1")]
         );
     }
 
@@ -942,9 +936,9 @@ mod tests {
             for k in 0..30 {
                 let t = i64::from(k) * 500_000_000;
                 // r2 keeps the box at (12, 8) in view.
-                let mut finder = seen(t, 12.0, 8.0, true);
-                finder.robot = "r2".into();
-                hammer.step(0, HammerInput::Sighting(RobotId(1), finder), &mut out);
+                let finder = seen(t, 12.0, 8.0, true);
+                let r2 = EntityId::of("r2");
+                hammer.step(0, HammerInput::Sighting(RobotId(1), r2, finder), &mut out);
                 // r1 drives west from (10, 5), away from the box, or east towards it.
                 let d = 0.15 * f64::from(k);
                 let pose = if towards {

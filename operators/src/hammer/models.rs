@@ -54,7 +54,9 @@
 //!   predicted heading. Speed magnitude is not compared: teleoperators drive at
 //!   varying speeds, and the models are about where the robot goes.
 
-use jointplan_schemas::{Command, Hypothesis, ObjectKind, Percept, Pose2, TaskMap};
+use jointplan_schemas::{Command, EntityId, Hypothesis, ObjectKind, Pose2, TaskMap};
+
+use crate::memory::Seen;
 use serde::{Deserialize, Serialize};
 
 pub use super::grid::ExploredGrid;
@@ -199,15 +201,15 @@ pub struct State<'a> {
     /// Current pose.
     pub pose: Pose2,
     /// Remembered objects (short memory).
-    pub percepts: &'a [Percept],
+    pub percepts: &'a [Seen],
     /// Objects of approach kinds the robot saw within `approach_memory_s` (its own
     /// longer knowledge of where the box is); empty once the task is done.
-    pub known: &'a [Percept],
+    pub known: &'a [Seen],
     /// Objects of approach kinds its teammates (robots that set out within
     /// `team_radius_m` of it) saw within `approach_memory_s`, outside
     /// the destination: where a mate may be told to go. Approach may target them;
     /// Search's precondition does not look at them (a robot not yet told searches on).
-    pub told: &'a [Percept],
+    pub told: &'a [Seen],
     /// A priori task knowledge, if any.
     pub task: Option<&'a TaskMap>,
     /// Where the robot has been.
@@ -240,12 +242,12 @@ pub struct Noise {
     pub heading_rad: f64,
 }
 
-fn nearest<'a>(state: &State<'a>, kinds: &[ObjectKind]) -> Option<&'a Percept> {
+fn nearest<'a>(state: &State<'a>, kinds: &[ObjectKind]) -> Option<&'a Seen> {
     closest(state, state.percepts, kinds)
 }
 
 /// Whether `p` lies in the destination, within the robot's drift margin: delivered.
-fn delivered(state: &State<'_>, p: &Percept) -> bool {
+fn delivered(state: &State<'_>, p: &Seen) -> bool {
     state
         .task
         .is_some_and(|t| t.destination.distance(p.x, p.y) <= state.drift_margin_m)
@@ -253,11 +255,11 @@ fn delivered(state: &State<'_>, p: &Percept) -> bool {
 
 /// The nearest object of `kinds` not delivered, in short memory or in the robot's
 /// longer knowledge.
-fn nearest_known<'a>(state: &State<'a>, kinds: &[ObjectKind]) -> Option<&'a Percept> {
+fn nearest_known<'a>(state: &State<'a>, kinds: &[ObjectKind]) -> Option<&'a Seen> {
     let known = closest_undelivered(state, state.known, kinds);
     match (closest_undelivered(state, state.percepts, kinds), known) {
         (Some(a), Some(b)) => {
-            let d = |p: &Percept| (p.x - state.pose.x).hypot(p.y - state.pose.y);
+            let d = |p: &Seen| (p.x - state.pose.x).hypot(p.y - state.pose.y);
             Some(if d(b) < d(a) { b } else { a })
         }
         (a, b) => a.or(b),
@@ -267,21 +269,17 @@ fn nearest_known<'a>(state: &State<'a>, kinds: &[ObjectKind]) -> Option<&'a Perc
 /// The closest object of `kinds` among `among` that is not delivered.
 fn closest_undelivered<'a>(
     state: &State<'a>,
-    among: &'a [Percept],
+    among: &'a [Seen],
     kinds: &[ObjectKind],
-) -> Option<&'a Percept> {
-    let d = |p: &Percept| (p.x - state.pose.x).hypot(p.y - state.pose.y);
+) -> Option<&'a Seen> {
+    let d = |p: &Seen| (p.x - state.pose.x).hypot(p.y - state.pose.y);
     among
         .iter()
         .filter(|p| kinds.contains(&p.kind) && !delivered(state, p))
         .min_by(|a, b| d(a).total_cmp(&d(b)))
 }
 
-fn closest<'a>(
-    state: &State<'a>,
-    among: &'a [Percept],
-    kinds: &[ObjectKind],
-) -> Option<&'a Percept> {
+fn closest<'a>(state: &State<'a>, among: &'a [Seen], kinds: &[ObjectKind]) -> Option<&'a Seen> {
     among
         .iter()
         .filter(|p| kinds.contains(&p.kind))
@@ -323,7 +321,7 @@ impl HammerParams {
     }
 
     /// The pushable object in push position, if any.
-    pub fn object_to_push<'a>(&self, state: &State<'a>) -> Option<&'a Percept> {
+    pub fn object_to_push<'a>(&self, state: &State<'a>) -> Option<&'a Seen> {
         nearest(state, &self.push_kinds).filter(|p| {
             let d = (p.x - state.pose.x).hypot(p.y - state.pose.y);
             let bearing = wrap_angle(heading_to(state.pose, (p.x, p.y)) - state.pose.theta);
@@ -535,12 +533,7 @@ impl HammerParams {
 
     /// Whether a robot's percepts show a pushable object delivered to the destination,
     /// allowing the robot's estimate to be `margin_m` off (odometry drift).
-    pub fn sees_delivery(
-        &self,
-        percepts: &[Percept],
-        task: Option<&TaskMap>,
-        margin_m: f64,
-    ) -> bool {
+    pub fn sees_delivery(&self, percepts: &[Seen], task: Option<&TaskMap>, margin_m: f64) -> bool {
         let Some(task) = task else { return false };
         percepts.iter().any(|p| {
             p.in_view
@@ -556,12 +549,12 @@ impl HammerParams {
     pub fn box_followed(
         &self,
         from: Pose2,
-        pushed: Option<&(String, f64, f64)>,
+        pushed: Option<&(EntityId, f64, f64)>,
         to: Pose2,
-        percepts: &[Percept],
+        percepts: &[Seen],
     ) -> Option<bool> {
         let (id, x0, y0) = pushed?;
-        let now = percepts.iter().find(|p| p.in_view && &p.object_id == id)?;
+        let now = percepts.iter().find(|p| p.in_view && &p.object == id)?;
         let moved = (now.x - x0).hypot(now.y - y0);
         Some(moved >= self.push_follow * (to.x - from.x).hypot(to.y - from.y))
     }
@@ -629,11 +622,9 @@ pub(super) mod tests {
         }
     }
 
-    fn percept(kind: ObjectKind, x: f64, y: f64) -> Percept {
-        Percept {
-            robot: "r1".into(),
-            t_ns: 0,
-            object_id: "box1".into(),
+    fn percept(kind: ObjectKind, x: f64, y: f64) -> Seen {
+        Seen {
+            object: EntityId::of("box1"),
             kind,
             x,
             y,

@@ -28,7 +28,7 @@
 //! ticks inside the overlap: a step's evidence never changes once both steps are
 //! over. Fewer than `min_ticks` pairs are not enough evidence.
 
-use jointplan_schemas::{ObjectKind, PoseRecord, RobotId};
+use jointplan_schemas::{EntityId, ObjectKind, PoseRecord, RobotId};
 use serde::{Deserialize, Serialize};
 
 use crate::memory::Perceived;
@@ -130,7 +130,7 @@ pub struct Motion {
     pub v: f64,
     /// The nearest remembered object of a coupling kind within reach and in front of
     /// the robot, if any.
-    pub near: Option<String>,
+    pub near: Option<EntityId>,
 }
 
 impl Motion {
@@ -145,7 +145,7 @@ impl Motion {
             ..
         } = &p.pose;
         let near = p
-            .percepts
+            .objects
             .iter()
             .filter(|o| params.object_kinds.contains(&o.kind))
             .filter(|o| {
@@ -154,8 +154,8 @@ impl Motion {
             })
             .map(|o| ((o.x - x).hypot(o.y - y), o))
             .filter(|(d, _)| *d <= params.object_reach_m)
-            .min_by(|a, b| a.0.total_cmp(&b.0).then(a.1.object_id.cmp(&b.1.object_id)))
-            .map(|(_, o)| o.object_id.clone());
+            .min_by(|a, b| a.0.total_cmp(&b.0).then(a.1.object.cmp(&b.1.object)))
+            .map(|(_, o)| o.object);
         Self {
             robot: p.id,
             t_ns: *t_ns,
@@ -169,7 +169,7 @@ impl Motion {
 }
 
 /// One tick of a robot's motion track (the robot is the track's); the object it is at
-/// by its number in the plan's [`ObjectNames`].
+/// by its id (named in the plan's `EntityNames` only when evidence reports it).
 #[derive(Clone, Debug, PartialEq)]
 pub(crate) struct Tick {
     pub t_ns: i64,
@@ -177,46 +177,20 @@ pub(crate) struct Tick {
     pub y: f64,
     pub theta: f64,
     pub v: f64,
-    pub near: Option<u32>,
+    pub near: Option<EntityId>,
 }
 
 impl Tick {
-    /// The track tick of `m`, its object numbered in `objects`.
-    pub(crate) fn of(m: Motion, objects: &mut ObjectNames) -> Self {
+    /// The track tick of `m`.
+    pub(crate) fn of(m: Motion) -> Self {
         Self {
             t_ns: m.t_ns,
             x: m.x,
             y: m.y,
             theta: m.theta,
             v: m.v,
-            near: m.near.map(|name| objects.id(&name)),
+            near: m.near,
         }
-    }
-}
-
-/// Objects' names numbered as they are first seen: a track's ticks hold the number,
-/// not the name, and evidence names the object only when it reports it.
-#[derive(Debug, Default)]
-pub(crate) struct ObjectNames {
-    ids: foldhash::HashMap<String, u32>,
-    names: Vec<String>,
-}
-
-impl ObjectNames {
-    /// The number of `name`, numbered now if it is new.
-    pub(crate) fn id(&mut self, name: &str) -> u32 {
-        if let Some(&id) = self.ids.get(name) {
-            return id;
-        }
-        let id = u32::try_from(self.names.len()).unwrap_or(u32::MAX);
-        self.ids.insert(name.to_owned(), id);
-        self.names.push(name.to_owned());
-        id
-    }
-
-    /// The name of object `id`.
-    pub(crate) fn name(&self, id: u32) -> &str {
-        self.names.get(id as usize).map_or("", String::as_str)
     }
 }
 

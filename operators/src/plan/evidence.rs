@@ -13,11 +13,12 @@
 //! are those of `evidence` bit for bit: the sums are taken in the same order.
 
 use foldhash::HashMap;
+use std::borrow::Cow;
 use std::collections::BTreeMap;
 
-use jointplan_schemas::JointEvidence;
+use jointplan_schemas::{EntityId, EntityNames, JointEvidence};
 
-use super::coupling::{angle_diff, CouplingParams, ObjectNames, Tick};
+use super::coupling::{angle_diff, CouplingParams, Tick};
 
 /// What the pairs of two tracks over a span show, summed in tick order.
 #[derive(Clone, Debug, Default)]
@@ -25,7 +26,7 @@ struct Pairing {
     paired: usize,
     distance_sum: f64,
     /// How many pairs had both robots at each object, by number.
-    at_object: BTreeMap<u32, usize>,
+    at_object: BTreeMap<EntityId, usize>,
     /// The distance of each pair moving together, in order.
     together: Vec<f64>,
 }
@@ -35,12 +36,12 @@ struct Mark {
     paired: usize,
     distance_sum: f64,
     together: usize,
-    objects: Vec<u32>,
+    objects: Vec<EntityId>,
 }
 
 impl Pairing {
     /// Adds the pair `(p, q)`; returns the object both are at, if any.
-    fn add(&mut self, p: &Tick, q: &Tick, params: &CouplingParams) -> Option<u32> {
+    fn add(&mut self, p: &Tick, q: &Tick, params: &CouplingParams) -> Option<EntityId> {
         self.paired += 1;
         let d = (p.x - q.x).hypot(p.y - q.y);
         self.distance_sum += d;
@@ -93,7 +94,7 @@ impl Pairing {
         (start, end): (i64, i64),
         other: &str,
         params: &CouplingParams,
-        objects: &ObjectNames,
+        objects: &EntityNames,
     ) -> Option<JointEvidence> {
         if self.paired < params.min_ticks.max(1) {
             return None;
@@ -103,14 +104,20 @@ impl Pairing {
         // The object at most often; ties to the name that sorts first.
         let object = enough(at)
             .then(|| {
-                let mut best: Option<(&str, usize)> = None;
+                // An object not named (yet) is called by its id.
+                let mut best: Option<(Cow<'_, str>, usize)> = None;
                 for (&o, &n) in &self.at_object {
-                    let name = objects.name(o);
-                    if best.is_none_or(|(b, bn)| n > bn || (n == bn && name < b)) {
+                    let name = objects
+                        .name(o)
+                        .map_or_else(|| Cow::Owned(o.to_string()), Cow::Borrowed);
+                    if best
+                        .as_ref()
+                        .is_none_or(|(b, bn)| n > *bn || (n == *bn && name < *b))
+                    {
                         best = Some((name, n));
                     }
                 }
-                best.map(|(o, _)| o.to_string())
+                best.map(|(o, _)| o.into_owned())
             })
             .flatten();
         let moving_together = enough(self.together.len()) && {
@@ -183,7 +190,7 @@ pub(crate) fn evidence(
     (start, end): (i64, i64),
     other: &str,
     params: &CouplingParams,
-    objects: &ObjectNames,
+    objects: &EntityNames,
 ) -> Option<JointEvidence> {
     if end <= start {
         return None;
@@ -219,7 +226,7 @@ impl Running {
         (start, end): (i64, i64),
         other: &str,
         params: &CouplingParams,
-        objects: &ObjectNames,
+        objects: &EntityNames,
     ) -> Option<JointEvidence> {
         if end < self.end {
             let generation = self.generation;
@@ -321,7 +328,7 @@ impl EvidenceCache {
         span: (i64, i64),
         other: &str,
         params: &CouplingParams,
-        objects: &ObjectNames,
+        objects: &EntityNames,
     ) -> Option<JointEvidence> {
         let key = (ia.min(ib), ia.max(ib), span.0, span.1);
         self.latest_end = self.latest_end.max(span.1);
@@ -352,11 +359,11 @@ mod tests {
 
     const S: i64 = 1_000_000_000;
 
-    /// The tests' objects: `box1` is 0, `box2` is 1.
-    fn names() -> ObjectNames {
-        let mut names = ObjectNames::default();
-        names.id("box1");
-        names.id("box2");
+    /// The tests' objects, `box1` and `box2`.
+    fn names() -> EntityNames {
+        let mut names = EntityNames::default();
+        names.insert(EntityId::of("box1"), "box1");
+        names.insert(EntityId::of("box2"), "box2");
         names
     }
 
@@ -370,7 +377,7 @@ mod tests {
                     y,
                     theta,
                     v,
-                    near: near.map(|o| names().id(o)),
+                    near: near.map(EntityId::of),
                 }
             })
             .collect()
@@ -553,8 +560,8 @@ mod tests {
                         0.2 + rng.next_f64() * 0.05
                     },
                     near: match (phase, rng.next_f64() < 0.8) {
-                        (0, true) => Some(0),
-                        (2, true) => Some(1),
+                        (0, true) => Some(EntityId::of("box1")),
+                        (2, true) => Some(EntityId::of("box2")),
                         _ => None,
                     },
                 });

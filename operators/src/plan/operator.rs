@@ -5,7 +5,7 @@ use std::cell::RefCell;
 use std::rc::Rc;
 use std::time::Instant;
 
-use jointplan_schemas::{Revision, RobotId};
+use jointplan_schemas::{EntityId, Revision, RobotId};
 use serde::{Deserialize, Serialize};
 use timely::dataflow::channels::pact::Exchange;
 use timely::dataflow::operators::generic::Operator;
@@ -26,6 +26,8 @@ pub enum PlanInput {
     Motion(Motion),
     /// A robot's name, at its first tick.
     Name(RobotId, String),
+    /// An object's name, at the first tick (on some worker) that remembers it.
+    ObjectName(EntityId, String),
     /// No assignment of a tick before this time (ns) changes any more: what only
     /// those ticks need is folded ([`PlanState::seal`]).
     Seal(i64),
@@ -35,6 +37,7 @@ pub enum PlanInput {
 #[derive(Default)]
 struct Batch {
     names: Vec<(RobotId, String)>,
+    objects: Vec<(EntityId, String)>,
     assigned: Vec<AssignmentTriple>,
     moved: Vec<Motion>,
     counts: Vec<CountTriple>,
@@ -77,6 +80,9 @@ pub fn build_plan<'scope>(
                             PlanInput::Name(id, name) => {
                                 pending.entry_at(&c, *c.time()).names.push((id, name));
                             }
+                            PlanInput::ObjectName(id, name) => {
+                                pending.entry_at(&c, *c.time()).objects.push((id, name));
+                            }
                             PlanInput::Seal(t_ns) => {
                                 let sealed = &mut pending.entry_at(&c, *c.time()).sealed;
                                 *sealed = Some(sealed.map_or(t_ns, |s| s.max(t_ns)));
@@ -99,6 +105,9 @@ pub fn build_plan<'scope>(
                     // Names first: a robot's first updates come at its first tick.
                     for (id, name) in batch.names {
                         state.name(id, &name);
+                    }
+                    for (id, name) in batch.objects {
+                        state.name_object(id, &name);
                     }
                     for motion in batch.moved {
                         state.moved(motion);

@@ -4,9 +4,11 @@ use foldhash::{HashMap, HashMapExt};
 use std::cell::RefCell;
 use std::collections::{BTreeMap, BTreeSet};
 
-use jointplan_schemas::{Hypothesis, JointEvidence, Plan, PlanStep, RobotId};
+use jointplan_schemas::{
+    EntityId, EntityNames, Hypothesis, JointEvidence, Plan, PlanStep, RobotId,
+};
 
-use super::coupling::{self, CouplingParams, Motion, ObjectNames, Tick};
+use super::coupling::{self, CouplingParams, Motion, Tick};
 use super::evidence::EvidenceCache;
 use super::steps::{build_steps, diff_by_start, first_difference, overlapping};
 use crate::segment::SegKey;
@@ -38,8 +40,8 @@ pub struct PlanState {
     dirty: HashMap<u32, Dirty>,
     /// Coupling evidence already worked out, by robot pair and span.
     evidence: RefCell<EvidenceCache>,
-    /// The objects robots' motion ticks are at, numbered.
-    objects: ObjectNames,
+    /// The names of the objects robots' motion ticks are at.
+    objects: EntityNames,
     coupling: CouplingParams,
     max_gap_ns: i64,
     /// No assignment of a tick before this time (ns) changes any more: see
@@ -161,10 +163,18 @@ impl PlanState {
             members: HashMap::new(),
             dirty: HashMap::new(),
             evidence: RefCell::new(EvidenceCache::default()),
-            objects: ObjectNames::default(),
+            objects: EntityNames::default(),
             coupling,
             max_gap_ns: i64::try_from(max_gap_ms.saturating_mul(1_000_000)).unwrap_or(i64::MAX),
             sealed_ns: None,
+        }
+    }
+
+    /// Names object `object` `name`, for evidence that reports it (the first name
+    /// given for an id stays).
+    pub fn name_object(&mut self, object: EntityId, name: &str) {
+        if !self.objects.contains(object) {
+            self.objects.insert(object, name);
         }
     }
 
@@ -229,7 +239,7 @@ impl PlanState {
         let t = m.t_ns;
         let robot = &mut self.robots[id as usize];
         let track = &mut robot.motion;
-        coupling::insert(track, Tick::of(m, &mut self.objects));
+        coupling::insert(track, Tick::of(m));
         self.evidence.get_mut().tick_at(t);
         // The gap the tick fell into, if any, is now two (or none).
         let i = track.partition_point(|k| k.t_ns < t);
@@ -628,6 +638,9 @@ mod tests {
         for n in NAMES {
             s.name(rid(n), n);
         }
+        for o in ["box1", "box2"] {
+            s.name_object(EntityId::of(o), o);
+        }
         s
     }
 
@@ -644,7 +657,7 @@ mod tests {
             y: 0.0,
             theta: 0.0,
             v: 0.0,
-            near: near.map(str::to_string),
+            near: near.map(EntityId::of),
         }
     }
 

@@ -104,10 +104,12 @@
 //! behaviour, chosen alike by robots acting together; `relabel.rs` steps from classes
 //! over the windows not settled, stable cluster ids, and settling.
 
-use jointplan_schemas::{Event, Hypothesis, ObjectKind, Percept, PoseRecord, RobotId};
+use jointplan_schemas::{EntityId, Hypothesis, ObjectKind, PoseRecord, RobotId};
 use serde::{Deserialize, Serialize};
 
+use crate::events::Tag;
 use crate::hammer::Judgement;
+use crate::memory::Seen;
 use crate::spectral::SpectralParams;
 
 mod forget;
@@ -177,10 +179,17 @@ impl Emitted {
 pub enum SegmentInput {
     /// A robot pose (the record names the robot; the id is its key).
     Pose(RobotId, PoseRecord),
-    /// A sighting of a tracked object.
-    Object(Percept),
+    /// A sighting of a tracked object at `t_ns` by robot `observer` (its entity).
+    Object {
+        /// The tick's time, ns.
+        t_ns: i64,
+        /// The observing robot, as an entity.
+        observer: EntityId,
+        /// What it saw.
+        seen: Seen,
+    },
     /// A tagged event.
-    Event(Event),
+    Event(Tag),
     /// A coherence.
     Coherence(Judgement),
 }
@@ -284,17 +293,26 @@ pub struct SegmentStats {
     pub beyond_reach: u64,
 }
 
-fn input_time(i: &SegmentInput) -> (i64, u8, &str, &str, RobotId, usize, bool) {
+fn input_time(i: &SegmentInput) -> (i64, u8, &str, EntityId, EntityId, RobotId, usize, bool) {
     // A total order, so that arrival order (which differs with the number of workers)
     // never changes the result; a revision after the judgement it revises. Poses go
     // in the names' order (a robot's first pose takes the next cluster id), never in
-    // the ids' (which follow arrival); coherences of different robots do not depend
-    // on each other's order.
+    // the ids' (which follow arrival); sightings and events in their entities' (the
+    // ids of the names); coherences of different robots do not depend on each
+    // other's order.
+    let none = EntityId(0);
     match i {
-        SegmentInput::Pose(_, p) => (p.t_ns, 0, &p.robot, "", RobotId(0), 0, false),
-        SegmentInput::Object(o) => (o.t_ns, 1, &o.robot, &o.object_id, RobotId(0), 0, false),
-        SegmentInput::Event(e) => (e.t_ns, 2, &e.observer, &e.subject, RobotId(0), 0, false),
-        SegmentInput::Coherence(c) => (c.t_ns, 3, "", "", c.robot, c.hypothesis.index(), c.revised),
+        SegmentInput::Pose(_, p) => (p.t_ns, 0, &p.robot, none, none, RobotId(0), 0, false),
+        SegmentInput::Object {
+            t_ns,
+            observer,
+            seen,
+        } => (*t_ns, 1, "", *observer, seen.object, RobotId(0), 0, false),
+        SegmentInput::Event(e) => (e.t_ns, 2, "", e.observer, e.subject, RobotId(0), 0, false),
+        SegmentInput::Coherence(c) => {
+            let h = c.hypothesis.index();
+            (c.t_ns, 3, "", none, none, c.robot, h, c.revised)
+        }
     }
 }
 

@@ -4,7 +4,9 @@ use foldhash::{HashMap, HashMapExt};
 use std::collections::BTreeMap;
 use std::time::Instant;
 
-use jointplan_schemas::{Event, RobotId};
+use jointplan_schemas::{EntityId, RobotId};
+
+use crate::events::Tag;
 
 use super::tracks::Tracks;
 use super::window::{ms_of, window_of, Frozen, LinkCache, Window, WindowProblem};
@@ -201,8 +203,8 @@ impl Reclustering {
 pub struct Segmenter {
     pub(super) params: SegmentParams,
     pub(super) robots: Tracks,
-    pub(super) objects: BTreeMap<String, Vec<(i64, f64, f64)>>,
-    pub(super) events: Vec<Event>,
+    pub(super) objects: BTreeMap<EntityId, Vec<(i64, f64, f64)>>,
+    pub(super) events: Vec<Tag>,
     pub(super) link_cache: LinkCache,
     /// Judgements of robots with no pose yet.
     pub(super) orphans: HashMap<RobotId, BTreeMap<i64, [bool; 5]>>,
@@ -307,12 +309,12 @@ impl Segmenter {
                 out.tally(key, &row, 1);
                 self.stats.updates += 1;
             }
-            SegmentInput::Object(o) => {
+            SegmentInput::Object { t_ns, seen: o, .. } => {
                 if self.params.object_entities.contains(&o.kind) && o.in_view {
                     // Kept in time order, so a window finds its part by binary search.
-                    let track = self.objects.entry(o.object_id).or_default();
-                    let at = track.partition_point(|s| s.0 <= o.t_ns);
-                    track.insert(at, (o.t_ns, o.x, o.y));
+                    let track = self.objects.entry(o.object).or_default();
+                    let at = track.partition_point(|s| s.0 <= t_ns);
+                    track.insert(at, (t_ns, o.x, o.y));
                 }
             }
             SegmentInput::Event(e) => {
@@ -488,7 +490,7 @@ mod tests {
     use super::*;
     use crate::hammer::Judgement;
     use crate::segment::{input_time, sort_inputs};
-    use jointplan_schemas::{Event, Hypothesis, PoseRecord};
+    use jointplan_schemas::{Hypothesis, PoseRecord};
 
     /// Two robots that meet, part and meet again over `secs` seconds at 2 Hz, seeing
     /// each other while together, with a coherence per tick.
@@ -526,11 +528,11 @@ mod tests {
                     revised: false,
                 }));
                 if phase.abs() < 0.3 {
-                    out.push(SegmentInput::Event(Event {
+                    out.push(SegmentInput::Event(Tag {
                         t_ns,
-                        kind: "SEESROBOT".into(),
-                        observer: robot.into(),
-                        subject: if i == 0 { "b".into() } else { "a".into() },
+                        rule: 1,
+                        observer: EntityId::of(robot),
+                        subject: EntityId::of(if i == 0 { "b" } else { "a" }),
                         importance: 1.0,
                     }));
                 }
@@ -839,11 +841,11 @@ mod tests {
         let mut seg = live(&inputs, p.clone(), 5_000);
         assert!(seg.stats.windows_kept >= 2);
         // An event inside the first window, after it was kept.
-        let late = SegmentInput::Event(Event {
+        let late = SegmentInput::Event(Tag {
             t_ns: 1_000_000_000_000 + 10_000_000_000,
-            kind: "SEESROBOT".into(),
-            observer: "a".into(),
-            subject: "b".into(),
+            rule: 1,
+            observer: EntityId::of("a"),
+            subject: EntityId::of("b"),
             importance: 1.0,
         });
         let mut out = Emitted::default();

@@ -2,6 +2,8 @@
 
 use foldhash::{HashMap, HashMapExt};
 
+use jointplan_schemas::EntityId;
+
 use super::groups;
 use super::labels::nearest_index;
 use super::segmenter::Segmenter;
@@ -282,7 +284,7 @@ fn split_groups(
 /// events seen before are unchanged and only the new events need linking.
 #[derive(Debug, Default)]
 pub(super) struct LinkCache {
-    entities: Vec<String>,
+    entities: Vec<EntityId>,
     t0: i64,
     events_linked: usize,
     links: Vec<EventLink>,
@@ -312,31 +314,32 @@ impl Segmenter {
         };
         let samples_for = |_: &[(i64, f64, f64)]| n;
 
-        // Entities: robots first, then tracked objects.
-        let mut entity_index: HashMap<&str, u32> = HashMap::new();
-        let mut entity_names: Vec<&str> = Vec::new();
+        // Entities: robots first (in the names' order), then tracked objects (in their
+        // ids'); a robot's entity is the id of its name, as others see it.
+        let mut entity_index: HashMap<EntityId, u32> = HashMap::new();
+        let mut entities: Vec<EntityId> = Vec::new();
         let mut samples = Vec::new();
         let mut sample_times: Vec<Vec<i64>> = Vec::new();
         let mut sample_offset = Vec::new();
         let mut robot_ticks: Vec<(&str, usize, &[Point])> = Vec::new();
-        for (name, track, is_robot) in self
+        for (name, entity, track) in self
             .robots
             .iter()
-            .map(|(n, r)| (n, r.ticks.as_slice(), true))
+            .map(|(n, r)| (Some(n.as_str()), EntityId::of(n), r.ticks.as_slice()))
             // Robot ticks and sightings are in time order (`push` keeps them so).
-            .chain(self.objects.iter().map(|(n, o)| (n, o.as_slice(), false)))
+            .chain(self.objects.iter().map(|(&o, s)| (None, o, s.as_slice())))
         {
             let (first, part) = window.slice(track, |s| s.0);
             let rs = resample(part, samples_for(part));
             if rs.is_empty() {
                 continue;
             }
-            if is_robot {
-                robot_ticks.push((name.as_str(), first, part));
+            if let Some(name) = name {
+                robot_ticks.push((name, first, part));
             }
             let e = sample_times.len() as u32;
-            entity_index.insert(name.as_str(), e);
-            entity_names.push(name.as_str());
+            entity_index.insert(entity, e);
+            entities.push(entity);
             sample_offset.push(samples.len());
             sample_times.push(rs.iter().map(|s| s.0).collect());
             samples.extend(rs.iter().map(|&(t, x, y)| Sample {
@@ -355,14 +358,9 @@ impl Segmenter {
         if cache.t0 != window.origin_ns
             || cache.events_linked < events_from
             || cache.events_linked > events_to
-            || cache.entities.len() != entity_names.len()
-            || cache
-                .entities
-                .iter()
-                .zip(&entity_names)
-                .any(|(a, b)| a != b)
+            || cache.entities != entities
         {
-            cache.entities = entity_names.iter().map(|n| (*n).to_string()).collect();
+            cache.entities.clone_from(&entities);
             cache.t0 = window.origin_ns;
             cache.events_linked = events_from;
             cache.links.clear();
@@ -371,8 +369,8 @@ impl Segmenter {
             self.events[cache.events_linked..events_to]
                 .iter()
                 .filter_map(|ev| {
-                    let a = *entity_index.get(ev.observer.as_str())?;
-                    let b = *entity_index.get(ev.subject.as_str())?;
+                    let a = *entity_index.get(&ev.observer)?;
+                    let b = *entity_index.get(&ev.subject)?;
                     Some(EventLink {
                         a,
                         b,
@@ -391,12 +389,12 @@ impl Segmenter {
             .fold(0.0, f64::max);
         let robot_entity: Vec<u32> = robot_ticks
             .iter()
-            .map(|(n, _, _)| entity_index[n])
+            .map(|(n, _, _)| entity_index[&EntityId::of(n)])
             .collect();
         let robots = robot_ticks
             .into_iter()
             .map(|(name, first, ticks)| {
-                let e = entity_index[name] as usize;
+                let e = entity_index[&EntityId::of(name)] as usize;
                 RobotSamples {
                     robot: name.to_string(),
                     first,
@@ -417,7 +415,7 @@ impl Segmenter {
                     robots,
                 },
                 robot_entity,
-                entities: entity_names.len(),
+                entities: entities.len(),
                 radius: self.params.interaction_radius_m,
                 dt: dt.max(1e-3),
             }),

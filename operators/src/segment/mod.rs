@@ -104,6 +104,9 @@
 //! behaviour, chosen alike by robots acting together; `relabel.rs` steps from classes
 //! over the windows not settled, stable cluster ids, and settling.
 
+use foldhash::HashMap;
+use std::collections::BTreeMap;
+
 use jointplan_schemas::{EntityId, Hypothesis, ObjectKind, PoseRecord, RobotId};
 use serde::{Deserialize, Serialize};
 
@@ -293,30 +296,81 @@ pub struct SegmentStats {
     pub beyond_reach: u64,
 }
 
-fn input_time(i: &SegmentInput) -> (i64, u8, &str, EntityId, EntityId, RobotId, usize, bool) {
-    // A total order, so that arrival order (which differs with the number of workers)
-    // never changes the result; a revision after the judgement it revises. Poses go
-    // in the names' order (a robot's first pose takes the next cluster id), never in
-    // the ids' (which follow arrival); sightings and events in their entities' (the
-    // ids of the names); coherences of different robots do not depend on each
-    // other's order.
-    let none = EntityId(0);
+/// An input's event time, ns.
+fn input_time(i: &SegmentInput) -> i64 {
     match i {
-        SegmentInput::Pose(_, p) => (p.t_ns, 0, &p.robot, none, none, RobotId(0), 0, false),
-        SegmentInput::Object {
-            t_ns,
-            observer,
-            seen,
-        } => (*t_ns, 1, "", *observer, seen.object, RobotId(0), 0, false),
-        SegmentInput::Event(e) => (e.t_ns, 2, "", e.observer, e.subject, RobotId(0), 0, false),
-        SegmentInput::Coherence(c) => {
-            let h = c.hypothesis.index();
-            (c.t_ns, 3, "", none, none, c.robot, h, c.revised)
-        }
+        SegmentInput::Pose(_, p) => p.t_ns,
+        SegmentInput::Object { t_ns, .. } => *t_ns,
+        SegmentInput::Event(e) => e.t_ns,
+        SegmentInput::Coherence(c) => c.t_ns,
     }
 }
 
-/// Sorts inputs by [`input_time`].
+/// The robots' names in order, so that inputs sort in the names' order without
+/// comparing strings: each robot has its rank among the names seen so far.
+#[derive(Debug, Default)]
+pub(crate) struct NameOrder {
+    by_name: BTreeMap<String, RobotId>,
+    rank: HashMap<RobotId, u32>,
+}
+
+impl NameOrder {
+    /// Learns the names of the robots whose poses are among `inputs` (ranks are worked
+    /// out again once per new name: robots are few, ticks many).
+    fn learn(&mut self, inputs: &[SegmentInput]) {
+        let mut new = false;
+        for input in inputs {
+            if let SegmentInput::Pose(id, p) = input {
+                if !self.rank.contains_key(id) {
+                    self.by_name.insert(p.robot.clone(), *id);
+                    self.rank.insert(*id, 0);
+                    new = true;
+                }
+            }
+        }
+        if new {
+            for (i, id) in self.by_name.values().enumerate() {
+                self.rank.insert(*id, i as u32);
+            }
+        }
+    }
+
+    /// The order of inputs: a total order, so that arrival order (which differs with
+    /// the number of workers) never changes the result; a revision after the
+    /// judgement it revises. Poses go in the names' order (a robot's first pose takes
+    /// the next cluster id), never in the ids' (which follow arrival); sightings and
+    /// events in their entities' (the ids of the names); coherences of different
+    /// robots do not depend on each other's order.
+    fn key(&self, i: &SegmentInput) -> (i64, u8, u32, EntityId, EntityId, RobotId, usize, bool) {
+        let none = EntityId(0);
+        match i {
+            SegmentInput::Pose(id, p) => {
+                let rank = self.rank.get(id).copied().unwrap_or(u32::MAX);
+                (p.t_ns, 0, rank, none, none, RobotId(0), 0, false)
+            }
+            SegmentInput::Object {
+                t_ns,
+                observer,
+                seen,
+            } => (*t_ns, 1, 0, *observer, seen.object, RobotId(0), 0, false),
+            SegmentInput::Event(e) => (e.t_ns, 2, 0, e.observer, e.subject, RobotId(0), 0, false),
+            SegmentInput::Coherence(c) => {
+                let h = c.hypothesis.index();
+                (c.t_ns, 3, 0, none, none, c.robot, h, c.revised)
+            }
+        }
+    }
+
+    /// Sorts inputs into their order ([`NameOrder::key`]), learning their robots'
+    /// names first.
+    pub(crate) fn sort(&mut self, inputs: &mut [SegmentInput]) {
+        self.learn(inputs);
+        inputs.sort_by_key(|i| self.key(i));
+    }
+}
+
+/// Sorts inputs by [`NameOrder::key`], with the names among them.
+#[cfg(test)]
 fn sort_inputs(inputs: &mut [SegmentInput]) {
-    inputs.sort_by(|a, b| input_time(a).cmp(&input_time(b)));
+    NameOrder::default().sort(inputs);
 }

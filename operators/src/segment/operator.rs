@@ -31,7 +31,7 @@ use timely::dataflow::StreamVec;
 use super::segmenter::{GroupJob, GroupSolved, Reclustering, Segmenter};
 use super::solve::solve_groups;
 use super::{
-    sort_inputs, AssignmentTriple, Emitted, SegmentInput, SegmentParams, SegmentStats, TallyTriple,
+    AssignmentTriple, Emitted, NameOrder, SegmentInput, SegmentParams, SegmentStats, TallyTriple,
 };
 use crate::stash::Stash;
 
@@ -131,6 +131,8 @@ fn segmenter<'scope>(
         "Segment",
         move |_cap, info| {
             let mut seg = Segmenter::new(params);
+            // Robots by their names' order, for sorting each time's inputs.
+            let mut order = NameOrder::default();
             let mut pending: Stash<Vec<SegmentInput>> = Stash::default();
             let mut boundaries: Stash<()> = Stash::default();
             let mut final_cap: Option<Capability<u64>> = None;
@@ -244,7 +246,7 @@ fn segmenter<'scope>(
                             let Some((cap, mut records)) = pending.pop_ready(passed) else {
                                 break;
                             };
-                            sort_inputs(&mut records);
+                            order.sort(&mut records);
                             for r in records {
                                 seg.push(r, &mut out);
                             }

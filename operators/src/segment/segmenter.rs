@@ -261,7 +261,7 @@ impl Segmenter {
     /// Consumes one input (in time order), pushing the per-tick assignment updates and
     /// the tallies of coherent ticks that change.
     pub fn push(&mut self, input: SegmentInput, out: &mut Emitted) {
-        let t_ns = input_time(&input).0;
+        let t_ns = input_time(&input);
         if self.forgotten_ns.is_some_and(|f| t_ns < f) {
             self.stats.beyond_reach += 1;
             return;
@@ -585,7 +585,7 @@ mod tests {
         let mut out = Emitted::default();
         let mut boundary = None;
         for input in inputs {
-            let ms = input_time(input).0.div_euclid(1_000_000);
+            let ms = input_time(input).div_euclid(1_000_000);
             let b = (ms + every_ms - 1).div_euclid(every_ms) * every_ms;
             if let Some(prev) = boundary.filter(|&p| p < b) {
                 seg.recluster(Some(prev), &mut out);
@@ -676,7 +676,7 @@ mod tests {
             seg.push(input.clone(), &mut out);
             if k % 400 == 399 {
                 // Later inputs come at this ms or after it.
-                let horizon = input_time(input).0.div_euclid(1_000_000) - 1;
+                let horizon = input_time(input).div_euclid(1_000_000) - 1;
                 seg.recluster(Some(horizon), &mut out);
                 most = most.max(seg.stats.last_relabelled);
             }
@@ -714,7 +714,7 @@ mod tests {
         for (k, input) in inputs.iter().enumerate() {
             seg.push(input.clone(), &mut out);
             if k % 97 == 96 {
-                let horizon = input_time(input).0.div_euclid(1_000_000) - 1;
+                let horizon = input_time(input).div_euclid(1_000_000) - 1;
                 seg.recluster(Some(horizon), &mut out);
             }
             for (key, diff) in out.tallies.drain(..) {

@@ -11,7 +11,7 @@ use jointplan_dataflows::Config;
 use jointplan_datasets::sim::{simulate, SimConfig};
 use jointplan_schemas::Observation;
 
-fn exports(observations: &[Observation], config: &Config, workers: usize) -> Exports {
+fn exports(observations: Vec<Observation>, config: &Config, workers: usize) -> Exports {
     let options = RunOptions {
         config: config.clone(),
         timely_args: vec!["-w".into(), workers.to_string()],
@@ -19,10 +19,7 @@ fn exports(observations: &[Observation], config: &Config, workers: usize) -> Exp
         ..RunOptions::default()
     };
     // The source runs on a worker thread: it owns its records.
-    let source = observations
-        .to_vec()
-        .into_iter()
-        .map(SourceItem::Observation);
+    let source = observations.into_iter().map(SourceItem::Observation);
     run(source, options)
         .expect("runs")
         .exports
@@ -37,7 +34,7 @@ fn exported_objects_and_events_carry_the_inputs_names() {
         task: Some(sim.task.clone()),
         ..Config::default()
     };
-    let one = exports(&sim.observations, &config, 1);
+    let one = exports(sim.observations.clone(), &config, 1);
 
     // What each robot detected at each of its ticks, by name.
     let mut detected: BTreeMap<(&str, i64), BTreeSet<&str>> = BTreeMap::new();
@@ -77,7 +74,7 @@ fn exported_objects_and_events_carry_the_inputs_names() {
         assert!(table.rules.iter().any(|r| r.kind == e.kind), "{e:?}");
     }
 
-    let two = exports(&sim.observations, &config, 2);
+    let two = exports(sim.observations.clone(), &config, 2);
     assert_eq!(one.percepts, two.percepts);
     assert_eq!(one.events, two.events);
 }

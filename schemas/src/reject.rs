@@ -58,6 +58,12 @@ pub enum RejectReason {
         /// The name refused.
         name: String,
     },
+    /// A detection brings a new name when the run already holds as many distinct names
+    /// as it keeps (a bound on what a client sending ever new names can cost).
+    TooManyNames {
+        /// The bound.
+        limit: usize,
+    },
 }
 
 impl fmt::Display for RejectReason {
@@ -77,6 +83,9 @@ impl fmt::Display for RejectReason {
             RejectReason::QueueFull => f.write_str("input queue full (robot sent too fast)"),
             RejectReason::NameCollision { name } => {
                 write!(f, "object name `{name}` has the id of another name")
+            }
+            RejectReason::TooManyNames { limit } => {
+                write!(f, "a new name beyond the run's {limit} distinct names")
             }
         }
     }

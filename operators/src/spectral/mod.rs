@@ -54,6 +54,7 @@ pub mod lanczos;
 pub mod laplacian;
 pub mod ncut;
 mod params;
+mod scales;
 
 pub use affinity::{build_affinity, Affinity, EventLink, Sample, SparseAffinity};
 pub use cluster::{cluster, Clustering};

@@ -208,15 +208,12 @@ pub fn build<'scope>(
     let counts = confidence(segmented.tallies.as_collection());
     let coupling = config.coupling.clone();
     // An object's name goes to the plan once from each worker that remembers it, for
-    // the evidence that names it.
+    // the evidence that names it (the plan applies a time's names before its motions;
+    // a tick without names allocates nothing here).
     let motions = perceived.flat_map(move |p| {
-        p.named
-            .iter()
-            .map(|(id, name)| PlanInput::ObjectName(*id, name.clone()))
-            .chain(std::iter::once(PlanInput::Motion(Motion::of(
-                &p, &coupling,
-            ))))
-            .collect::<Vec<_>>()
+        let motion = PlanInput::Motion(Motion::of(&p, &coupling));
+        let names = p.named.clone().into_iter();
+        std::iter::once(motion).chain(names.map(|(id, name)| PlanInput::ObjectName(id, name)))
     });
     *handles.plan.borrow_mut() =
         PlanState::with_max_gap(config.coupling.clone(), config.max_step_gap_ms);

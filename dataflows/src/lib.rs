@@ -23,6 +23,7 @@ pub mod catch_up;
 pub mod cluster;
 pub mod config;
 pub mod ingest;
+mod names;
 pub mod pipeline;
 pub mod run;
 

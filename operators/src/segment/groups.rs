@@ -11,9 +11,9 @@
 //!
 //! The search is a uniform grid over time bins of `dt` and space cells of the radius:
 //! a sample meets only the samples of the 27 neighbouring bins and cells, so it costs
-//! O(samples) for fleets spread over an arena.
-
-use foldhash::{HashMap, HashMapExt};
+//! O(samples) for fleets spread over an arena (and a sort of the samples by cell). The
+//! cells are runs of the sorted samples, not a map of lists: no allocation per cell,
+//! and each pair of neighbouring cells is met once.
 
 use crate::spectral::{EventLink, Sample};
 
@@ -71,46 +71,78 @@ pub(crate) fn groups(
     }
     if radius_m > 0.0 && radius_m.is_finite() && dt > 0.0 && dt.is_finite() {
         let r2 = radius_m * radius_m;
-        let key = |s: &Sample| {
-            (
-                (s.t / dt).floor() as i64,
-                (s.x / radius_m).floor() as i64,
-                (s.y / radius_m).floor() as i64,
-            )
-        };
-        let mut grid: HashMap<(i64, i64, i64), Vec<u32>> = HashMap::new();
-        for (i, s) in samples.iter().enumerate() {
-            if s.x.is_finite() && s.y.is_finite() && s.t.is_finite() {
-                grid.entry(key(s)).or_default().push(i as u32);
+        // Each sample's cell, and the samples sorted by cell: a cell is a run of them.
+        let mut cells: Vec<((i64, i64, i64), u32)> = samples
+            .iter()
+            .enumerate()
+            .filter(|(_, s)| {
+                s.x.is_finite() && s.y.is_finite() && s.t.is_finite() && (s.entity as usize) < n
+            })
+            .map(|(i, s)| {
+                let key = (
+                    (s.t / dt).floor() as i64,
+                    (s.x / radius_m).floor() as i64,
+                    (s.y / radius_m).floor() as i64,
+                );
+                (key, i as u32)
+            })
+            .collect();
+        cells.sort_unstable();
+        let mut pair = |i: u32, j: u32| {
+            let (a, b) = (&samples[i as usize], &samples[j as usize]);
+            if a.entity != b.entity
+                && (a.t - b.t).abs() <= dt
+                && (a.x - b.x).powi(2) + (a.y - b.y).powi(2) <= r2
+            {
+                uf.union(a.entity, b.entity);
             }
-        }
-        for (&(bt, bx, by), members) in &grid {
-            for dtb in -1..=1 {
-                for dx in -1..=1 {
-                    for dy in -1..=1 {
-                        let Some(others) = grid.get(&(bt + dtb, bx + dx, by + dy)) else {
-                            continue;
-                        };
-                        for &i in members {
-                            let a = &samples[i as usize];
-                            for &j in others {
-                                let b = &samples[j as usize];
-                                if a.entity == b.entity
-                                    || (a.entity as usize) >= n
-                                    || (b.entity as usize) >= n
-                                {
-                                    continue;
-                                }
-                                if (a.t - b.t).abs() <= dt
-                                    && (a.x - b.x).powi(2) + (a.y - b.y).powi(2) <= r2
-                                {
-                                    uf.union(a.entity, b.entity);
-                                }
-                            }
-                        }
+        };
+        // Where each of the five later rows (see below) begins for the cell at hand: the
+        // rows move up the sorted cells as the cells do, so each only walks forward.
+        let mut from = [0usize; 5];
+        let mut start = 0;
+        while start < cells.len() {
+            let (bt, bx, by) = cells[start].0;
+            let mut end = start + 1;
+            while end < cells.len() && cells[end].0 == (bt, bx, by) {
+                end += 1;
+            }
+            // Pairs within the cell, then with the neighbouring cells that sort after
+            // it (each pair of cells is met once, from the one that sorts first): the
+            // next cell of this row, and three of each later row.
+            for i in start..end {
+                for j in i + 1..end {
+                    pair(cells[i].1, cells[j].1);
+                }
+            }
+            // Saturating: a cell at the end of the keys' range has no neighbour past it
+            // (the saturated key is its own, and only later keys are searched).
+            let (t1, x0, x1) = (
+                bt.saturating_add(1),
+                bx.saturating_sub(1),
+                bx.saturating_add(1),
+            );
+            let (y0, y1) = (by.saturating_sub(1), by.saturating_add(1));
+            let rows = [
+                (bt, bx, y1, y1),
+                (bt, x1, y0, y1),
+                (t1, x0, y0, y1),
+                (t1, bx, y0, y1),
+                (t1, x1, y0, y1),
+            ];
+            for (k, (t, x, lo, hi)) in rows.into_iter().enumerate() {
+                let at = &mut from[k];
+                *at = (*at).max(end);
+                while *at < cells.len() && cells[*at].0 < (t, x, lo) {
+                    *at += 1;
+                }
+                for other in cells[*at..].iter().take_while(|c| c.0 <= (t, x, hi)) {
+                    for own in &cells[start..end] {
+                        pair(own.1, other.1);
                     }
                 }
             }
+            start = end;
         }
     }
     (0..n as u32).map(|e| uf.root(e)).collect()
@@ -166,29 +198,52 @@ mod tests {
     #[test]
     fn grid_search_equals_all_pairs() {
         let mut rng = jointplan_schemas::rng::SplitMix64::new(3);
-        for _ in 0..20 {
-            let n = 12usize;
-            let samples: Vec<Sample> = (0..300)
-                .map(|_| Sample {
-                    entity: (rng.next_f64() * n as f64) as u32,
-                    x: rng.next_f64() * 30.0 - 15.0,
-                    y: rng.next_f64() * 30.0 - 15.0,
-                    t: rng.next_f64() * 20.0,
-                })
-                .collect();
-            let mut uf = UnionFind::new(n);
-            for a in &samples {
-                for b in &samples {
-                    if a.entity != b.entity
-                        && (a.t - b.t).abs() <= 1.5
-                        && (a.x - b.x).hypot(a.y - b.y) <= 2.5
-                    {
-                        uf.union(a.entity, b.entity);
+        // (entities, samples, arena side m, time span s, grid step of the coordinates
+        // (0: none; 0.5 puts samples on cell and bin edges)).
+        let settings = [
+            (12usize, 300usize, 30.0, 20.0, 0.0),
+            (80, 400, 120.0, 40.0, 0.0),
+            (40, 600, 12.0, 6.0, 0.5),
+            (60, 500, 60.0, 30.0, 0.5),
+        ];
+        let mut split = 0;
+        for (n, count, side, span, step) in settings {
+            let snap = |v: f64| {
+                if step > 0.0 {
+                    (v / step).round() * step
+                } else {
+                    v
+                }
+            };
+            for _ in 0..10 {
+                let samples: Vec<Sample> = (0..count)
+                    .map(|_| Sample {
+                        entity: (rng.next_f64() * n as f64) as u32,
+                        x: snap(rng.next_f64() * side - side / 2.0),
+                        y: snap(rng.next_f64() * side - side / 2.0),
+                        t: snap(rng.next_f64() * span),
+                    })
+                    .collect();
+                let mut uf = UnionFind::new(n);
+                for a in &samples {
+                    for b in &samples {
+                        if a.entity != b.entity
+                            && (a.t - b.t).abs() <= 1.5
+                            && (a.x - b.x).powi(2) + (a.y - b.y).powi(2) <= 2.5 * 2.5
+                        {
+                            uf.union(a.entity, b.entity);
+                        }
                     }
                 }
+                let want: Vec<u32> = (0..n as u32).map(|e| uf.root(e)).collect();
+                assert_eq!(groups(n, &samples, &[], 2.5, 1.5), want);
+                let mut roots = want.clone();
+                roots.sort_unstable();
+                roots.dedup();
+                split += usize::from(roots.len() > 1 && roots.len() < n);
             }
-            let want: Vec<u32> = (0..n as u32).map(|e| uf.root(e)).collect();
-            assert_eq!(groups(n, &samples, &[], 2.5, 1.5), want);
         }
+        // The cases are not all one group, nor all singletons.
+        assert!(split >= 10, "only {split} cases with more than one group");
     }
 }

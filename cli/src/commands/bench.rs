@@ -15,8 +15,9 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use clap::Args as ClapArgs;
-use jointplan_app::live::bench::{cpu_seconds, status_mib, LiveBenchRow, LiveLoad};
-use jointplan_dataflows::run::{run as run_pipeline, RunOptions, SourceItem};
+use jointplan_app::fleets::{self, median, options, source, FleetBench, FleetRow};
+use jointplan_app::live::bench::{LiveBenchRow, LiveLoad};
+use jointplan_dataflows::run::{run as run_pipeline, RunOptions};
 use jointplan_dataflows::Config;
 use jointplan_datasets::sim::{simulate, SimConfig};
 use jointplan_operators::segment::SegmentParams;
@@ -254,16 +255,11 @@ fn keeping_up(row: &LiveBenchRow) -> String {
     )
 }
 
-/// The process's peak resident memory so far, MiB (Linux `VmHWM`; `None` elsewhere).
-fn peak_rss_mib() -> Option<f64> {
-    status_mib("VmHWM:")
-}
-
-/// Replays simulated fleets of each size in `sizes` with each worker count, `repeat`
-/// times each (the worker counts taking turns, so that a machine that slows down or
-/// speeds up during the bench weighs on them alike), and prints the median wall time
-/// with the range, event time over wall time, the cores kept busy (CPU time over wall
-/// time) and the peak memory so far.
+/// Replays simulated fleets of each size in `sizes` with each worker count (and as
+/// `processes` processes), `repeat` rounds of every fleet and configuration taking
+/// turns (see [`jointplan_app::fleets`]), and prints the median wall time with the
+/// range, event time over wall time, the cores kept busy (CPU time over wall time) and
+/// the peak memory of a run.
 fn bench_fleets(
     sizes: &[usize],
     workers: &[usize],
@@ -273,106 +269,61 @@ fn bench_fleets(
     solve_threads: Option<usize>,
 ) -> anyhow::Result<()> {
     let repeat = repeat.max(1);
-    anyhow::ensure!(
-        solve_threads != Some(0),
-        "--solve-threads must be at least 1"
-    );
     let solve = solve_threads.unwrap_or(SegmentParams::default().solve_threads);
     println!(
-        "\n-- fleets (boxes = robots / 2; median of {repeat}, worker counts taking turns; \
-         at most {solve} solve thread(s) per worker, and no more than its share of the cores)"
+        "\n-- fleets (boxes = robots / 2; median of {repeat} rounds, every fleet and \
+         configuration taking turns in each; at most {solve} solve thread(s) per worker, and \
+         no more than its share of the cores)"
     );
-    let mut walls: Vec<(usize, usize, f64)> = Vec::new();
-    for &n in sizes {
-        let started = Instant::now();
-        let sim = simulate(&SimConfig::team(n, (n / 2).max(1), seed))
-            .with_context(|| format!("simulating {n} robots"))?;
-        let simulated = started.elapsed();
-        let span_s = match (
-            sim.observations.iter().map(|o| o.t_ns).min(),
-            sim.observations.iter().map(|o| o.t_ns).max(),
-        ) {
-            (Some(a), Some(b)) => (b - a) as f64 * 1e-9,
-            _ => 0.0,
+    let bench = FleetBench {
+        sizes: sizes.to_vec(),
+        workers: workers.to_vec(),
+        processes,
+        repeat,
+        seed,
+        solve_threads: solve,
+    };
+    let rows = fleets::bench_fleets(&bench, |what| eprintln!("bench: {what}"))?;
+    for row in &rows {
+        let wall = row.wall().as_secs_f64();
+        let range = if repeat > 1 {
+            let lo = row.walls.iter().min().map_or(0.0, Duration::as_secs_f64);
+            let hi = row.walls.iter().max().map_or(0.0, Duration::as_secs_f64);
+            format!(" ({lo:.2}–{hi:.2})")
+        } else {
+            String::new()
         };
-        let mut config = Config {
-            task: Some(sim.task.clone()),
-            ..Config::default()
-        };
-        config.segment.solve_threads = solve;
-        // Per worker count: wall times, CPU times and the last run's output.
-        let mut runs: Vec<(
-            Vec<Duration>,
-            Vec<Duration>,
-            Option<jointplan_dataflows::run::RunOutput>,
-        )> = workers
-            .iter()
-            .map(|_| (Vec::new(), Vec::new(), None))
-            .collect();
-        // The configurations: worker counts, then (as 0) the processes of one worker.
-        let mut configurations: Vec<usize> = workers.to_vec();
-        if processes > 1 {
-            configurations.push(0);
-            runs.push((Vec::new(), Vec::new(), None));
-        }
-        for _ in 0..repeat {
-            for (i, &w) in configurations.iter().enumerate() {
-                let cpu_before = cpu_seconds();
-                let started = Instant::now();
-                let out = if w == 0 {
-                    run_processes(&sim.observations, &config, processes)?
-                } else {
-                    run_pipeline(source(&sim.observations), options(&config, w))?
-                };
-                let wall = started.elapsed();
-                if let (Some(a), Some(b)) = (cpu_before, cpu_seconds()) {
-                    runs[i].1.push(Duration::from_secs_f64((b - a).max(0.0)));
-                }
-                runs[i].0.push(wall);
-                runs[i].2 = Some(out);
-            }
-        }
-        for (&w, (wall_s, cpu_s, out)) in configurations.iter().zip(runs) {
-            let Some(out) = out else { continue };
-            let lo = wall_s.iter().min().map_or(0.0, Duration::as_secs_f64);
-            let hi = wall_s.iter().max().map_or(0.0, Duration::as_secs_f64);
-            let wall = median(wall_s).as_secs_f64();
-            walls.push((n, w, wall));
-            let what = if w == 0 {
-                format!("processes_{processes}")
-            } else {
-                format!("workers_{w}")
-            };
-            let range = if repeat > 1 {
-                format!(" ({lo:.2}–{hi:.2})")
-            } else {
-                String::new()
-            };
-            let cores = if cpu_s.is_empty() {
-                "?".to_string()
-            } else {
-                format!("{:.2}", median(cpu_s).as_secs_f64() / wall.max(1e-9))
-            };
-            println!(
-                "fleet/{n}_robots/{what:<10} {:>8} records, {span_s:>6.1} s of event time \
-                 (simulated in {:.1} s): replay {wall:>7.2} s{range} = {:>6.1}x real time, \
-                 {cores} cores busy, {} groups, {} clusters, {} coalitions, peak memory so far {}",
-                sim.observations.len(),
-                simulated.as_secs_f64(),
-                span_s / wall.max(1e-9),
-                out.stats.last_groups,
-                out.plan.clusters,
-                out.plan.coalitions.len(),
-                peak_rss_mib().map_or("?".into(), |m| format!("{m:.0} MiB")),
-            );
-        }
+        let mib = |m: Option<f64>| m.map_or("?".into(), |m| format!("{m:.0} MiB"));
+        println!(
+            "fleet/{}_robots/{:<10} {:>8} records, {:>6.1} s of event time \
+             (simulated in {:.1} s): replay {wall:>7.2} s{range} = {:>6.1}x real time, \
+             {} cores busy, {} groups, {} clusters, {} coalitions, peak memory {} \
+             ({} held before the run)",
+            row.robots,
+            fleets::what(row.workers, processes),
+            row.records,
+            row.span_s,
+            row.simulated.as_secs_f64(),
+            row.span_s / wall.max(1e-9),
+            row.cores_busy().map_or("?".into(), |c| format!("{c:.2}")),
+            row.groups,
+            row.clusters,
+            row.coalitions,
+            mib(row.peak_mib),
+            mib(row.before_mib),
+        );
     }
-    let at = |n: usize, w: usize| walls.iter().find(|x| x.0 == n && x.1 == w).map(|x| x.2);
+    let at = |n: usize, w: usize| {
+        rows.iter()
+            .find(|r| r.robots == n && r.workers == w)
+            .map(FleetRow::wall)
+    };
+    let ratio = |a: Duration, b: Duration| a.as_secs_f64() / b.as_secs_f64().max(1e-9);
     for &w in workers {
         if let (Some(small), Some(big)) = (at(100, w), at(1000, w)) {
             println!(
                 "fleet: time(1000)/time(100) at {w} worker(s) = {:.1}",
-                big / small
+                ratio(big, small)
             );
         }
     }
@@ -380,64 +331,17 @@ fn bench_fleets(
         if let (Some(one), Some(two)) = (at(n, 1), at(n, 2)) {
             println!(
                 "fleet: {n} robots, 2 workers / 1 worker speed-up = {:.2}x",
-                one / two
+                ratio(one, two)
             );
         }
         if let (Some(one), Some(many)) = (at(n, 1), at(n, 0)) {
             println!(
                 "fleet: {n} robots, {processes} processes / 1 worker speed-up = {:.2}x",
-                one / many
+                ratio(one, many)
             );
         }
     }
     Ok(())
-}
-
-/// Replays `obs` as `processes` timely processes of one worker over loopback TCP, each
-/// on a thread of its own; returns process 0's output (the plan's).
-fn run_processes(
-    obs: &[Observation],
-    config: &Config,
-    processes: usize,
-) -> anyhow::Result<jointplan_dataflows::run::RunOutput> {
-    let dir = tempfile::tempdir().context("a temporary folder for the hostfile")?;
-    let hostfile = dir.path().join("hosts");
-    let mut addresses = Vec::with_capacity(processes);
-    for _ in 0..processes {
-        // A port that was free a moment ago: the OS picks it for a listener dropped now.
-        let listener = std::net::TcpListener::bind("127.0.0.1:0").context("a loopback port")?;
-        addresses.push(listener.local_addr()?.to_string());
-    }
-    std::fs::write(&hostfile, addresses.join("\n") + "\n")
-        .with_context(|| format!("cannot write {}", hostfile.display()))?;
-    let threads: Vec<_> = (0..processes)
-        .map(|p| {
-            let options = RunOptions {
-                config: config.clone(),
-                timely_args: vec![
-                    "-n".into(),
-                    processes.to_string(),
-                    "-p".into(),
-                    p.to_string(),
-                    "-h".into(),
-                    hostfile.display().to_string(),
-                ],
-                ..RunOptions::default()
-            };
-            let source = source(obs);
-            std::thread::spawn(move || run_pipeline(source, options))
-        })
-        .collect();
-    let mut primary = None;
-    for (p, t) in threads.into_iter().enumerate() {
-        let out = t
-            .join()
-            .map_err(|_| anyhow::anyhow!("process {p} of the cluster panicked"))??;
-        if out.primary {
-            primary = Some(out);
-        }
-    }
-    primary.context("no process of the cluster held the plan")
 }
 
 /// Total wall time of batch plans from scratch over every prefix `obs[..=i]` that ends
@@ -481,27 +385,6 @@ fn boundaries(obs: &[Observation], every_ms: i64) -> Vec<i64> {
     }
     out.push(last);
     out
-}
-
-fn source(obs: &[Observation]) -> impl Iterator<Item = SourceItem> + Send + 'static {
-    Vec::from(obs).into_iter().map(SourceItem::Observation)
-}
-
-fn options(config: &Config, workers: usize) -> RunOptions {
-    RunOptions {
-        config: config.clone(),
-        timely_args: if workers > 1 {
-            vec!["-w".into(), workers.to_string()]
-        } else {
-            Vec::new()
-        },
-        ..RunOptions::default()
-    }
-}
-
-fn median(mut v: Vec<Duration>) -> Duration {
-    v.sort();
-    v.get(v.len() / 2).copied().unwrap_or_default()
 }
 
 fn percentile(sorted: &[u64], p: f64) -> u64 {

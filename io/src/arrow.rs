@@ -358,7 +358,8 @@ pub fn parquet_batches<T: ArrowRecord>(path: impl AsRef<Path>) -> Result<BatchRe
         .and_then(|b| b)
         .map_err(parquet_err(path))?;
     check_parquet_chunks(builder.metadata(), len).map_err(parquet_err(path))?;
-    crate::guard::decode(|| check_parquet_dictionaries(path))
+    let mut pages = File::open(path).map_err(io_err(path))?;
+    crate::guard::decode(|| crate::parquet_pages::check_pages(&mut pages, builder.metadata()))
         .map_err(general)
         .and_then(|r| r)
         .map_err(parquet_err(path))?;
@@ -442,49 +443,6 @@ fn check_parquet_chunks(
                      outside the file ({len} bytes)",
                     column.column_path()
                 )));
-            }
-        }
-    }
-    Ok(())
-}
-
-/// Checks that no dictionary page of a Parquet file declares more values than its
-/// bytes can hold (a value takes at least one bit): the reader allocates a slot for
-/// every value a dictionary page declares before decoding it, so a damaged count in a
-/// few bytes asks for gigabytes. Pages that do not read are left to the reader, which
-/// reports them.
-fn check_parquet_dictionaries(
-    path: &Path,
-) -> std::result::Result<(), parquet::errors::ParquetError> {
-    use parquet::column::page::Page;
-    use parquet::file::reader::{FileReader as _, SerializedFileReader};
-    let reader = SerializedFileReader::new(File::open(path)?)?;
-    for g in 0..reader.num_row_groups() {
-        let group = reader.get_row_group(g)?;
-        for c in 0..group.num_columns() {
-            if group
-                .metadata()
-                .column(c)
-                .dictionary_page_offset()
-                .is_none()
-            {
-                continue;
-            }
-            let Ok(mut pages) = group.get_column_page_reader(c) else {
-                continue;
-            };
-            if let Ok(Some(Page::DictionaryPage {
-                buf, num_values, ..
-            })) = pages.get_next_page()
-            {
-                let room = (buf.len() as u64).saturating_mul(8);
-                if u64::from(num_values) > room {
-                    return Err(parquet::errors::ParquetError::General(format!(
-                        "row group {g}, column {c}: a dictionary page declares {num_values} \
-                         values in {} bytes",
-                        buf.len()
-                    )));
-                }
             }
         }
     }

@@ -42,6 +42,7 @@ mod fixture_tests;
 mod guard;
 pub mod inspect;
 pub mod mcap;
+mod parquet_pages;
 pub mod ros2;
 #[cfg(test)]
 #[allow(clippy::unwrap_used, reason = "tests may unwrap")]

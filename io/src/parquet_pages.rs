@@ -35,8 +35,12 @@ pub const SLACK_BYTES: u64 = 1 << 20;
 const MAX_DEPTH: usize = 16;
 
 /// Checks every column chunk's page headers in `file` (whose footer is `metadata`,
-/// its chunks already checked to lie within the file).
-pub(crate) fn check_pages(file: &mut File, metadata: &ParquetMetaData) -> Result<(), ParquetError> {
+/// its chunks already checked to lie within the file); returns how many pages it read.
+pub(crate) fn check_pages(
+    file: &mut File,
+    metadata: &ParquetMetaData,
+) -> Result<usize, ParquetError> {
+    let mut pages = 0;
     for (g, group) in metadata.row_groups().iter().enumerate() {
         for (c, column) in group.columns().iter().enumerate() {
             let start = column
@@ -48,7 +52,7 @@ pub(crate) fn check_pages(file: &mut File, metadata: &ParquetMetaData) -> Result
             ) else {
                 continue;
             };
-            check_chunk(file, start, start.saturating_add(size)).map_err(|e| {
+            pages += check_chunk(file, start, start.saturating_add(size)).map_err(|e| {
                 ParquetError::General(format!(
                     "row group {g}, column {c} ({}): {e}",
                     column.column_path()
@@ -56,7 +60,7 @@ pub(crate) fn check_pages(file: &mut File, metadata: &ParquetMetaData) -> Result
             })?;
         }
     }
-    Ok(())
+    Ok(pages)
 }
 
 /// The fields of a page header that say what the reader will allocate.
@@ -70,15 +74,16 @@ struct PageSizes {
     dictionary_values: Option<i64>,
 }
 
-/// Walks the pages of the chunk at `start..end` of `file`.
-fn check_chunk(file: &mut File, start: u64, end: u64) -> Result<(), String> {
+/// Walks the pages of the chunk at `start..end` of `file`; returns how many it read.
+fn check_chunk(file: &mut File, start: u64, end: u64) -> Result<usize, String> {
     let mut at = start;
+    let mut pages = 0;
     while at < end {
-        file.seek(SeekFrom::Start(at))
-            .map_err(|e| format!("cannot seek to offset {at}: {e}"))?;
         // A header is tens of bytes; statistics can make it longer: read more as needed.
         let mut want = 4096u64.min(end - at);
         let (sizes, header_len) = loop {
+            file.seek(SeekFrom::Start(at))
+                .map_err(|e| format!("cannot seek to offset {at}: {e}"))?;
             let mut buf = Vec::with_capacity(want as usize);
             file.by_ref()
                 .take(want)
@@ -90,10 +95,11 @@ fn check_chunk(file: &mut File, start: u64, end: u64) -> Result<(), String> {
                     want = want.saturating_mul(4).min(end - at);
                 }
                 // Not a header this decoder reads: the reader will say what it is.
-                Err(_) => return Ok(()),
+                Err(_) => return Ok(pages),
             }
         };
         check_page(&sizes).map_err(|e| format!("the page at offset {at} {e}"))?;
+        pages += 1;
         let next = at
             .checked_add(header_len as u64)
             .and_then(|a| a.checked_add(u64::try_from(sizes.compressed).ok()?));
@@ -108,7 +114,7 @@ fn check_chunk(file: &mut File, start: u64, end: u64) -> Result<(), String> {
             }
         }
     }
-    Ok(())
+    Ok(pages)
 }
 
 /// What one page's header declares, against what its bytes can hold.
@@ -346,6 +352,11 @@ mod tests {
     use parquet::file::reader::{FileReader, SerializedFileReader};
     use std::path::Path;
 
+    thread_local! {
+        /// The longest header `both_ways` met.
+        static LONGEST: std::cell::Cell<usize> = const { std::cell::Cell::new(0) };
+    }
+
     /// Each column chunk's pages as this decoder reads their headers, walked to the
     /// chunk's end, and as parquet's own page reader gives them.
     fn both_ways(path: &Path) -> (Vec<PageSizes>, Vec<PageSizes>) {
@@ -366,6 +377,7 @@ mod tests {
                     let mut buf = Vec::new();
                     file.by_ref().take(1 << 16).read_to_end(&mut buf).unwrap();
                     let (sizes, len) = page_sizes(&buf).unwrap();
+                    LONGEST.with(|l| l.set(l.get().max(len)));
                     at += len as u64 + sizes.compressed as u64;
                     ours.push(sizes);
                 }
@@ -424,8 +436,27 @@ mod tests {
             w.write(&batch).unwrap();
             w.close().unwrap();
         }
+        // Page statistics of long names: headers longer than the first read.
+        let mut long = rows.clone();
+        for (i, o) in long.iter_mut().enumerate() {
+            o.robot = format!("{}-{}", "r".repeat(9000), i % 3);
+        }
+        let batch = Observation::to_record_batch(&long).unwrap();
+        let props = WriterProperties::builder()
+            .set_statistics_enabled(parquet::file::properties::EnabledStatistics::Page)
+            .set_write_page_header_statistics(true)
+            .set_statistics_truncate_length(None)
+            .set_data_page_row_count_limit(100)
+            .set_dictionary_enabled(false)
+            .build();
+        let stats = dir.path().join("stats.parquet");
+        let mut w =
+            ArrowWriter::try_new(File::create(&stats).unwrap(), batch.schema(), Some(props))
+                .unwrap();
+        w.write(&batch).unwrap();
+        w.close().unwrap();
         let mut kinds = std::collections::BTreeSet::new();
-        for name in ["v1", "v2", "plain", "zstd2"] {
+        for name in ["v1", "v2", "plain", "zstd2", "stats"] {
             let path = dir.path().join(format!("{name}.parquet"));
             let (ours, theirs) = both_ways(&path);
             assert!(ours.len() > 10, "{name}: {} pages", ours.len());
@@ -435,13 +466,16 @@ mod tests {
                 .unwrap()
                 .metadata()
                 .clone();
-            check_pages(&mut File::open(&path).unwrap(), &metadata).unwrap();
+            let checked = check_pages(&mut File::open(&path).unwrap(), &metadata).unwrap();
+            assert_eq!(checked, ours.len(), "{name}: every page checked");
         }
         assert_eq!(
             kinds,
             [0, 2, 3].into(),
             "data, dictionary and v2 data pages met"
         );
+        let longest = LONGEST.with(std::cell::Cell::get);
+        assert!(longest > 4096, "the longest header has {longest} bytes");
     }
 
     /// A page header in the compact protocol: type, sizes, and for a dictionary page

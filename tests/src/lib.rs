@@ -4,7 +4,8 @@
 use std::collections::HashMap;
 use std::path::PathBuf;
 
-use jointplan_dataflows::run::{run, RunOptions, RunOutput, SourceItem};
+use jointplan_app::fleets::{options, source};
+use jointplan_dataflows::run::{run, RunOutput};
 use jointplan_dataflows::Config;
 use jointplan_schemas::{Observation, Plan};
 
@@ -29,21 +30,7 @@ pub fn shared_datasets() -> Option<PathBuf> {
 
 /// Runs the pipeline over `observations` with `workers` threads.
 pub fn run_with(observations: &[Observation], config: &Config, workers: usize) -> RunOutput {
-    let source: Vec<SourceItem> = observations
-        .iter()
-        .cloned()
-        .map(SourceItem::Observation)
-        .collect();
-    let options = RunOptions {
-        config: config.clone(),
-        timely_args: if workers > 1 {
-            vec!["-w".into(), workers.to_string()]
-        } else {
-            Vec::new()
-        },
-        ..RunOptions::default()
-    };
-    run(source.into_iter(), options).expect("the pipeline runs")
+    run(source(observations), options(config, workers)).expect("the pipeline runs")
 }
 
 /// A configuration that re-clusters only at the end (a batch computation).

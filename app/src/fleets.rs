@@ -94,22 +94,25 @@ pub fn bench_fleets(
         config.segment.solve_threads = bench.solve_threads;
         fleets.push((n, sim.observations, config, simulated));
     }
-    // The configurations: worker counts, then (as 0) the processes of one worker.
+    // The configurations: worker counts, then (as 0) the processes of one worker; one
+    // row per fleet and configuration, in the order each round runs them.
     let mut configurations: Vec<usize> = bench.workers.clone();
     if bench.processes > 1 {
         configurations.push(0);
     }
-    let mut rows: Vec<FleetRow> = Vec::new();
-    for (n, obs, _, simulated) in &fleets {
-        let span_s = match (
-            obs.iter().map(|o| o.t_ns).min(),
-            obs.iter().map(|o| o.t_ns).max(),
-        ) {
-            (Some(a), Some(b)) => (b - a) as f64 * 1e-9,
-            _ => 0.0,
-        };
-        for &w in &configurations {
-            rows.push(FleetRow {
+    let runs: Vec<(usize, usize)> = (0..fleets.len())
+        .flat_map(|f| configurations.iter().map(move |&w| (f, w)))
+        .collect();
+    let mut rows: Vec<FleetRow> = runs
+        .iter()
+        .map(|&(f, w)| {
+            let (n, obs, _, simulated) = &fleets[f];
+            let times = || obs.iter().map(|o| o.t_ns);
+            let span_s = match (times().min(), times().max()) {
+                (Some(a), Some(b)) => (b - a) as f64 * 1e-9,
+                _ => 0.0,
+            };
+            FleetRow {
                 robots: *n,
                 workers: w,
                 records: obs.len(),
@@ -122,43 +125,40 @@ pub fn bench_fleets(
                 groups: 0,
                 clusters: 0,
                 coalitions: 0,
-            });
-        }
-    }
+            }
+        })
+        .collect();
     let rounds = bench.repeat.max(1);
     for round in 0..rounds {
-        let mut row = rows.iter_mut();
-        for (n, obs, config, _) in &fleets {
-            for &w in &configurations {
-                let Some(row) = row.next() else { break };
-                progress(&format!(
-                    "round {}/{rounds}: {n} robots, {}",
-                    round + 1,
-                    what(w, bench.processes)
-                ));
-                reset_peak_memory();
-                let rss_before = status_mib("VmRSS:");
-                let cpu_before = cpu_seconds();
-                let started = Instant::now();
-                let out = if w == 0 {
-                    run_processes(obs, config, bench.processes)?
-                } else {
-                    run_pipeline(source(obs), options(config, w))?
-                };
-                row.walls.push(started.elapsed());
-                if let (Some(a), Some(b)) = (cpu_before, cpu_seconds()) {
-                    row.cpus.push(Duration::from_secs_f64((b - a).max(0.0)));
-                }
-                if let Some(peak) = status_mib("VmHWM:") {
-                    if row.peak_mib.is_none_or(|p| peak > p) {
-                        row.peak_mib = Some(peak);
-                        row.before_mib = rss_before;
-                    }
-                }
-                row.groups = out.stats.last_groups;
-                row.clusters = out.plan.clusters;
-                row.coalitions = out.plan.coalitions.len();
+        for (&(f, w), row) in runs.iter().zip(&mut rows) {
+            let (n, obs, config, _) = &fleets[f];
+            progress(&format!(
+                "round {}/{rounds}: {n} robots, {}",
+                round + 1,
+                what(w, bench.processes)
+            ));
+            reset_peak_memory();
+            let rss_before = status_mib("VmRSS:");
+            let cpu_before = cpu_seconds();
+            let started = Instant::now();
+            let out = if w == 0 {
+                run_processes(obs, config, bench.processes)?
+            } else {
+                run_pipeline(source(obs), options(config, w))?
+            };
+            row.walls.push(started.elapsed());
+            if let (Some(a), Some(b)) = (cpu_before, cpu_seconds()) {
+                row.cpus.push(Duration::from_secs_f64((b - a).max(0.0)));
             }
+            if let Some(peak) = status_mib("VmHWM:") {
+                if row.peak_mib.is_none_or(|p| peak > p) {
+                    row.peak_mib = Some(peak);
+                    row.before_mib = rss_before;
+                }
+            }
+            row.groups = out.stats.last_groups;
+            row.clusters = out.plan.clusters;
+            row.coalitions = out.plan.coalitions.len();
         }
     }
     Ok(rows)

@@ -357,9 +357,8 @@ pub fn parquet_batches<T: ArrowRecord>(path: impl AsRef<Path>) -> Result<BatchRe
         .map_err(general)
         .and_then(|b| b)
         .map_err(parquet_err(path))?;
-    check_parquet_chunks(builder.metadata(), len).map_err(parquet_err(path))?;
     let mut pages = File::open(path).map_err(io_err(path))?;
-    crate::guard::decode(|| crate::parquet_pages::check_pages(&mut pages, builder.metadata()))
+    crate::guard::decode(|| crate::parquet_pages::check_pages(&mut pages, len, builder.metadata()))
         .map_err(general)
         .and_then(|r| r)
         .map_err(parquet_err(path))?;
@@ -419,33 +418,6 @@ fn check_ipc_blocks(file: &mut File) -> std::result::Result<(), ArrowError> {
         }
     }
     file.seek(SeekFrom::Start(0))?;
-    Ok(())
-}
-
-/// Checks that every column chunk a Parquet footer lists lies within the file: the
-/// reader panics on a negative offset or size.
-fn check_parquet_chunks(
-    metadata: &parquet::file::metadata::ParquetMetaData,
-    len: u64,
-) -> std::result::Result<(), parquet::errors::ParquetError> {
-    for (g, group) in metadata.row_groups().iter().enumerate() {
-        for (c, column) in group.columns().iter().enumerate() {
-            let start = column
-                .dictionary_page_offset()
-                .unwrap_or(column.data_page_offset());
-            let size = column.compressed_size();
-            let end = u64::try_from(start)
-                .ok()
-                .and_then(|s| s.checked_add(u64::try_from(size).ok()?));
-            if end.is_none_or(|end| end > len) {
-                return Err(parquet::errors::ParquetError::General(format!(
-                    "row group {g}, column {c} ({}) declares {size} bytes at offset {start}, \
-                     outside the file ({len} bytes)",
-                    column.column_path()
-                )));
-            }
-        }
-    }
     Ok(())
 }
 

@@ -6,7 +6,8 @@
 //! can so ask for gigabytes, however small the file. [`check_pages`] walks the page
 //! headers of every column chunk and refuses a file whose pages declare more than their
 //! bytes can hold:
-//! - a page's header and compressed bytes lie within its column chunk;
+//! - every column chunk lies within the file, and a page's header and compressed bytes
+//!   within its column chunk;
 //! - a compressed page declares at most what its codec can make of its bytes: Snappy
 //!   at most [`SNAPPY_RATIO`] times them (the format's own limit is about 21), any
 //!   other codec [`MAX_RATIO`] times, plus [`SLACK_BYTES`] (a page of one value repeated
@@ -42,31 +43,34 @@ pub const MAX_HEADER_BYTES: usize = 16 << 20;
 /// How deep structs and collections nest before a skip gives up (parquet's own limit).
 const MAX_DEPTH: usize = 64;
 
-/// Checks every column chunk's page headers in `file` (whose footer is `metadata`,
-/// its chunks already checked to lie within the file); returns how many pages it read.
+/// Checks that every column chunk of `file` (`len` bytes, whose footer is `metadata`)
+/// lies within the file, as the reader panics on a negative offset or size, and walks
+/// its page headers; returns how many pages it read.
 pub(crate) fn check_pages(
     file: &mut File,
+    len: u64,
     metadata: &ParquetMetaData,
 ) -> Result<usize, ParquetError> {
     let mut pages = 0;
     for (g, group) in metadata.row_groups().iter().enumerate() {
         for (c, column) in group.columns().iter().enumerate() {
+            let place = || format!("row group {g}, column {c} ({})", column.column_path());
             let start = column
                 .dictionary_page_offset()
                 .unwrap_or(column.data_page_offset());
-            let (Ok(start), Ok(size)) = (
-                u64::try_from(start),
-                u64::try_from(column.compressed_size()),
-            ) else {
-                continue;
+            let size = column.compressed_size();
+            let range = u64::try_from(start).ok().and_then(|s| {
+                let end = s.checked_add(u64::try_from(size).ok()?)?;
+                (end <= len).then_some((s, end))
+            });
+            let Some((start, end)) = range else {
+                return Err(ParquetError::General(format!(
+                    "{} declares {size} bytes at offset {start}, outside the file ({len} bytes)",
+                    place()
+                )));
             };
-            let rules = Rules::of(column);
-            pages += check_chunk(file, start, start.saturating_add(size), &rules).map_err(|e| {
-                ParquetError::General(format!(
-                    "row group {g}, column {c} ({}): {e}",
-                    column.column_path()
-                ))
-            })?;
+            pages += check_chunk(file, start, end, &Rules::of(column))
+                .map_err(|e| ParquetError::General(format!("{}: {e}", place())))?;
         }
     }
     Ok(pages)
@@ -75,7 +79,7 @@ pub(crate) fn check_pages(
 /// What a column chunk's pages may declare.
 #[derive(Debug, Clone, Copy)]
 struct Rules {
-    /// The declared decompressed size is only read by the codec: none here.
+    /// The chunk is not compressed: nothing reads a page's declared decompressed size.
     uncompressed: bool,
     /// Decompressed bytes per compressed byte.
     ratio: u64,
@@ -594,7 +598,12 @@ mod tests {
                 .unwrap()
                 .metadata()
                 .clone();
-            let checked = check_pages(&mut File::open(&path).unwrap(), &metadata).unwrap();
+            let checked = check_pages(
+                &mut File::open(&path).unwrap(),
+                std::fs::metadata(&path).unwrap().len(),
+                &metadata,
+            )
+            .unwrap();
             assert_eq!(checked, ours.len(), "{name}: every page checked");
         }
         assert_eq!(
